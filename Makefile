@@ -1,0 +1,94 @@
+# Build and test entry points of the Furuta stack.
+#
+#   make setup      create .venv (python3 -m venv), install the pinned requirements and the
+#                   six packages in editable mode; a no-op while nothing it depends on changed
+#   make test       setup, then ruff, mypy (src/furuta_core) and pytest; fails if any fails
+#   make lint       ruff check
+#   make typecheck  mypy on src/furuta_core
+#   make pytest     pytest only (PYTEST_ARGS='-m slow -x' etc. to narrow)
+#   make demo       run the paper's experiment (.venv/bin/furuta paper)
+#   make colcon     colcon build of the six packages into ./build, ./install, ./log
+#   make lock       regenerate constraints.txt (the full resolved set) from requirements.txt
+#   make clean      remove build artefacts and caches (keeps .venv)
+#   make distclean  clean, and remove .venv
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := test
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+PY := $(BIN)/python
+STAMP := $(VENV)/.setup.stamp
+LOCK := constraints.txt
+
+# colcon package roots: src/ holds the ROS-free core furuta_core.
+PKG_DIRS := src furuta_control furuta_sim furuta_friction furuta_hw furuta_bringup
+PKG_META := $(foreach d,$(PKG_DIRS),$(d)/setup.py $(d)/setup.cfg $(d)/package.xml)
+
+PIP := $(PY) -m pip --disable-pip-version-check
+PIP_INSTALL := $(PIP) install --progress-bar off
+PYTEST_ARGS ?=
+# When set, the pytest exit code is written there (.ci/run uses it to catch exit 5).
+PYTEST_RC_FILE ?=
+
+# ROS environment (tests/conftest.py also sets these, plus a per-run ROS_DOMAIN_ID).
+export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: setup test lint typecheck pytest demo colcon lock clean distclean
+
+setup: $(STAMP)
+
+$(STAMP): Makefile requirements.txt $(wildcard $(LOCK)) $(PKG_META)
+	@test -x $(PY) || { echo '$(PYTHON) -m venv $(VENV)'; $(PYTHON) -m venv $(VENV); }
+	@touch $(VENV)/COLCON_IGNORE
+	$(PIP_INSTALL) -r requirements.txt $(if $(wildcard $(LOCK)),-c $(LOCK))
+	$(PIP_INSTALL) --no-deps --no-build-isolation --use-pep517 $(foreach d,$(PKG_DIRS),-e $(d))
+	@touch $@
+
+test: setup
+	@rc=0; \
+	echo '== ruff check'; $(BIN)/ruff check . || rc=1; \
+	echo '== mypy'; $(BIN)/mypy || rc=1; \
+	echo '== pytest'; $(PY) -m pytest $(PYTEST_ARGS); prc=$$?; \
+	if [ -n '$(PYTEST_RC_FILE)' ]; then echo $$prc > '$(PYTEST_RC_FILE)'; fi; \
+	if [ $$prc -eq 5 ]; then echo 'make test: pytest ran no tests (exit 5)' >&2; rc=1; \
+	elif [ $$prc -ne 0 ]; then rc=1; fi; \
+	if [ $$rc -ne 0 ]; then echo 'make test: FAILED (see above)' >&2; fi; \
+	exit $$rc
+
+lint: setup
+	$(BIN)/ruff check .
+
+typecheck: setup
+	$(BIN)/mypy
+
+pytest: setup
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+demo: setup
+	$(BIN)/furuta paper
+
+colcon: setup
+	$(BIN)/colcon build --base-paths $(PKG_DIRS)
+
+# Resolve requirements.txt in a scratch venv and freeze the full set. The ROS wheels
+# also ship a stray 'rclpy' egg-info (pip freeze shows rclpy==7.1.5): drop it.
+lock:
+	rm -rf $(VENV).lock
+	$(PYTHON) -m venv $(VENV).lock
+	$(VENV).lock/bin/python -m pip install --disable-pip-version-check --progress-bar off \
+		-r requirements.txt
+	{ echo '# Full resolved set for requirements.txt (make lock). Python 3.11, Linux x86_64.'; \
+	  $(VENV).lock/bin/python -m pip freeze --all --exclude-editable \
+		| grep -v -i -E '^(rclpy|pip)=='; } > $(LOCK)
+	rm -rf $(VENV).lock
+
+clean:
+	rm -rf build install log .mypy_cache .ruff_cache .pytest_cache .hypothesis
+	find . -path ./$(VENV) -prune -o \( -name __pycache__ -o -name '*.egg-info' \) \
+		-prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV) $(VENV).lock

@@ -1,0 +1,89 @@
+# The paper's values for every node: the one place defaults come from.
+# Equation numbers are those of the paper (shared/paper). Units: rad, rad/s, V, s.
+# Values the paper leaves open (coulomb.delta_v, lugre.stribeck_velocity, the theta
+# filter cut-off) are our choices; the README says why.
+/**:
+  ros__parameters:
+    period: 0.001                 # h = 1 ms (5.1)
+    model:                        # linear model (2), identified in 5.1
+      a23: -11.0
+      a43: 33.0
+      b21: 45.0
+      b41: -29.0                  # the paper's "b22"
+    design:                       # closed-loop polynomial (5), 5.1
+      omega1: 7.0
+      zeta1: 0.7
+      omega2: 5.0
+      zeta2: 0.7
+
+simulator:
+  ros__parameters:
+    mode: lockstep
+    autostart: true
+    duration: 0.0                 # s of sample time; 0 = until stopped
+    disturbance_pulse: 0.05
+    substeps: 10
+    seed: 0
+    initial_state: [0.0, 0.0, 0.0, 0.0]
+    lockstep_timeout: 0.5
+    command_timeout: 0.005
+    plant:                        # the true plant; equal to the design model here
+      a23: -11.0
+      a43: 33.0
+      b21: 45.0
+      b41: -29.0
+    friction:
+      law: stiction               # Coulomb (6) with true stick-slip below fs
+      fc_pos: 0.21
+      fc_neg: 0.21
+      fs_pos: 0.25
+      fs_neg: 0.25
+      viscous_pos: 0.0
+      viscous_neg: 0.0
+      stribeck_velocity: 0.01
+      sigma0: 80.0
+      sigma1: 1.5
+      drift_amplitude: 0.0
+      drift_period: 60.0
+    sensors:
+      theta_noise: 0.0002          # rad, below one 12-bit pot step (3.8e-4 rad)
+      tach_noise: 0.005            # rad/s
+      tach_gain: 1.0               # V per rad/s, read by a 12-bit ADC over +-10 V
+      tach_offset: 0.0
+
+theta_filter:
+  ros__parameters:
+    cutoff: 100.0                 # rad/s: 14x the fastest closed-loop pole (7 rad/s)
+    damping: 0.7
+
+controller:
+  ros__parameters:
+    gain: []                      # empty: L designed from design.*
+    auto_arm: true
+    arm_theta: 0.05
+    arm_theta_dot: 0.5
+    arm_hold: 0.05
+    theta_limit: 0.7              # pot range is +-pi/4 = +-0.785 rad
+    phi_limit: 3.0
+    stale_after: 0.005            # five samples
+
+friction_compensator:
+  ros__parameters:
+    method: none
+    coulomb:                      # (7) and (9)
+      fc: 0.21
+      delta_v: 0.05
+    stiction:                     # (9)
+      fs: 0.25
+      velocity_threshold: 0.05
+    lugre:                        # (11), (12), 5.5
+      alpha0: 0.21
+      alpha1: 0.022
+      sigma0: 80.0
+      sigma1: 1.5
+      stribeck_velocity: 0.1
+      epsilon: 0.0
+      k: 1.0
+      K: []                       # empty: designed so that G(s) of (14) is SPR
+      spr_zero: 5.0
+      spr_gain: 0.01

@@ -1,0 +1,1 @@
+"""Parameter files, launch-free bringup, recorder and analysis commands."""

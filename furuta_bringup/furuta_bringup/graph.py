@@ -1,0 +1,355 @@
+"""Launch-free bringup: start the node graph, wait for discovery, run, stop, summarise.
+
+``GraphRun`` starts the nodes (one process each, or all composed in one), writes one
+parameter file with the run's overrides, waits until every loop topic has matched,
+starts the simulator, watches ``/diagnostics`` and the loop topics, and stops every
+process it started (SIGINT, then SIGKILL after a grace period), also on error.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from furuta_control.node_support import CONTROL_QOS, stamp_to_ns
+from furuta_core.params import paper_yaml_path
+
+#: node name -> python module of its executable
+NODE_MODULES = {
+    'simulator': 'furuta_sim.simulator_node',
+    'theta_filter': 'furuta_control.theta_filter_node',
+    'controller': 'furuta_control.controller_node',
+    'friction_compensator': 'furuta_friction.compensator_node',
+}
+SIM_TIME_NODES = ('theta_filter', 'controller', 'friction_compensator')
+
+#: topic -> (publishers, subscribers) the loop needs before it may start
+LOOP_TOPICS = {
+    'joint_states': (1, 1),
+    'state': (1, 2),
+    'linear_control': (1, 1),
+    'command': (1, 1),
+}
+
+
+class BringupError(RuntimeError):
+    """The graph could not be started or did not run as asked."""
+
+
+@dataclass
+class RunOptions:
+    """What ``furuta run`` was asked to do."""
+
+    compensator: str = 'none'
+    mode: str = 'lockstep'
+    deploy: str = 'processes'
+    executor: str = 'events'
+    duration: float = 10.0
+    params: Sequence[str] = ()
+    sets: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    namespace: str = ''
+    timeout: float | None = None
+    log_dir: str | None = None
+    quiet: bool = False
+
+
+def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """['controller.arm_hold=0.1', ...] -> {'controller': {'arm_hold': 0.1}} (YAML-typed)."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, text = item.partition('=')
+        node, dot, name = key.partition('.')
+        if not sep or not dot or not name:
+            raise BringupError(f'--set {item!r}: expected node.param=value, e.g. '
+                               'controller.arm_hold=0.1')
+        if node not in NODE_MODULES:
+            raise BringupError(f'--set {item!r}: unknown node {node!r}; nodes are '
+                               f'{", ".join(NODE_MODULES)}')
+        out.setdefault(node, {})[name] = yaml.safe_load(text)
+    return out
+
+
+def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for name, value in flat.items():
+        *parents, leaf = name.split('.')
+        branch = tree
+        for p in parents:
+            branch = branch.setdefault(p, {})
+        branch[leaf] = value
+    return tree
+
+
+def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
+    """The per-node parameter values this run sets on top of the parameter files."""
+    lockstep = opts.mode == 'lockstep'
+    nodes: dict[str, dict[str, Any]] = {
+        'simulator': {'mode': opts.mode, 'duration': float(opts.duration), 'autostart': False},
+        'friction_compensator': {'method': opts.compensator},
+    }
+    for node in SIM_TIME_NODES:
+        nodes.setdefault(node, {})['use_sim_time'] = lockstep
+    for node, values in opts.sets.items():
+        nodes.setdefault(node, {}).update(values)
+    return nodes
+
+
+def write_params_file(path: Path, overrides: Mapping[str, Mapping[str, Any]]) -> None:
+    """Write ``overrides`` as a ROS 2 parameter file."""
+    doc = {node: {'ros__parameters': _nest(values)} for node, values in overrides.items()}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+@dataclass
+class NodeReport:
+    """The last diagnostics a node published."""
+
+    name: str
+    level: int = -1
+    message: str = ''
+    values: dict[str, str] = field(default_factory=dict)
+
+
+class Monitor(Node):
+    """The bringup's own node: graph checks, /diagnostics, and the loop signals."""
+
+    def __init__(self, namespace: str, context: rclpy.context.Context) -> None:
+        super().__init__('furuta_run', namespace=namespace or None, context=context)
+        self.reports: dict[str, NodeReport] = {}
+        self.samples: dict[str, list[tuple[int, list[float]]]] = {
+            'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
+        self.supervisor_states: list[tuple[int, str]] = []
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        for topic in self.samples:
+            self.create_subscription(JointState, topic, self._recorder(topic), CONTROL_QOS)
+        self.start_client = self.create_client(Trigger, 'simulator/start')
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            name = status.name.rsplit('/', 1)[-1]
+            self.reports[name] = NodeReport(name, status.level[0] if status.level else -1,
+                                            status.message,
+                                            {kv.key: kv.value for kv in status.values})
+
+    def _recorder(self, topic: str) -> Any:
+        store = self.samples[topic]
+
+        def on_msg(msg: JointState) -> None:
+            values = list(msg.position) + list(msg.velocity) + list(msg.effort)
+            store.append((stamp_to_ns(msg.header.stamp), values))
+            if topic == 'linear_control':
+                self.supervisor_states.append((stamp_to_ns(msg.header.stamp),
+                                               msg.header.frame_id))
+        return on_msg
+
+    def unmatched(self, lockstep: bool) -> list[str]:
+        """Loop topics that do not yet have their publishers and subscribers."""
+        need = dict(LOOP_TOPICS)
+        missing = []
+        for topic, (pubs, subs) in need.items():
+            name = self.resolve_topic_name(topic)
+            have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
+            # the monitor itself subscribes to state, linear_control and command
+            own = 1 if topic in self.samples else 0
+            if have_p < pubs or have_s - own < subs:
+                missing.append(f'{name} ({have_p}/{pubs} publishers, '
+                               f'{have_s - own}/{subs} subscribers)')
+        if lockstep and self.count_subscribers('/clock') < len(SIM_TIME_NODES):
+            missing.append(f'/clock ({self.count_subscribers("/clock")}/'
+                           f'{len(SIM_TIME_NODES)} subscribers)')
+        return missing
+
+
+@dataclass
+class RunResult:
+    """What a run produced: the reports, the loop signals, and what went wrong."""
+
+    reports: dict[str, NodeReport]
+    samples: dict[str, list[tuple[int, list[float]]]]
+    supervisor_states: list[tuple[int, str]]
+    dead: list[str]
+    problems: list[str]
+    wall_time: float
+    log_dir: Path
+
+    @property
+    def ok(self) -> bool:
+        """No node died, nothing faulted, the run finished."""
+        return not self.dead and not self.problems
+
+
+class GraphRun:
+    """One run of the graph; use as a context manager so every process is stopped."""
+
+    def __init__(self, opts: RunOptions) -> None:
+        self.opts = opts
+        self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
+        self.log_dir = Path(opts.log_dir) if opts.log_dir else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[Any] = []
+
+    def __enter__(self) -> GraphRun:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+        self._tmp.cleanup()
+
+    def ros_args(self) -> list[str]:
+        """The ROS arguments every process of this run gets."""
+        overrides = Path(self._tmp.name) / 'run_overrides.yaml'
+        write_params_file(overrides, run_overrides(self.opts))
+        args = ['--ros-args', '--params-file', str(paper_yaml_path())]
+        for f in self.opts.params:
+            if not Path(f).is_file():
+                raise BringupError(f'parameter file {f} does not exist')
+            args += ['--params-file', str(f)]
+        args += ['--params-file', str(overrides)]
+        if self.opts.namespace:
+            args += ['-r', f'__ns:={self.opts.namespace}']
+        return args
+
+    def start_processes(self) -> None:
+        """Start the node processes (stdout/stderr to log files in log_dir)."""
+        ros_args = self.ros_args()
+        if self.opts.deploy == 'composed':
+            targets = {'composed': 'furuta_bringup.composed'}
+        else:
+            targets = dict(NODE_MODULES)
+        for name, module in targets.items():
+            log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
+            self._logs.append(log)
+            cmd = [sys.executable, '-m', module, '--executor', self.opts.executor, *ros_args]
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                                start_new_session=True)
+
+    def dead(self) -> list[str]:
+        """Processes that have exited (while they should be running)."""
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+    def stop(self, grace: float = 5.0) -> dict[str, int | None]:
+        """SIGINT every process, SIGKILL what is left after ``grace`` s; return codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for p in self.procs.values():
+            try:
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
+        return {n: p.returncode for n, p in self.procs.items()}
+
+    def log_tail(self, name: str, lines: int = 15) -> str:
+        """The last lines a process wrote."""
+        path = self.log_dir / f'{name}.log'
+        if not path.exists():
+            return ''
+        return '\n'.join(path.read_text(errors='replace').splitlines()[-lines:])
+
+    def run(self) -> RunResult:
+        """Start, wait for discovery, run for the duration, stop; never leaves a process."""
+        opts = self.opts
+        started = time.monotonic()
+        self.start_processes()
+        context = rclpy.Context()
+        rclpy.init(context=context, args=['furuta_run'])
+        monitor: Monitor | None = None
+        try:
+            monitor = Monitor(opts.namespace, context)
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(monitor)
+            try:
+                return self._supervise(monitor, executor, started)
+            finally:
+                executor.shutdown()
+        finally:
+            if monitor is not None:
+                monitor.destroy_node()
+            rclpy.try_shutdown(context=context)
+
+    def _supervise(self, monitor: Monitor, executor: Any, started: float) -> RunResult:
+        opts = self.opts
+        lockstep = opts.mode == 'lockstep'
+        problems: list[str] = []
+        deadline = time.monotonic() + 30.0
+        matched_at: float | None = None
+        while True:
+            executor.spin_once(timeout_sec=0.05)
+            if self.dead():
+                raise BringupError(self._death_text('before the loop started'))
+            missing = monitor.unmatched(lockstep)
+            if not missing and monitor.start_client.service_is_ready():
+                matched_at = matched_at or time.monotonic()
+                if time.monotonic() - matched_at > 1.0:
+                    break
+            else:
+                matched_at = None
+            if time.monotonic() > deadline:
+                raise BringupError('discovery did not complete in 30 s: ' + '; '.join(
+                    missing or ['simulator/start service not available']))
+        future = monitor.start_client.call_async(Trigger.Request())
+        executor.spin_until_future_complete(future, timeout_sec=5.0)
+        if not future.done() or not future.result().success:
+            raise BringupError('the simulator did not start')
+        timeout = opts.timeout if opts.timeout is not None else max(60.0, 30.0 * opts.duration)
+        run_deadline = time.monotonic() + timeout
+        finished = False
+        try:
+            while time.monotonic() < run_deadline:
+                executor.spin_once(timeout_sec=0.05)
+                if self.dead():
+                    break
+                sim = monitor.reports.get('simulator')
+                if sim is not None and sim.message == 'finished':
+                    finished = True
+                    break
+        except KeyboardInterrupt:
+            problems.append('interrupted (Ctrl-C)')
+        dead = self.dead()
+        # a last round of diagnostics so the summary shows final counts
+        final_wait = time.monotonic() + 1.2
+        while not dead and time.monotonic() < final_wait:
+            executor.spin_once(timeout_sec=0.05)
+        codes = self.stop()
+        if not finished and not dead and not problems:
+            problems.append(f'the run did not finish within {timeout:g} s')
+        controller = monitor.reports.get('controller')
+        if controller is not None and controller.message == 'fault':
+            problems.append('controller fault: ' + controller.values.get('fault_reason', '?'))
+        for name in dead:
+            problems.append(self._death_text('during the run', name, codes.get(name)))
+        return RunResult(reports=monitor.reports, samples=monitor.samples,
+                         supervisor_states=monitor.supervisor_states, dead=dead,
+                         problems=problems, wall_time=time.monotonic() - started,
+                         log_dir=self.log_dir)
+
+    def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
+        names = [name] if name else self.dead()
+        parts = []
+        for n in names:
+            rc = code if code is not None else self.procs[n].returncode
+            parts.append(f'node process {n!r} exited {when} (code {rc}):\n'
+                         + self.log_tail(n))
+        return '\n'.join(parts)

@@ -1,0 +1,1 @@
+"""Theta filter and controller nodes; shared rclpy helpers of the stack."""

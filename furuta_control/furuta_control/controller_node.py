@@ -1,0 +1,158 @@
+"""controller node: u_bar = -L x (4) with the supervisor that decides who may drive the arm.
+
+Publishes ``linear_control`` (JointState, joint ``arm``, effort = u_bar in V) stamped with
+the state's t_k; header.frame_id carries the supervisor state (``disarmed``, ``waiting``,
+``balancing``, ``fault``), which the compensator forwards with the command and the
+driver/simulator obeys. ``~/arm`` and ``~/disarm`` (std_srvs/Trigger) re-arm and stop.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from furuta_core.design import gain_from_params
+from furuta_core.loop import linear_control, period_ns, stamp_seconds
+from furuta_core.params import ParamValue, get_float
+from furuta_core.supervisor import Supervisor, SupervisorConfig, SupervisorState
+
+from .node_support import (
+    CONTROL_QOS,
+    ERROR,
+    OK,
+    WARN,
+    Diagnostics,
+    ParameterBinding,
+    StampCounter,
+    run_nodes,
+    stamp_to_ns,
+)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The controller's frozen snapshot: the gain L and the supervisor's limits."""
+
+    gain: tuple[float, float, float, float]
+    supervisor: SupervisorConfig
+
+    @classmethod
+    def from_params(cls, values: Mapping[str, ParamValue]) -> ControllerConfig:
+        """Build (and validate) from the controller's parameter values."""
+        g = [float(v) for v in gain_from_params(values)]
+        return cls(gain=(g[0], g[1], g[2], g[3]), supervisor=SupervisorConfig.from_params(values))
+
+
+class ControllerNode(Node):
+    """State feedback plus supervisor; one message in, one message out per sample."""
+
+    def __init__(self, supervisor: Supervisor | None = None, **kwargs: object) -> None:
+        super().__init__('controller', **kwargs)  # type: ignore[arg-type]
+        self._params = ParameterBinding(self, 'controller', ControllerConfig.from_params,
+                                        self._on_params)
+        config: ControllerConfig = self._params.config
+        self.gain = config.gain
+        self.supervisor = supervisor or Supervisor(config.supervisor)
+        self.period_ns = period_ns(get_float(self._params.values, 'period'))
+        self._stale_ns = round(config.supervisor.stale_after * 1e9)
+        self.counter = StampCounter(self.period_ns)
+        self.rejected = 0
+        self.overruns = 0
+        self.latency_max_us = 0.0
+        self._last_state_ns: int | None = None
+        self._last_reason = ''
+        self._out = JointState(name=['arm'])
+        self._pub = self.create_publisher(JointState, 'linear_control', CONTROL_QOS)
+        self.create_subscription(JointState, 'state', self._on_state, CONTROL_QOS)
+        self.create_service(Trigger, '~/arm', self._on_arm)
+        self.create_service(Trigger, '~/disarm', self._on_disarm)
+        self.create_timer(config.supervisor.stale_after, self._check_stale)
+        self._diag = Diagnostics(self, self._report)
+
+    def _on_params(self, config: ControllerConfig, _values: Mapping[str, ParamValue]) -> None:
+        self.supervisor.config = config.supervisor
+        self._stale_ns = round(config.supervisor.stale_after * 1e9)
+
+    def _on_state(self, msg: JointState) -> None:
+        started = time.perf_counter()
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
+        except IndexError:
+            self.rejected += 1
+            return
+        if not all(math.isfinite(v) for v in x):
+            self.rejected += 1
+        self.counter.add(stamp_ns)
+        self._last_state_ns = stamp_ns
+        age_ns = self.get_clock().now().nanoseconds - stamp_ns
+        if age_ns > self._stale_ns:
+            self.supervisor.stale(age_ns * 1e-9)
+        state = self.supervisor.update(x, stamp_seconds(stamp_ns))
+        u_bar = linear_control(self.gain, x) if state is SupervisorState.BALANCING else 0.0
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = state.value
+        out.effort = [u_bar]
+        self._pub.publish(out)
+        self._log_transition()
+        elapsed = time.perf_counter() - started
+        if elapsed > self.period_ns * 1e-9:
+            self.overruns += 1
+        self.latency_max_us = max(self.latency_max_us, age_ns * 1e-3)
+
+    def _check_stale(self) -> None:
+        if self._last_state_ns is None:
+            return
+        age_ns = self.get_clock().now().nanoseconds - self._last_state_ns
+        if age_ns > self._stale_ns:
+            self.supervisor.stale(age_ns * 1e-9)
+            self._log_transition()
+
+    def _log_transition(self) -> None:
+        reason = self.supervisor.state.value + self.supervisor.fault_reason
+        if reason != self._last_reason:
+            self._last_reason = reason
+            if self.supervisor.state is SupervisorState.FAULT:
+                self.get_logger().error(f'fault: {self.supervisor.fault_reason}')
+            else:
+                self.get_logger().info(f'supervisor: {self.supervisor.state.value}')
+
+    def _on_arm(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success = self.supervisor.arm()
+        resp.message = self.supervisor.state.value
+        self._log_transition()
+        return resp
+
+    def _on_disarm(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success = self.supervisor.disarm()
+        resp.message = self.supervisor.state.value
+        self._log_transition()
+        return resp
+
+    def _report(self) -> tuple[int, str, dict[str, object]]:
+        state = self.supervisor.state
+        level = {SupervisorState.BALANCING: OK, SupervisorState.FAULT: ERROR}.get(state, WARN)
+        c = self.counter
+        return level, state.value, {
+            'state': state.value, 'fault_reason': self.supervisor.fault_reason,
+            'rate_hz': c.rate(), 'received': c.received, 'dropped': c.dropped,
+            'out_of_order': c.out_of_order, 'rejected_non_finite': self.rejected,
+            'overruns': self.overruns, 'state_age_max_us': self.latency_max_us,
+            'transitions': self.supervisor.transitions,
+        }
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the controller node."""
+    return run_nodes(lambda: [ControllerNode()], args, 'state-feedback controller node')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

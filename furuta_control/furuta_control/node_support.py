@@ -1,0 +1,279 @@
+"""The small rclpy helpers every node of the stack uses.
+
+Parameters from :mod:`furuta_core.params` specs (descriptors, ranges, on-set validation),
+the control-path QoS, stamp bookkeeping (drops from stamp gaps), ``/diagnostics`` at
+about 1 Hz, and the Jazzy ``main()`` idiom with a ``spin_once`` loop (EventsExecutor's
+``spin()`` ignores SIGINT/SIGTERM on these wheels: see the design's pitfalls).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any, TypeVar
+
+import rclpy
+import rclpy.exceptions
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    ParameterType,
+    SetParametersResult,
+)
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.utilities import remove_ros_args
+
+from furuta_core.errors import FurutaError, ParameterError
+from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
+
+#: Control path: best effort, keep last, small depth (design: drops are counted, not hidden).
+CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST, depth=5,
+                         durability=DurabilityPolicy.VOLATILE)
+
+EXECUTORS = ('events', 'single')
+DEFAULT_EXECUTOR = 'events'
+
+_ROS_TYPE = {
+    'bool': ParameterType.PARAMETER_BOOL,
+    'int': ParameterType.PARAMETER_INTEGER,
+    'float': ParameterType.PARAMETER_DOUBLE,
+    'str': ParameterType.PARAMETER_STRING,
+    'float_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+}
+
+Config = TypeVar('Config')
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """A ParameterDescriptor carrying the spec's description, unit, range and read-only flag."""
+    unit = f' [{spec.unit}]' if spec.unit else ''
+    d = ParameterDescriptor(name=spec.name, type=_ROS_TYPE[spec.kind],
+                            description=spec.description + unit,
+                            additional_constraints=spec.range_text(),
+                            read_only=spec.read_only)
+    if spec.kind == 'float' and (spec.low is not None or spec.high is not None):
+        d.floating_point_range = [FloatingPointRange(
+            from_value=-math.inf if spec.low is None else float(spec.low),
+            to_value=math.inf if spec.high is None else float(spec.high), step=0.0)]
+    elif spec.kind == 'int' and spec.low is not None and spec.high is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                        step=1)]
+    return d
+
+
+class ParameterBinding:
+    """Declares a node's parameters once and keeps a validated, frozen snapshot of them.
+
+    ``build(values)`` turns the full value dict into the node's typed config and raises
+    ParameterError for combinations that are wrong together; a runtime change is refused
+    with that reason and nothing of it is applied. Accepted changes reach ``on_change``.
+    """
+
+    def __init__(self, node: Node, kind: str, build: Callable[[Mapping[str, ParamValue]], Any],
+                 on_change: Callable[[Any, Mapping[str, ParamValue]], None] | None = None
+                 ) -> None:
+        self._node = node
+        self._specs = {s.name: s for s in NODE_SPECS[kind]}
+        self._build = build
+        self._on_change = on_change
+        defaults = paper_defaults()[kind]
+        values: dict[str, ParamValue] = {}
+        for name, spec in self._specs.items():
+            default = defaults[name]
+            if spec.kind == 'float_array' and not default:
+                declared = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY,
+                                                  descriptor(spec))
+            else:
+                declared = node.declare_parameter(name, default, descriptor(spec))
+            raw = declared.value
+            values[name] = spec.validate([] if raw is None else _plain(raw))
+        self.values: Mapping[str, ParamValue] = values
+        self.config = build(values)
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        candidate = dict(self.values)
+        try:
+            for p in params:
+                spec = self._specs.get(p.name)
+                if spec is None:
+                    continue  # use_sim_time and other rclpy-owned parameters
+                candidate[p.name] = spec.validate(_plain(p.value))
+            config = self._build(candidate)
+        except FurutaError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self.values = candidate
+        self.config = config
+        if self._on_change is not None:
+            self._on_change(config, candidate)
+        return SetParametersResult(successful=True)
+
+
+def _plain(value: Any) -> ParamValue:
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    return [float(v) for v in value]
+
+
+# --- stamps -------------------------------------------------------------------------
+
+def stamp_to_ns(stamp: TimeMsg) -> int:
+    """builtin_interfaces/Time -> integer ns."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def ns_to_stamp(ns: int) -> TimeMsg:
+    """Integer ns -> builtin_interfaces/Time."""
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class StampCounter:
+    """Counts messages of one topic and the samples lost between them (stamp gaps)."""
+
+    def __init__(self, period_ns: int) -> None:
+        self.period_ns = period_ns
+        self.received = 0
+        self.dropped = 0
+        self.out_of_order = 0
+        self.last_ns: int | None = None
+        self._window_start = time.monotonic()
+        self._window_count = 0
+
+    def add(self, stamp_ns: int) -> None:
+        """Record one message with header stamp ``stamp_ns``."""
+        self.received += 1
+        self._window_count += 1
+        if self.last_ns is not None:
+            gap = round((stamp_ns - self.last_ns) / self.period_ns)
+            if gap > 1:
+                self.dropped += gap - 1
+            elif gap < 1:
+                self.out_of_order += 1
+        if self.last_ns is None or stamp_ns > self.last_ns:
+            self.last_ns = stamp_ns
+
+    def rate(self) -> float:
+        """Messages per second (wall) since the previous call."""
+        now = time.monotonic()
+        rate = self._window_count / max(now - self._window_start, 1e-9)
+        self._window_start, self._window_count = now, 0
+        return rate
+
+
+# --- diagnostics --------------------------------------------------------------------
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock)."""
+
+    def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
+                 period: float = 1.0) -> None:
+        self._node = node
+        self._report = report
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._name = node.get_fully_qualified_name()
+        self._timer = node.create_timer(period, self.publish,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def publish(self) -> None:
+        """Publish the current report now."""
+        level, message, values = self._report()
+        status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
+                                  hardware_id=self._name,
+                                  values=[KeyValue(key=k, value=_fmt(v))
+                                          for k, v in values.items()])
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(msg)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f'{value:.6g}'
+    return str(value)
+
+
+OK = 0
+WARN = 1
+ERROR = 2
+
+
+# --- main -----------------------------------------------------------------------------
+
+def make_executor(kind: str, context: rclpy.context.Context | None = None
+                  ) -> rclpy.executors.Executor:
+    """'events' (rclpy.experimental.EventsExecutor, the default) or 'single'."""
+    if kind == 'events':
+        from rclpy.experimental import EventsExecutor
+        executor: rclpy.executors.Executor = EventsExecutor(context=context)
+        return executor
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    raise ParameterError(f'executor {kind!r} is not one of {EXECUTORS}')
+
+
+def split_args(args: Sequence[str] | None, description: str
+               ) -> tuple[argparse.Namespace, list[str] | None]:
+    """Parse this stack's own options (before --ros-args); ROS arguments pass through."""
+    import sys
+    argv = list(sys.argv if args is None else args)
+    parser = argparse.ArgumentParser(prog=argv[0] if argv else None, description=description)
+    parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                        help='rclpy executor (default: %(default)s)')
+    options = parser.parse_args(remove_ros_args(argv)[1:])
+    return options, argv
+
+
+def spin(nodes: Iterable[Node], executor_kind: str) -> None:
+    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown) with a spin_once loop."""
+    executor = make_executor(executor_kind)
+    for node in nodes:
+        executor.add_node(node)
+    try:
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+
+
+def run_nodes(factory: Callable[[], Sequence[Node]], args: Sequence[str] | None,
+              description: str) -> int:
+    """The Jazzy main() idiom around ``factory``; returns the process exit code.
+
+    A bad parameter or another FurutaError during construction exits with code 2 and
+    one line naming what was wrong, never a traceback.
+    """
+    options, argv = split_args(args, description)
+    rclpy.init(args=argv)
+    nodes: Sequence[Node] = ()
+    code = 0
+    try:
+        nodes = factory()
+        spin(nodes, options.executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (FurutaError, rclpy.exceptions.ParameterException) as exc:
+        _startup_error(exc)
+        code = 2
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _startup_error(exc: Exception) -> None:
+    import sys
+    text = str(exc)
+    if isinstance(exc, rclpy.exceptions.InvalidParameterTypeException):
+        text += ' (a double parameter needs a decimal point, e.g. 100.0)'
+    print(f'error: {text}', file=sys.stderr)

@@ -1,0 +1,78 @@
+"""theta_filter node: joint_states (phi, phi_dot, theta raw) -> state x (section 5.1)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from furuta_core.filters import ThetaFilter
+from furuta_core.loop import period_ns
+from furuta_core.params import ParamValue, get_float
+
+from .node_support import (
+    CONTROL_QOS,
+    ERROR,
+    OK,
+    Diagnostics,
+    ParameterBinding,
+    StampCounter,
+    run_nodes,
+    stamp_to_ns,
+)
+
+JOINTS = ['arm', 'pendulum']
+
+
+class ThetaFilterNode(Node):
+    """Low-pass/differentiates theta; passes phi and the tachometer's phi_dot through."""
+
+    def __init__(self, make_filter: Callable[[Mapping[str, ParamValue]], ThetaFilter]
+                 = ThetaFilter.from_params, **kwargs: object) -> None:
+        super().__init__('theta_filter', **kwargs)  # type: ignore[arg-type]
+        self._params = ParameterBinding(self, 'theta_filter', make_filter)
+        self.filter: ThetaFilter = self._params.config
+        self.counter = StampCounter(period_ns(get_float(self._params.values, 'period')))
+        self.rejected = 0
+        self._out = JointState(name=list(JOINTS))
+        self._pub = self.create_publisher(JointState, 'state', CONTROL_QOS)
+        self.create_subscription(JointState, 'joint_states', self._on_joint_states,
+                                 CONTROL_QOS)
+        self._diag = Diagnostics(self, self._report)
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        try:
+            phi, theta = msg.position[0], msg.position[1]
+            phi_dot = msg.velocity[0]
+        except IndexError:
+            self.rejected += 1
+            return
+        if not (math.isfinite(phi) and math.isfinite(theta) and math.isfinite(phi_dot)):
+            self.rejected += 1
+            self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
+            return
+        self.counter.add(stamp_to_ns(msg.header.stamp))
+        theta_f, theta_f_dot = self.filter.step(theta)
+        out = self._out
+        out.header.stamp = msg.header.stamp
+        out.position = [phi, theta_f]
+        out.velocity = [phi_dot, theta_f_dot]
+        self._pub.publish(out)
+
+    def _report(self) -> tuple[int, str, dict[str, object]]:
+        c = self.counter
+        level = ERROR if self.rejected else OK
+        return level, 'filtering', {'rate_hz': c.rate(), 'received': c.received,
+                                    'dropped': c.dropped, 'out_of_order': c.out_of_order,
+                                    'rejected_non_finite': self.rejected}
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the theta_filter node."""
+    return run_nodes(lambda: [ThetaFilterNode()], args, 'theta low-pass/differentiator node')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Friction-compensator node, method chosen by parameter."""

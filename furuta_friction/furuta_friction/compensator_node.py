@@ -1,0 +1,158 @@
+"""friction_compensator node: F_hat from the chosen method, u = clamp(u_bar + F_hat) (3).
+
+Pairs ``state`` and ``linear_control`` of the same stamp t_k, publishes ``command``
+(JointState, joint ``arm``, effort = u in V, frame_id = the supervisor state forwarded
+from u_bar) and ``friction_estimate`` (effort = F_hat in V). The observer runs in every
+supervisor state; the command is 0 unless the supervisor is balancing.
+
+Changing ``method`` or any compensator parameter at run time is allowed, also while
+balancing: a new compensator is built from the new values and starts from its reset
+state (z_hat = 0), which is logged. A refused value changes nothing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from furuta_control.node_support import (
+    CONTROL_QOS,
+    OK,
+    WARN,
+    Diagnostics,
+    ParameterBinding,
+    StampCounter,
+    run_nodes,
+    stamp_to_ns,
+)
+from furuta_core.compensators import Compensator, compensator_from_params
+from furuta_core.design import gain_from_params
+from furuta_core.errors import InputError
+from furuta_core.loop import actuator_command, period_ns
+from furuta_core.params import ParamValue, get_float
+
+BALANCING = 'balancing'
+_PAIRING_DEPTH = 16
+
+
+def build_compensator(values: Mapping[str, ParamValue]) -> Compensator:
+    """The compensator for the node's parameters (L designed from the shared design.*)."""
+    return compensator_from_params(values, np.asarray(gain_from_params(values), dtype=float))
+
+
+class FrictionCompensatorNode(Node):
+    """Adds the friction estimate to the linear control."""
+
+    def __init__(self, make_compensator: Callable[[Mapping[str, ParamValue]], Compensator]
+                 = build_compensator, **kwargs: object) -> None:
+        super().__init__('friction_compensator', **kwargs)  # type: ignore[arg-type]
+        self._params = ParameterBinding(self, 'friction_compensator', make_compensator,
+                                        self._on_params)
+        self.compensator: Compensator = self._params.config
+        self.period_ns = period_ns(get_float(self._params.values, 'period'))
+        self.states = StampCounter(self.period_ns)
+        self.controls = StampCounter(self.period_ns)
+        self.rejected = 0
+        self.unpaired = 0
+        self.clamped = 0
+        self.overruns = 0
+        self._states: dict[int, list[float]] = {}
+        self._controls: dict[int, tuple[float, str]] = {}
+        self._cmd = JointState(name=['arm'])
+        self._est = JointState(name=['arm'])
+        self._cmd_pub = self.create_publisher(JointState, 'command', CONTROL_QOS)
+        self._est_pub = self.create_publisher(JointState, 'friction_estimate', CONTROL_QOS)
+        self.create_subscription(JointState, 'state', self._on_state, CONTROL_QOS)
+        self.create_subscription(JointState, 'linear_control', self._on_control, CONTROL_QOS)
+        self._diag = Diagnostics(self, self._report)
+
+    def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
+        self.compensator = compensator
+        self.get_logger().info(f'compensator now {compensator.name!r} (observer reset)')
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
+        except IndexError:
+            self.rejected += 1
+            return
+        self.states.add(stamp_ns)
+        control = self._controls.pop(stamp_ns, None)
+        if control is not None:
+            self._compute(stamp_ns, msg, x, *control)
+            return
+        self._states[stamp_ns] = x
+        self._trim(self._states)
+
+    def _on_control(self, msg: JointState) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            u_bar = msg.effort[0]
+        except IndexError:
+            self.rejected += 1
+            return
+        self.controls.add(stamp_ns)
+        x = self._states.pop(stamp_ns, None)
+        if x is None:
+            self._controls[stamp_ns] = (u_bar, msg.header.frame_id)
+            self._trim(self._controls)
+            return
+        self._compute(stamp_ns, msg, x, u_bar, msg.header.frame_id)
+
+    def _trim(self, pending: dict[int, object]) -> None:
+        while len(pending) > _PAIRING_DEPTH:
+            del pending[min(pending)]
+            self.unpaired += 1
+
+    def _compute(self, stamp_ns: int, msg: JointState, x: list[float], u_bar: float,
+                 supervisor_state: str) -> None:
+        started = time.perf_counter()
+        enabled = supervisor_state == BALANCING
+        try:
+            f_hat = self.compensator.step(x, u_bar)
+        except InputError:
+            self.rejected += 1
+            f_hat, enabled = 0.0, False
+        u = actuator_command(u_bar, f_hat, enabled)
+        if enabled and u != u_bar + f_hat:
+            self.clamped += 1
+        self._publish(msg, supervisor_state, u, f_hat)
+        if time.perf_counter() - started > self.period_ns * 1e-9:
+            self.overruns += 1
+
+    def _publish(self, msg: JointState, supervisor_state: str, u: float, f_hat: float) -> None:
+        cmd = self._cmd
+        cmd.header.stamp = msg.header.stamp
+        cmd.header.frame_id = supervisor_state
+        cmd.effort = [u]
+        self._cmd_pub.publish(cmd)
+        est = self._est
+        est.header.stamp = msg.header.stamp
+        est.effort = [f_hat if math.isfinite(f_hat) else 0.0]
+        self._est_pub.publish(est)
+
+    def _report(self) -> tuple[int, str, dict[str, object]]:
+        level = WARN if self.rejected or self.unpaired else OK
+        return level, self.compensator.name, {
+            'method': self.compensator.name, 'state_rate_hz': self.states.rate(),
+            'states': self.states.received, 'dropped_states': self.states.dropped,
+            'controls': self.controls.received, 'dropped_controls': self.controls.dropped,
+            'unpaired': self.unpaired, 'rejected_non_finite': self.rejected,
+            'clamped': self.clamped, 'overruns': self.overruns,
+            'observer_state': self.compensator.observer_state,
+        }
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the friction_compensator node."""
+    return run_nodes(lambda: [FrictionCompensatorNode()], args, 'friction compensator node')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""Hardware driver node, board protocol codec and board emulator."""

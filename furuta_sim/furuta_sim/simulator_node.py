@@ -1,0 +1,272 @@
+"""simulator node: a drop-in for the hardware driver, backed by furuta_core's rig model.
+
+Same topics, types, units, QoS and stamps as the driver. Per sample k it publishes
+``joint_states`` stamped t_k and applies the newest command it holds over [t_k, t_k + h]
+(zero-order hold). A held command older than ``command_timeout`` is replaced by 0, and a
+command whose header.frame_id is not ``balancing`` (the supervisor's state, carried with
+every command) is applied as 0: only the controller's supervisor can enable the actuator.
+
+``mode=lockstep``: publishes /clock, waits for the command stamped t_k before it
+advances (or ``lockstep_timeout`` of wall time, counted as a miss). ``mode=realtime``:
+samples on a 1 kHz wall-clock timer; a command that arrives after sample k + 1 was taken
+is a deadline miss.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from furuta_control.node_support import (
+    CONTROL_QOS,
+    ERROR,
+    OK,
+    WARN,
+    Diagnostics,
+    ParameterBinding,
+    StampCounter,
+    ns_to_stamp,
+    run_nodes,
+    stamp_to_ns,
+)
+from furuta_core.loop import period_ns
+from furuta_core.params import ParamValue, get_bool, get_float, get_str
+from furuta_core.rig import RigSimulation
+
+JOINTS = ['arm', 'pendulum']
+BALANCING = 'balancing'
+
+
+class SimulatorNode(Node):
+    """Publishes simulated sensor samples and applies commands to the simulated plant."""
+
+    def __init__(self, make_rig: Callable[[Mapping[str, ParamValue]], RigSimulation]
+                 = RigSimulation, **kwargs: object) -> None:
+        super().__init__('simulator', **kwargs)  # type: ignore[arg-type]
+        self._params = ParameterBinding(self, 'simulator', make_rig, self._on_params)
+        values = self._params.values
+        self.rig: RigSimulation = self._params.config
+        self.lockstep = get_str(values, 'mode') == 'lockstep'
+        self.period_ns = period_ns(get_float(values, 'period'))
+        self.duration_ns = round(get_float(values, 'duration') * 1e9)
+        self._apply_runtime(values)
+
+        self.commands = StampCounter(self.period_ns)
+        self.misses = 0
+        self.watchdog_zeroed = 0
+        self.rejected = 0
+        self.disabled_commands = 0
+        self.overruns = 0
+        self.state = 'idle'
+        self._held_stamp_ns: int | None = None
+        self._held_u = 0.0
+        self._sample_ns = 0            # stamp of the sample last published
+        self._published_wall = 0.0
+        self._start_ns = 0
+        self._answered = True
+
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+                           if self.lockstep else None)
+        self.create_subscription(JointState, 'command', self._on_command, CONTROL_QOS)
+        self.create_subscription(JointState, 'disturbance', self._on_disturbance, 10)
+        self.create_service(Trigger, '~/start', self._on_start)
+        self._joint_msg = JointState(name=list(JOINTS))
+        self._truth_msg = JointState(name=list(JOINTS))
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._tick_timer = self.create_timer(self.period_ns * 1e-9, self._on_tick, clock=steady,
+                                             autostart=False)
+        self._watch_timer = (self.create_timer(self._lockstep_timeout / 5, self._on_watch,
+                                               clock=steady) if self.lockstep else None)
+        self._autostart_timer = (self.create_timer(0.1, self._try_autostart, clock=steady)
+                                 if get_bool(values, 'autostart') else None)
+        self._matched_since: float | None = None
+        self._diag = Diagnostics(self, self._report)
+
+    # --- parameters -----------------------------------------------------------------
+
+    def _apply_runtime(self, values: Mapping[str, ParamValue]) -> None:
+        self._lockstep_timeout = get_float(values, 'lockstep_timeout')
+        self._command_timeout_ns = round(get_float(values, 'command_timeout') * 1e9)
+        self._pulse = get_float(values, 'disturbance_pulse')
+
+    def _on_params(self, _rig: RigSimulation, values: Mapping[str, ParamValue]) -> None:
+        # only the non-read-only parameters can change; the rig itself is kept
+        self._apply_runtime(values)
+
+    # --- start ----------------------------------------------------------------------
+
+    def _try_autostart(self) -> None:
+        matched = (self._joint_pub.get_subscription_count() > 0
+                   and self.count_publishers(self.resolve_topic_name('command')) > 0)
+        now = time.monotonic()
+        if not matched:
+            self._matched_since = None
+            return
+        if self._matched_since is None:
+            self._matched_since = now
+        elif now - self._matched_since > 0.5:  # let the remaining endpoints match too
+            self.start()
+
+    def _on_start(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
+        resp.success = self.start()
+        resp.message = self.state
+        return resp
+
+    def start(self) -> bool:
+        """Begin sampling; False if already started."""
+        if self.state != 'idle':
+            return False
+        if self._autostart_timer is not None:
+            self._autostart_timer.cancel()
+        self.state = 'running'
+        if self.lockstep:
+            self._start_ns = self.rig.stamp_ns
+            self._publish_sample(self.rig.stamp_ns)
+        else:
+            self._start_ns = self.get_clock().now().nanoseconds
+            self._publish_sample(self._start_ns)
+            self._tick_timer.reset()
+        self.get_logger().info(f'sampling started ({"lockstep" if self.lockstep else "realtime"})')
+        return True
+
+    # --- the loop -------------------------------------------------------------------
+
+    def _publish_sample(self, stamp_ns: int) -> None:
+        m = self.rig.measure()
+        truth = self.rig.truth
+        stamp = ns_to_stamp(stamp_ns)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp))
+        msg = self._joint_msg
+        msg.header.stamp = stamp
+        msg.position = [m.phi, m.theta]
+        msg.velocity = [m.phi_dot, math.nan]   # the pendulum velocity is not measured
+        self._joint_pub.publish(msg)
+        t = self._truth_msg
+        t.header.stamp = stamp
+        t.position = [truth.phi, truth.theta]
+        t.velocity = [truth.phi_dot, truth.theta_dot]
+        t.effort = [self.rig.plant.friction_force, self.rig.applied_u]
+        self._truth_pub.publish(t)
+        self._sample_ns = stamp_ns
+        self._published_wall = time.monotonic()
+        self._answered = False
+
+    def _command_for(self, sample_ns: int) -> float:
+        """The held command to apply over the sample starting at ``sample_ns``."""
+        if self._held_stamp_ns is None:
+            return 0.0
+        if sample_ns - self._held_stamp_ns > self._command_timeout_ns:
+            self.watchdog_zeroed += 1
+            return 0.0
+        return self._held_u
+
+    def _advance(self) -> None:
+        """Apply the held command over one period and publish the next sample."""
+        self.rig.advance(self._command_for(self._sample_ns))
+        next_ns = self._sample_ns + self.period_ns
+        if self.duration_ns and next_ns - self._start_ns >= self.duration_ns:
+            self._finish()
+            return
+        self._publish_sample(next_ns)
+
+    def _finish(self) -> None:
+        self.state = 'finished'
+        self._tick_timer.cancel()
+        if self._watch_timer is not None:
+            self._watch_timer.cancel()
+        self.get_logger().info(f'finished after {self.rig.k} samples')
+        self._diag.publish()
+
+    def _on_command(self, msg: JointState) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        try:
+            u = msg.effort[0]
+        except IndexError:
+            self.rejected += 1
+            return
+        if not math.isfinite(u):
+            self.rejected += 1
+            self.get_logger().warn('non-finite command ignored', throttle_duration_sec=1.0)
+            return
+        self.commands.add(stamp_ns)
+        if msg.header.frame_id != BALANCING:
+            if u != 0.0:
+                self.disabled_commands += 1
+            u = 0.0
+        if self._held_stamp_ns is None or stamp_ns >= self._held_stamp_ns:
+            self._held_stamp_ns, self._held_u = stamp_ns, u
+        if self.state != 'running' or stamp_ns != self._sample_ns or self._answered:
+            return
+        self._answered = True
+        if self.lockstep:
+            self._advance()
+
+    def _on_watch(self) -> None:
+        if (self.state == 'running' and not self._answered
+                and time.monotonic() - self._published_wall > self._lockstep_timeout):
+            self.misses += 1
+            self.get_logger().warn('lockstep: no command in time, holding the last one',
+                                   throttle_duration_sec=1.0)
+            self._answered = True
+            self._advance()
+
+    def _on_tick(self) -> None:
+        if self.state != 'running':
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        due = (now_ns - self._start_ns) // self.period_ns - (
+            (self._sample_ns - self._start_ns) // self.period_ns)
+        if due <= 0:
+            return
+        if not self._answered:
+            self.misses += 1
+        if due > 1:
+            self.overruns += due - 1
+        for _ in range(due - 1):    # samples the timer slept through: plant runs, no publish
+            self.rig.advance(self._command_for(self._sample_ns))
+            self._sample_ns += self.period_ns
+            self.rig.measure()
+        self._advance()
+
+    def _on_disturbance(self, msg: JointState) -> None:
+        for i, name in enumerate(msg.name):
+            if name == 'arm' and i < len(msg.effort) and math.isfinite(msg.effort[i]):
+                self.rig.disturb_arm(msg.effort[i], self._pulse)
+                self.get_logger().info(f'arm torque pulse {msg.effort[i]:g} V')
+            elif name == 'pendulum' and i < len(msg.velocity) and math.isfinite(msg.velocity[i]):
+                self.rig.push_pendulum(msg.velocity[i])
+                self.get_logger().info(f'pendulum push {msg.velocity[i]:g} rad/s')
+
+    def _report(self) -> tuple[int, str, dict[str, object]]:
+        level = OK if self.state in ('running', 'finished') else WARN
+        if self.rejected or self.misses:
+            level = max(level, WARN)
+        if self.watchdog_zeroed and self.state == 'running':
+            level = ERROR
+        return level, self.state, {
+            'state': self.state, 'mode': 'lockstep' if self.lockstep else 'realtime',
+            'samples': self.rig.k, 'sim_time': (self._sample_ns - self._start_ns) * 1e-9,
+            'commands': self.commands.received, 'command_rate_hz': self.commands.rate(),
+            'dropped_commands': self.commands.dropped, 'misses': self.misses,
+            'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
+            'rejected_non_finite': self.rejected, 'ignored_not_enabled': self.disabled_commands,
+        }
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the simulator node."""
+    return run_nodes(lambda: [SimulatorNode()], args, 'Furuta pendulum simulator node')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,311 @@
+"""Friction compensators: the estimate F_hat added to the linear control, u = u_bar + F_hat.
+
+Each compensator maps the state x = (phi, phi_dot, theta, theta_dot) of sample k (rad,
+rad/s) and the linear control u_bar of sample k (V) to F_hat_k (V), and advances its own
+state to sample k + 1. ``step`` is called at 1 kHz inside ROS callbacks: it uses plain
+floats and ``math`` only (no numpy, no python-control).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .design import cancel_pair, spr_check, spr_observer_gain
+from .errors import InputError, ParameterError, SPRError, check_range
+from .model import LinearModel
+
+__all__ = [
+    'Compensator', 'CoulombCompensator', 'LuGreFeedbackObserver', 'LuGreObserver',
+    'NoCompensator', 'StateLike', 'StictionCompensator', 'compensator_from_params',
+]
+
+#: What step() accepts as x: a list/tuple of floats or a float numpy array (rad, rad/s).
+StateLike = Sequence[float] | NDArray[np.float64]
+
+_isfinite = math.isfinite
+_METHODS = "'none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'"
+
+
+def _state(x: StateLike, u_bar: float) -> tuple[float, float, float, float]:
+    """x as four finite floats; InputError otherwise (checked before any state changes)."""
+    try:
+        n = len(x)
+    except TypeError:
+        raise InputError(f'x must be a sequence of 4 numbers, got {x!r}') from None
+    if n != 4:
+        raise InputError(f'x must have 4 values (phi, phi_dot, theta, theta_dot), got {n}')
+    try:
+        phi, phi_dot, theta, theta_dot = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        ub = float(u_bar)
+    except (TypeError, ValueError):
+        raise InputError(f'x and u_bar must be numbers, got x={x!r}, u_bar={u_bar!r}') from None
+    if not (_isfinite(phi) and _isfinite(phi_dot) and _isfinite(theta) and _isfinite(theta_dot)
+            and _isfinite(ub)):
+        raise InputError(f'x and u_bar must be finite, got x={[phi, phi_dot, theta, theta_dot]}'
+                         f', u_bar={ub}')
+    return phi, phi_dot, theta, theta_dot
+
+
+class Compensator(Protocol):
+    """What the friction-compensator node calls once per sample."""
+
+    name: str
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """F_hat_k (V) for state x_k (rad, rad/s) and linear control u_bar_k (V)."""
+        ...
+
+    def reset(self) -> None:
+        """Restore the initial internal state."""
+        ...
+
+    @property
+    def observer_state(self) -> float | None:
+        """z_hat (rad) for the LuGre observers, None for memoryless compensators."""
+        ...
+
+
+class NoCompensator:
+    """No compensation: F_hat = 0 V (inputs still checked)."""
+
+    name: str = 'none'
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """Return 0.0 V after checking x and u_bar."""
+        _state(x, u_bar)
+        return 0.0
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+    @property
+    def observer_state(self) -> float | None:
+        """None: memoryless."""
+        return None
+
+
+class CoulombCompensator:
+    """Coulomb compensation (7): Fc sign(phi_dot), linear Fc phi_dot / delta_v inside delta_v.
+
+    fc in V (>= 0), delta_v in rad/s (> 0).
+    """
+
+    name: str = 'coulomb'
+
+    def __init__(self, fc: float, delta_v: float) -> None:
+        self.fc = check_range('fc', fc, low=0.0)
+        self.delta_v = check_range('delta_v', delta_v, low=0.0, low_open=True)
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """F_hat (V) of (7) at v = phi_dot."""
+        v = _state(x, u_bar)[1]
+        if v > self.delta_v:
+            return self.fc
+        if v < -self.delta_v:
+            return -self.fc
+        return self.fc * v / self.delta_v
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+    @property
+    def observer_state(self) -> float | None:
+        """None: memoryless."""
+        return None
+
+
+class StictionCompensator:
+    """Coulomb + stiction compensation (9).
+
+    |phi_dot| <= velocity_threshold (rad/s) counts as phi_dot = 0: F_hat = Fs sign(F_bar)
+    with F_bar = a23 theta + b21 u_bar (0 when F_bar == 0); otherwise Fc sign(phi_dot).
+    fc, fs in V with fs >= fc >= 0; a23 < 0 (1/s^2), b21 > 0 (rad/(V s^2)).
+    """
+
+    name: str = 'stiction'
+
+    def __init__(self, fc: float, fs: float, velocity_threshold: float, a23: float,
+                 b21: float) -> None:
+        self.fc = check_range('fc', fc, low=0.0)
+        self.fs = check_range('fs', fs, low=0.0)
+        if self.fs < self.fc:
+            raise ParameterError(f'fs={self.fs:g} is outside the allowed range [fc, inf) = '
+                                 f'[{self.fc:g}, inf): stiction needs fs >= fc')
+        self.velocity_threshold = check_range('velocity_threshold', velocity_threshold,
+                                              low=0.0)
+        self.a23 = check_range('a23', a23, high=0.0, high_open=True)
+        self.b21 = check_range('b21', b21, low=0.0, low_open=True)
+
+    def resultant(self, theta: float, u_bar: float) -> float:
+        """F_bar = a23 theta + b21 u_bar (rad/s^2): the arm acceleration if friction were 0."""
+        return self.a23 * theta + self.b21 * u_bar
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """F_hat (V) of (9)."""
+        _, v, theta, _ = _state(x, u_bar)
+        if v > self.velocity_threshold:
+            return self.fc
+        if v < -self.velocity_threshold:
+            return -self.fc
+        f_bar = self.a23 * theta + self.b21 * float(u_bar)
+        if f_bar > 0.0:
+            return self.fs
+        if f_bar < 0.0:
+            return -self.fs
+        return 0.0
+
+    def reset(self) -> None:
+        """Nothing to reset."""
+
+    @property
+    def observer_state(self) -> float | None:
+        """None: memoryless."""
+        return None
+
+
+class LuGreObserver:
+    """Open-loop LuGre observer (11), discretised exactly for v = phi_dot held over a period.
+
+    dz/dt = v - (epsilon + sigma0 |v| / g(v)) z,  g(v) = alpha0 + alpha1 exp(-(v/vs)^2),
+    F_hat = sigma0 z + sigma1 dz/dt. Units: alpha0, alpha1 in V; sigma0 in V/rad; sigma1 in
+    V s/rad; stribeck_velocity vs in rad/s; epsilon in 1/s; period in s; z in rad.
+    """
+
+    name: str = 'lugre'
+
+    def __init__(self, alpha0: float, alpha1: float, sigma0: float, sigma1: float,
+                 stribeck_velocity: float, epsilon: float = 0.0,
+                 period: float = 1e-3) -> None:
+        self.alpha0 = check_range('alpha0', alpha0, low=0.0, low_open=True)
+        self.alpha1 = check_range('alpha1', alpha1, low=0.0)
+        self.sigma0 = check_range('sigma0', sigma0, low=0.0, low_open=True)
+        self.sigma1 = check_range('sigma1', sigma1, low=0.0)
+        self.stribeck_velocity = check_range('stribeck_velocity', stribeck_velocity, low=0.0,
+                                             low_open=True)
+        self.epsilon = check_range('epsilon', epsilon, low=0.0)
+        self.period = check_range('period', period, low=0.0, low_open=True)
+        self._z = 0.0
+
+    @property
+    def observer_state(self) -> float:
+        """z_hat (rad) for the next sample."""
+        return self._z
+
+    def reset(self) -> None:
+        """z_hat = 0."""
+        self._z = 0.0
+
+    def g(self, v: float) -> float:
+        """g(v) = alpha0 + alpha1 exp(-(v/vs)^2) (V)."""
+        r = v / self.stribeck_velocity
+        return self.alpha0 + self.alpha1 * math.exp(-r * r)
+
+    def _advance(self, v: float, w: float) -> float:
+        """F_hat_k for dz/dt = v + w - a(v) z; then z_hat advances exactly over one period."""
+        r = v / self.stribeck_velocity
+        a = self.epsilon + self.sigma0 * abs(v) / (self.alpha0 + self.alpha1 * math.exp(-r * r))
+        z = self._z
+        drive = v + w
+        f_hat = self.sigma0 * z + self.sigma1 * (drive - a * z)
+        if a > 0.0:
+            ah = a * self.period
+            z_next = z * math.exp(-ah) - drive * math.expm1(-ah) / a
+        else:
+            z_next = z + drive * self.period
+        if not _isfinite(z_next) or not _isfinite(f_hat):
+            raise InputError(f'LuGre observer diverged (z_hat={z_next}, F_hat={f_hat}); '
+                             'state kept')
+        self._z = z_next
+        return f_hat
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """F_hat_k (V) from z_hat_k and v = phi_dot_k; advances z_hat to sample k + 1."""
+        return self._advance(_state(x, u_bar)[1], 0.0)
+
+
+class LuGreFeedbackObserver(LuGreObserver):
+    """LuGre observer with state feedback (12), e = K x.
+
+    dz/dt = v - (epsilon + sigma0 |v| / g(v)) z - k K x; F_hat = sigma0 z + sigma1 dz/dt.
+    epsilon = 0 is the paper's (12); k = 0 or K = 0 is the open-loop observer (11).
+    K should make G(s) of (14) SPR (design.spr_observer_gain); it is not checked here.
+    """
+
+    name: str = 'lugre_feedback'
+
+    def __init__(self, alpha0: float, alpha1: float, sigma0: float, sigma1: float,
+                 stribeck_velocity: float, epsilon: float = 0.0, k: float = 1.0,
+                 K: Sequence[float] | NDArray[np.float64] = (0.0, 0.0, 0.0, 0.0),
+                 period: float = 1e-3) -> None:
+        super().__init__(alpha0, alpha1, sigma0, sigma1, stribeck_velocity, epsilon, period)
+        self.k = check_range('k', k, low=0.0)
+        if isinstance(K, (str, bytes)) or not hasattr(K, '__len__') or len(K) != 4:
+            raise ParameterError(f'K must have 4 values, got {K!r}')
+        gains = tuple(check_range(f'K[{i}]', value) for i, value in enumerate(K))
+        self.K = gains
+        self._kk = tuple(self.k * g for g in gains)
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """F_hat_k (V) from z_hat_k, v = phi_dot_k and e_k = K x_k; advances z_hat."""
+        phi, v, theta, theta_dot = _state(x, u_bar)
+        k0, k1, k2, k3 = self._kk
+        return self._advance(v, -(k0 * phi + k1 * v + k2 * theta + k3 * theta_dot))
+
+
+def _param(values: Mapping[str, Any], name: str) -> Any:
+    try:
+        return values[name]
+    except KeyError:
+        raise ParameterError(f'missing parameter {name!r}') from None
+
+
+def compensator_from_params(values: Mapping[str, Any],
+                            gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
+    """Build the compensator chosen by ``method`` from friction_compensator parameters.
+
+    ``values`` holds the dotted names of params.COMPENSATOR (e.g. from params.resolve);
+    ``gain_L`` is the controller's L. For 'lugre_feedback' an empty ``lugre.K`` is designed
+    with design.spr_observer_gain (lugre.spr_zero, lugre.spr_gain); an explicit K must make
+    G(s) of (14) SPR, else SPRError.
+    """
+    method = _param(values, 'method')
+    if method == 'none':
+        return NoCompensator()
+    if method == 'coulomb':
+        return CoulombCompensator(_param(values, 'coulomb.fc'), _param(values, 'coulomb.delta_v'))
+    if method == 'stiction':
+        return StictionCompensator(_param(values, 'coulomb.fc'), _param(values, 'stiction.fs'),
+                                   _param(values, 'stiction.velocity_threshold'),
+                                   _param(values, 'model.a23'), _param(values, 'model.b21'))
+    if method not in ('lugre', 'lugre_feedback'):
+        raise ParameterError(f'method={method!r} is not allowed: one of {_METHODS}')
+    common = dict(alpha0=_param(values, 'lugre.alpha0'), alpha1=_param(values, 'lugre.alpha1'),
+                  sigma0=_param(values, 'lugre.sigma0'), sigma1=_param(values, 'lugre.sigma1'),
+                  stribeck_velocity=_param(values, 'lugre.stribeck_velocity'),
+                  epsilon=_param(values, 'lugre.epsilon'), period=_param(values, 'period'))
+    if method == 'lugre':
+        return LuGreObserver(**common)
+    model = LinearModel(a23=_param(values, 'model.a23'), a43=_param(values, 'model.a43'),
+                        b21=_param(values, 'model.b21'), b41=_param(values, 'model.b41'))
+    explicit = _param(values, 'lugre.K')
+    sigma0 = check_range('lugre.sigma0', common['sigma0'], low=0.0, low_open=True)
+    sigma1 = check_range('lugre.sigma1', common['sigma1'], low=0.0)
+    if len(explicit) > 0:
+        gains = [float(v) for v in explicit]
+        report = spr_check(model, gain_L, gains, sigma0, sigma1)
+        if not report.is_spr:
+            raise SPRError(f'lugre.K = {gains} does not make G(s) of (14) strictly positive '
+                           f'real: {report.reason}')
+    else:
+        cancel = None
+        if 'design.omega1' in values and 'design.zeta1' in values:
+            cancel = cancel_pair(model, gain_L, values['design.omega1'], values['design.zeta1'])
+        gains = [float(v) for v in spr_observer_gain(
+            model, gain_L, sigma0, sigma1, zero=_param(values, 'lugre.spr_zero'),
+            gain=_param(values, 'lugre.spr_gain'), cancel=cancel)]
+    return LuGreFeedbackObserver(**common, k=_param(values, 'lugre.k'), K=gains)

@@ -1,0 +1,37 @@
+"""The per-sample arithmetic shared by the ROS nodes and the ROS-free closed loop.
+
+Both must compute bit-identical numbers, so each operation lives here exactly once.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+#: Actuator limit: the normalised command range is +-10 V.
+U_MAX = 10.0
+
+
+def linear_control(gain: Sequence[float], x: Sequence[float]) -> float:
+    """u_bar = -L x (4) in V for state x = (phi, phi_dot, theta, theta_dot)."""
+    return -(gain[0] * x[0] + gain[1] * x[1] + gain[2] * x[2] + gain[3] * x[3])
+
+
+def actuator_command(u_bar: float, f_hat: float, enabled: bool) -> float:
+    """u = clamp(u_bar + F_hat, +-10 V) (3) when enabled, else 0; never NaN or inf."""
+    if not enabled:
+        return 0.0
+    u = u_bar + f_hat
+    if not math.isfinite(u):
+        return 0.0
+    return U_MAX if u > U_MAX else -U_MAX if u < -U_MAX else u
+
+
+def period_ns(period: float) -> int:
+    """A sampling period in s as whole nanoseconds (stamps are integer ns everywhere)."""
+    return round(period * 1e9)
+
+
+def stamp_seconds(stamp_ns: int) -> float:
+    """Stamp (ns) -> s, the one conversion every component uses."""
+    return stamp_ns * 1e-9

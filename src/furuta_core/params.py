@@ -1,0 +1,360 @@
+"""Parameter specifications of every node, shared by the ROS nodes and the ROS-free tools.
+
+A :class:`ParamSpec` says what a parameter is (type, unit, range, choices, read-only) and
+where its default lives: every default is read from ``furuta_bringup/config/paper.yaml``,
+the one place the paper's values are written. The ROS wrappers turn specs into
+``ParameterDescriptor`` objects; ``validate`` gives the reason a value is refused.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .errors import ParameterError
+
+ParamValue = bool | int | float | str | list[float]
+
+_KIND = {'bool': bool, 'int': int, 'float': float, 'str': str, 'float_array': list}
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One declared parameter.
+
+    kind: 'bool' | 'int' | 'float' | 'str' | 'float_array'.
+    low/high: inclusive bounds (numbers; for arrays, bounds of each element).
+    choices: allowed strings for 'str'. read_only: structural, set at start only.
+    """
+
+    name: str
+    kind: str
+    description: str
+    unit: str = ''
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    length: int | None = None
+
+    def range_text(self) -> str:
+        """Human-readable allowed values, for descriptors, errors and the README."""
+        if self.choices:
+            return 'one of ' + ', '.join(repr(c) for c in self.choices)
+        if self.kind == 'bool':
+            return 'true or false'
+        if self.low is None and self.high is None:
+            text = 'any finite value' if self.kind in ('float', 'float_array') else 'any'
+        else:
+            lo = '-inf' if self.low is None else f'{self.low:g}'
+            hi = 'inf' if self.high is None else f'{self.high:g}'
+            text = f'[{lo}, {hi}]'
+        if self.kind == 'float_array':
+            n = f'{self.length} values' if self.length else 'values'
+            return f'{n}, each {text}' if self.length else f'empty, or {n} each {text}'
+        return text
+
+    def validate(self, value: Any) -> ParamValue:
+        """Return ``value`` coerced to the spec's type, or raise ParameterError with the reason."""
+        where = f'parameter {self.name!r}'
+        if self.kind == 'bool':
+            if not isinstance(value, bool):
+                raise ParameterError(f'{where} must be true or false, got {value!r}')
+            return value
+        if self.kind == 'str':
+            if not isinstance(value, str):
+                raise ParameterError(f'{where} must be a string, got {value!r}')
+            if self.choices and value not in self.choices:
+                raise ParameterError(f'{where}={value!r} is not allowed: {self.range_text()}')
+            return value
+        if self.kind == 'float_array':
+            if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+                raise ParameterError(f'{where} must be a list of numbers, got {value!r}')
+            items = [self._number(f'{where}[{i}]', v) for i, v in enumerate(value)]
+            if self.length is not None and len(items) not in (0, self.length):
+                raise ParameterError(
+                    f'{where} must be empty or have {self.length} values, got {len(items)}')
+            return items
+        number = self._number(where, value)
+        if self.kind == 'int':
+            if isinstance(value, bool) or not float(value).is_integer():
+                raise ParameterError(f'{where} must be an integer, got {value!r}')
+            return int(number)
+        return number
+
+    def _number(self, where: str, value: Any) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(f'{where} must be a number, got {value!r}')
+        v = float(value)
+        if not math.isfinite(v):
+            raise ParameterError(f'{where} must be finite, got {v}')
+        if (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
+            raise ParameterError(f'{where}={v:g} is outside the allowed range {self.range_text()}')
+        return v
+
+
+def _f(name: str, description: str, unit: str = '', low: float | None = None,
+       high: float | None = None, read_only: bool = False) -> ParamSpec:
+    return ParamSpec(name, 'float', description, unit, low, high, read_only=read_only)
+
+
+# --- groups shared by several nodes -------------------------------------------------
+
+MODEL = (
+    _f('model.a23', 'a23 of the linear model (2) used for design', '1/s^2', -1e3, -1e-6, True),
+    _f('model.a43', 'a43 of the linear model (2) used for design', '1/s^2', 1e-6, 1e3, True),
+    _f('model.b21', 'b21 of the linear model (2) used for design', 'rad/(V s^2)', 1e-6, 1e3,
+       True),
+    _f('model.b41', 'b41 of the linear model (2) used for design (the paper calls it b22)',
+       'rad/(V s^2)', -1e3, -1e-6, True),
+)
+
+DESIGN = (
+    _f('design.omega1', 'omega1 of the closed-loop polynomial (5)', 'rad/s', 0.1, 100.0, True),
+    _f('design.zeta1', 'zeta1 of the closed-loop polynomial (5)', '', 0.05, 2.0, True),
+    _f('design.omega2', 'omega2 of the closed-loop polynomial (5)', 'rad/s', 0.1, 100.0, True),
+    _f('design.zeta2', 'zeta2 of the closed-loop polynomial (5)', '', 0.05, 2.0, True),
+)
+
+PERIOD = _f('period', 'sampling period h', 's', 1e-4, 0.1, True)
+
+# --- per node -----------------------------------------------------------------------
+
+SIMULATOR = (
+    ParamSpec('mode', 'str', 'time mode: lockstep publishes /clock and waits for each command',
+              choices=('lockstep', 'realtime'), read_only=True),
+    PERIOD,
+    ParamSpec('substeps', 'int', 'plant integration sub-steps per sample', low=1, high=100,
+              read_only=True),
+    ParamSpec('seed', 'int', 'seed of the sensor-noise generator', low=0, high=2**31 - 1,
+              read_only=True),
+    ParamSpec('initial_state', 'float_array', 'initial (phi, phi_dot, theta, theta_dot)',
+              'rad, rad/s', -10.0, 10.0, read_only=True, length=4),
+    ParamSpec('autostart', 'bool', 'start sampling by itself once its topics have matched '
+              '(false: wait for the ~/start service)', read_only=True),
+    _f('duration', 'stop sampling after this much sample time (0: run until stopped)', 's',
+       0.0, 1e7, True),
+    _f('disturbance_pulse', 'length of an arm torque pulse sent on the disturbance topic', 's',
+       1e-3, 10.0),
+    _f('lockstep_timeout', 'lockstep: wall time to wait for a command before a miss', 's',
+       1e-4, 10.0),
+    _f('command_timeout', 'a held command older than this is replaced by 0 (watchdog)', 's',
+       1e-4, 1.0),
+    _f('plant.a23', 'true plant a23', '1/s^2', -1e3, -1e-6, True),
+    _f('plant.a43', 'true plant a43', '1/s^2', 1e-6, 1e3, True),
+    _f('plant.b21', 'true plant b21', 'rad/(V s^2)', 1e-6, 1e3, True),
+    _f('plant.b41', 'true plant b41', 'rad/(V s^2)', -1e3, -1e-6, True),
+    ParamSpec('friction.law', 'str', 'plant friction law on the arm joint',
+              choices=('none', 'coulomb', 'stiction', 'viscous', 'lugre'), read_only=True),
+    _f('friction.fc_pos', 'Coulomb level (LuGre alpha0) for phi_dot > 0', 'V', 0.0, 10.0, True),
+    _f('friction.fc_neg', 'Coulomb level (LuGre alpha0) for phi_dot < 0', 'V', 0.0, 10.0, True),
+    _f('friction.fs_pos', 'static level (LuGre alpha0 + alpha1) towards phi > 0', 'V', 0.0,
+       10.0, True),
+    _f('friction.fs_neg', 'static level (LuGre alpha0 + alpha1) towards phi < 0', 'V', 0.0,
+       10.0, True),
+    _f('friction.viscous_pos', 'viscous coefficient for phi_dot > 0', 'V s/rad', 0.0, 10.0, True),
+    _f('friction.viscous_neg', 'viscous coefficient for phi_dot < 0', 'V s/rad', 0.0, 10.0, True),
+    _f('friction.stribeck_velocity', 'Stribeck velocity vs of the plant LuGre law', 'rad/s',
+       1e-5, 10.0, True),
+    _f('friction.sigma0', 'LuGre bristle stiffness sigma0 of the plant', 'V/rad', 1e-3, 1e6,
+       True),
+    _f('friction.sigma1', 'LuGre bristle damping sigma1 of the plant', 'V s/rad', 0.0, 1e3, True),
+    _f('friction.drift_amplitude', 'relative slow drift of all friction levels', '', 0.0, 0.9,
+       True),
+    _f('friction.drift_period', 'period of the friction drift', 's', 1e-3, 1e6, True),
+    _f('sensors.theta_noise', 'potentiometer noise std before quantisation', 'rad', 0.0, 0.1,
+       True),
+    _f('sensors.tach_noise', 'tachometer noise std', 'rad/s', 0.0, 10.0, True),
+    _f('sensors.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0, True),
+    _f('sensors.tach_offset', 'tachometer offset', 'V', -1.0, 1.0, True),
+)
+
+THETA_FILTER = (
+    PERIOD,
+    _f('cutoff', 'natural frequency of the second-order theta low-pass', 'rad/s', 1.0, 2000.0,
+       True),
+    _f('damping', 'damping ratio of the theta low-pass', '', 0.1, 2.0, True),
+)
+
+SUPERVISOR = (
+    ParamSpec('auto_arm', 'bool', 'start armed (waiting) instead of disarmed'),
+    _f('arm_theta', 'balance once |theta| stays below this', 'rad', 1e-4, 0.5),
+    _f('arm_theta_dot', 'balance once |theta_dot| stays below this', 'rad/s', 1e-4, 10.0),
+    _f('arm_hold', 'how long theta must stay small and still before balancing', 's', 0.0, 10.0),
+    _f('theta_limit', 'fault when |theta| exceeds this (margin inside the +-pi/4 pot range)',
+       'rad', 0.01, 0.785),
+    _f('phi_limit', 'fault when |phi| exceeds this', 'rad', 0.01, 100.0),
+    _f('stale_after', 'fault when the newest state is older than this', 's', 1e-4, 1.0),
+)
+
+CONTROLLER = (PERIOD, *MODEL, *DESIGN,
+              ParamSpec('gain', 'float_array', 'explicit L (empty: designed from design.*)',
+                        '', -1e4, 1e4, read_only=True, length=4),
+              *SUPERVISOR)
+
+COMPENSATOR = (
+    PERIOD, *MODEL, *DESIGN,
+    ParamSpec('method', 'str', 'friction compensation method',
+              choices=('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')),
+    _f('coulomb.fc', 'Coulomb level Fc of (7) and (9)', 'V', 0.0, 10.0),
+    _f('coulomb.delta_v', 'linear zone delta_v of (7)', 'rad/s', 1e-6, 10.0),
+    _f('stiction.fs', 'stiction level Fs of (9)', 'V', 0.0, 10.0),
+    _f('stiction.velocity_threshold', '|phi_dot| below this counts as phi_dot = 0 in (9)',
+       'rad/s', 0.0, 10.0),
+    _f('lugre.alpha0', 'alpha0 of g(v)', 'V', 1e-6, 10.0),
+    _f('lugre.alpha1', 'alpha1 of g(v)', 'V', 0.0, 10.0),
+    _f('lugre.sigma0', 'bristle stiffness sigma0', 'V/rad', 1e-6, 1e6),
+    _f('lugre.sigma1', 'bristle damping sigma1', 'V s/rad', 0.0, 1e3),
+    _f('lugre.stribeck_velocity', 'Stribeck velocity vs of g(v)', 'rad/s', 1e-6, 10.0),
+    _f('lugre.epsilon', 'regularisation epsilon of (11)', '1/s', 0.0, 1e4),
+    _f('lugre.k', 'observer feedback gain k of (12)', '', 0.0, 1e4),
+    ParamSpec('lugre.K', 'float_array', 'explicit K of e = K x (empty: designed SPR)', '',
+              -1e6, 1e6, length=4),
+    _f('lugre.spr_zero', 'designed K: the free zero of G(s)', 'rad/s', 1e-3, 1e4),
+    _f('lugre.spr_gain', 'designed K: K B, the high-frequency gain of G / sigma1', '', 1e-9,
+       1e6),
+)
+
+NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
+    'simulator': SIMULATOR,
+    'theta_filter': THETA_FILTER,
+    'controller': CONTROLLER,
+    'friction_compensator': COMPENSATOR,
+}
+
+
+# --- defaults: paper.yaml -----------------------------------------------------------
+
+def paper_yaml_path() -> Path:
+    """Where ``paper.yaml`` is: $FURUTA_PAPER_YAML, the ament index, or the source tree."""
+    env = os.environ.get('FURUTA_PAPER_YAML')
+    if env:
+        return Path(env)
+    source = Path(__file__).resolve().parents[2] / 'furuta_bringup' / 'config' / 'paper.yaml'
+    if source.is_file():
+        return source
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('furuta_bringup')) / 'config' / 'paper.yaml'
+    except Exception:  # noqa: BLE001 - no ament index, or package not in it
+        raise ParameterError(
+            'cannot find furuta_bringup/config/paper.yaml; set FURUTA_PAPER_YAML') from None
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested YAML mapping -> dotted parameter names, as ROS parameter files do."""
+    out: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, Mapping):
+            out.update(flatten(value, name + '.'))
+        else:
+            out[name] = value
+    return out
+
+
+def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """A ROS 2 parameter file -> {node name: {dotted name: value}}.
+
+    ``/**`` (all nodes) entries are merged under each node's own entries.
+    Node keys may carry a namespace (``/rig1/controller``); only the last part is kept.
+    """
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ParameterError(f'cannot read parameter file {path}: {exc.strerror}') from None
+    try:
+        doc = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ParameterError(f'parameter file {path} is not valid YAML: {exc}') from None
+    if not isinstance(doc, Mapping):
+        raise ParameterError(f'parameter file {path} must map node names to ros__parameters')
+    common: dict[str, Any] = {}
+    nodes: dict[str, dict[str, Any]] = {}
+    for key, body in doc.items():
+        if not isinstance(body, Mapping) or 'ros__parameters' not in body:
+            raise ParameterError(f'{path}: entry {key!r} has no ros__parameters mapping')
+        values = flatten(body['ros__parameters'] or {})
+        if key in ('/**', '**'):
+            common.update(values)
+        else:
+            nodes.setdefault(str(key).rstrip('/').split('/')[-1], {}).update(values)
+    return {name: {**common, **values} for name, values in nodes.items()} | {'/**': common}
+
+
+@cache
+def paper_defaults() -> dict[str, dict[str, ParamValue]]:
+    """Validated defaults of every node from paper.yaml; every spec must have a value."""
+    path = paper_yaml_path()
+    tree = read_params_file(path)
+    out: dict[str, dict[str, ParamValue]] = {}
+    for node, specs in NODE_SPECS.items():
+        values = {**tree.get('/**', {}), **tree.get(node, {})}
+        names = {s.name for s in specs}
+        missing = sorted(names - values.keys())
+        if missing:
+            raise ParameterError(f'{path}: node {node!r} lacks defaults for {missing}')
+        out[node] = {s.name: s.validate(values[s.name]) for s in specs}
+    return out
+
+
+def resolve(node: str, overrides: Mapping[str, Any] | None = None) -> dict[str, ParamValue]:
+    """paper.yaml defaults of ``node`` with ``overrides`` applied and validated."""
+    specs = {s.name: s for s in NODE_SPECS[node]}
+    values = dict(paper_defaults()[node])
+    for name, value in (overrides or {}).items():
+        if name not in specs:
+            raise ParameterError(f'node {node!r} has no parameter {name!r}')
+        values[name] = specs[name].validate(value)
+    return values
+
+
+# --- typed access to a resolved parameter dict (the frozen snapshot's building blocks) --
+
+def get_float(values: Mapping[str, ParamValue], name: str) -> float:
+    """values[name] as float (ParameterError if missing or not a number)."""
+    value = values.get(name)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f'parameter {name!r} must be a number, got {value!r}')
+    return float(value)
+
+
+def get_int(values: Mapping[str, ParamValue], name: str) -> int:
+    """values[name] as int."""
+    value = get_float(values, name)
+    if not value.is_integer():
+        raise ParameterError(f'parameter {name!r} must be an integer, got {value!r}')
+    return int(value)
+
+
+def get_str(values: Mapping[str, ParamValue], name: str) -> str:
+    """values[name] as str."""
+    value = values.get(name)
+    if not isinstance(value, str):
+        raise ParameterError(f'parameter {name!r} must be a string, got {value!r}')
+    return value
+
+
+def get_bool(values: Mapping[str, ParamValue], name: str) -> bool:
+    """values[name] as bool."""
+    value = values.get(name)
+    if not isinstance(value, bool):
+        raise ParameterError(f'parameter {name!r} must be true or false, got {value!r}')
+    return value
+
+
+def get_floats(values: Mapping[str, ParamValue], name: str) -> list[float]:
+    """values[name] as a list of floats (None, i.e. an unset array, reads as [])."""
+    value = values.get(name)
+    if value is None:
+        return []
+    if not isinstance(value, (list, tuple)):
+        raise ParameterError(f'parameter {name!r} must be a list of numbers, got {value!r}')
+    return [float(v) for v in value]

@@ -3,7 +3,10 @@
 A plain script, not a test: ``PYTHONPATH=src python benchmarks/bench_plant.py``.
 The plant runs in closed loop with the paper's state feedback (5) plus a small dither, so
 the stiction law goes through stick, break-away and slip as on the rig; only step() is
-timed (time.perf_counter_ns around each call). Target: < 200 us per step in CPython.
+timed, by wall clock (time.perf_counter_ns) and by thread CPU time (time.thread_time_ns,
+which leaves out preemption by other processes). The laws take turns in rounds so they
+are compared side by side, next to a floor timed the same way. Target: < 200 us per
+step in CPython.
 """
 
 from __future__ import annotations
@@ -42,30 +45,57 @@ def feedback_gain(lin: LinearModel) -> list[float]:
     return [float(v) for v in res.gain_matrix[0]]
 
 
-def run(name: str, law: FrictionLaw, steps: int, gain: list[float]) -> list[int]:
-    consts = FurutaConstants.from_linear(LinearModel())
-    plant = Plant(consts, law, period=1e-3, substeps=10,
-                  initial=PlantState(0.0, 0.0, 0.02, 0.0))
-    l1, l2, l3, l4 = gain
-    times: list[int] = []
-    clock = time.perf_counter_ns
-    s = plant.state
-    stuck = 0
-    gc.disable()
-    try:
-        for k in range(steps):
+class Loop:
+    """One law's plant in closed loop; ``run`` times ``steps`` more samples of it."""
+
+    def __init__(self, law: FrictionLaw, gain: list[float]) -> None:
+        consts = FurutaConstants.from_linear(LinearModel())
+        self.plant = Plant(consts, law, period=1e-3, substeps=10,
+                           initial=PlantState(0.0, 0.0, 0.02, 0.0))
+        self.gain = gain
+        self.k = 0
+        self.stuck = 0
+        self.times: list[int] = []
+        self.cpu: list[int] = []
+
+    def run(self, steps: int) -> None:
+        l1, l2, l3, l4 = self.gain
+        clock = time.perf_counter_ns
+        cpu = time.thread_time_ns
+        step = self.plant.step
+        s = self.plant.state
+        for _ in range(steps):
             u = -(l1 * s.phi + l2 * s.phi_dot + l3 * s.theta + l4 * s.theta_dot)
-            u += 0.05 * math.sin(0.01 * k)
+            u += 0.05 * math.sin(0.01 * self.k)
             u = max(-10.0, min(10.0, u))
+            c0 = cpu()
             t0 = clock()
-            s = plant.step(u)
-            times.append(clock() - t0)
-            stuck += s.stuck
-    finally:
-        gc.enable()
-    print(f'  [{name}: final theta {s.theta:+.4f} rad, stuck {100.0 * stuck / steps:.0f} % '
-          'of samples]')
-    return times
+            s = step(u)
+            t1 = clock()
+            self.cpu.append(cpu() - c0)
+            self.times.append(t1 - t0)
+            self.stuck += s.stuck
+            self.k += 1
+
+
+def floor(steps: int) -> tuple[list[int], list[int]]:
+    """Timing floor: a call returning a new dataclass, timed the same way (wall, CPU)."""
+    probe = PlantState(0.0, 0.0, 0.0, 0.0)
+
+    def call(u: float) -> PlantState:
+        return PlantState(probe.phi, u, probe.theta, probe.theta_dot)
+
+    clock = time.perf_counter_ns
+    cpu = time.thread_time_ns
+    times, cpu_times = [], []
+    for k in range(steps):
+        c0 = cpu()
+        t0 = clock()
+        call(float(k))
+        t1 = clock()
+        cpu_times.append(cpu() - c0)
+        times.append(t1 - t0)
+    return times, cpu_times
 
 
 def report(name: str, times_ns: list[int]) -> None:
@@ -73,23 +103,49 @@ def report(name: str, times_ns: list[int]) -> None:
     p50 = us[len(us) // 2]
     p99 = us[min(len(us) - 1, int(0.99 * len(us)))]
     print(f'{name:10s} mean {statistics.fmean(us):7.1f} us   p50 {p50:7.1f} us   '
-          f'p99 {p99:7.1f} us   max {us[-1]:7.1f} us   (n = {len(us)})')
+          f'p99 {p99:7.1f} us   max {us[-1]:8.1f} us   (n = {len(us)})')
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--steps', type=int, default=20000, help='timed steps per law')
+    parser.add_argument('--rounds', type=int, default=10,
+                        help='the laws take turns in this many rounds (side by side)')
     args = parser.parse_args()
     gain = feedback_gain(LinearModel())
     laws: dict[str, FrictionLaw] = {
         'none': NO_FRICTION,
         'stiction': StaticFriction.stiction(0.21, 0.25),
-        'lugre': LuGreFriction(Directional(0.21, 0.21), Directional(0.04, 0.04), 80.0, 1.5),
+        'lugre': LuGreFriction(Directional(0.21, 0.21), Directional(0.022, 0.022), 80.0, 1.5),
     }
-    print(f'Plant.step() with 10 sub-steps, Python {sys.version.split()[0]}')
-    results = {name: run(name, law, args.steps, gain) for name, law in laws.items()}
-    for name, times in results.items():
-        report(name, times)
+    loops = {name: Loop(law, gain) for name, law in laws.items()}
+    floor_times: list[int] = []
+    floor_cpu: list[int] = []
+    per_round = max(1, args.steps // args.rounds)
+    gc.disable()
+    try:
+        for _ in range(args.rounds):
+            wall, cpu = floor(per_round)
+            floor_times += wall
+            floor_cpu += cpu
+            for loop in loops.values():
+                loop.run(per_round)
+    finally:
+        gc.enable()
+    print(f'Plant.step() with 10 sub-steps, Python {sys.version.split()[0]}, '
+          f'{args.rounds} interleaved rounds')
+    for name, loop in loops.items():
+        s = loop.plant.state
+        print(f'  [{name}: final theta {s.theta:+.4f} rad, stuck in '
+              f'{100.0 * loop.stuck / loop.k:.0f} % of samples]')
+    print('wall clock (perf_counter; includes preemption by other processes):')
+    report('floor', floor_times)
+    for name, loop in loops.items():
+        report(name, loop.times)
+    print('thread CPU time (thread_time; what the step itself costs):')
+    report('floor', floor_cpu)
+    for name, loop in loops.items():
+        report(name, loop.cpu)
 
 
 if __name__ == '__main__':

@@ -87,3 +87,10 @@ friction_compensator:
       K: []                       # empty: designed so that G(s) of (14) is SPR
       spr_zero: 5.0
       spr_gain: 0.01
+
+recorder:
+  ros__parameters:
+    bag_path: bags/run
+    storage: mcap
+    overwrite: false
+    run_info: ''                  # furuta run fills it with the run's JSON description

@@ -124,15 +124,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.driver == 'hw':
         raise CliError('--driver hw: the hardware driver is not available yet (issue 5); '
                        'use --driver sim')
-    if args.bag:
-        raise CliError('--bag: the recorder is not available yet (issue 4)')
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
                       executor=args.executor, duration=args.duration, params=args.params or (),
                       sets=parse_sets(args.set or []), namespace=args.namespace or '',
-                      timeout=args.timeout, log_dir=args.log_dir)
+                      timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
+                      storage=args.storage, overwrite=args.overwrite)
     try:
         with GraphRun(opts) as run:
             result = run.run()
@@ -140,6 +139,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f'furuta run: {exc}', file=sys.stderr)
         return 1
     print_summary(result, args.compensator, args.settle)
+    if args.bag:
+        print(f'bag: {args.bag}')
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     return 0 if result.ok else 1
@@ -228,7 +229,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='ROS 2 parameter file(s) applied over paper.yaml, in order')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='one parameter, e.g. controller.arm_hold=0.1 (YAML-typed)')
-    p.add_argument('--bag', metavar='DIR', help='record the run to a rosbag2 bag')
+    p.add_argument('--bag', metavar='DIR', help='record the run to a rosbag2 bag at DIR')
+    p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
+                   help='bag storage (default: %(default)s)')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing bag')
     p.add_argument('--namespace', metavar='NS', help='run the graph under this namespace')
     p.add_argument('--domain-id', type=int, metavar='N',
                    help='ROS_DOMAIN_ID for this run (default: inherited)')

@@ -6,10 +6,12 @@ are matched to the nodes by name, ``-r __ns:=/rig1`` moves all of them.
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Sequence
 
 from rclpy.node import Node
 
+from furuta_bringup.recorder_node import RecorderNode
 from furuta_control.controller_node import ControllerNode
 from furuta_control.node_support import run_nodes
 from furuta_control.theta_filter_node import ThetaFilterNode
@@ -17,14 +19,23 @@ from furuta_friction.compensator_node import FrictionCompensatorNode
 from furuta_sim.simulator_node import SimulatorNode
 
 
-def make_graph() -> list[Node]:
-    """The four nodes of the loop (downstream first, so their subscriptions exist early)."""
-    return [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode(), SimulatorNode()]
+def make_graph(options: argparse.Namespace) -> list[Node]:
+    """The nodes of the loop (downstream first, so their subscriptions exist early)."""
+    nodes: list[Node] = []
+    if options.record:
+        nodes.append(RecorderNode())
+    return nodes + [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode(),
+                    SimulatorNode()]
+
+
+def _add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument('--record', action='store_true',
+                        help='also run the recorder node (parameters: recorder.*)')
 
 
 def main(args: Sequence[str] | None = None) -> int:
     """Run the composed graph."""
-    return run_nodes(make_graph, args, 'the whole Furuta loop in one process')
+    return run_nodes(make_graph, args, 'the whole Furuta loop in one process', _add_arguments)
 
 
 if __name__ == '__main__':

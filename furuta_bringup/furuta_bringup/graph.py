@@ -22,12 +22,12 @@ from typing import Any
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import CONTROL_QOS, stamp_to_ns
+from furuta_control.node_support import make_executor, stamp_to_ns
 from furuta_core.params import paper_yaml_path
 
 #: node name -> python module of its executable
@@ -45,7 +45,14 @@ LOOP_TOPICS = {
     'state': (1, 2),
     'linear_control': (1, 1),
     'command': (1, 1),
+    'friction_estimate': (1, 0),
+    'ground_truth': (1, 0),
 }
+
+
+#: The monitor listens best effort (as the loop publishes) with a deep queue for bursts.
+MONITOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST, depth=1000)
 
 
 class BringupError(RuntimeError):
@@ -66,7 +73,9 @@ class RunOptions:
     namespace: str = ''
     timeout: float | None = None
     log_dir: str | None = None
-    quiet: bool = False
+    bag: str | None = None
+    storage: str = 'mcap'
+    overwrite: bool = False
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -105,9 +114,48 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     }
     for node in SIM_TIME_NODES:
         nodes.setdefault(node, {})['use_sim_time'] = lockstep
+    if opts.bag:
+        nodes['recorder'] = {'bag_path': str(Path(opts.bag).resolve()), 'storage': opts.storage,
+                             'overwrite': opts.overwrite, 'run_info': run_info(opts)}
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
+
+
+def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
+    """Every node's parameter values for this run (paper.yaml, --params files, --set)."""
+    from furuta_core.params import NODE_SPECS, read_params_file, resolve
+
+    merged: dict[str, dict[str, Any]] = {}
+    for path in opts.params:
+        for node, values in read_params_file(path).items():
+            targets = NODE_MODULES if node == '/**' else (node,)
+            for target in targets:
+                merged.setdefault(target, {}).update(values)
+    base = {'simulator': {'mode': opts.mode, 'duration': float(opts.duration)},
+            'friction_compensator': {'method': opts.compensator}}
+    out = {}
+    for node in NODE_MODULES:
+        names = {s.name for s in NODE_SPECS[node]}
+        values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
+        out[node] = resolve(node, {k: v for k, v in values.items() if k in names})
+    return out
+
+
+def run_info(opts: RunOptions) -> str:
+    """The JSON description of a run that the recorder stores in its bag."""
+    import datetime
+    import json
+
+    from furuta_core import __version__
+
+    return json.dumps({
+        'compensator': opts.compensator, 'mode': opts.mode, 'deploy': opts.deploy,
+        'executor': opts.executor, 'duration': opts.duration, 'driver': 'sim',
+        'project_version': __version__,
+        'start_time': datetime.datetime.now(datetime.UTC).isoformat(),
+        'parameters': resolved_parameters(opts),
+    })
 
 
 def write_params_file(path: Path, overrides: Mapping[str, Mapping[str, Any]]) -> None:
@@ -137,7 +185,7 @@ class Monitor(Node):
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         for topic in self.samples:
-            self.create_subscription(JointState, topic, self._recorder(topic), CONTROL_QOS)
+            self.create_subscription(JointState, topic, self._recorder(topic), MONITOR_QOS)
         self.start_client = self.create_client(Trigger, 'simulator/start')
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -158,11 +206,11 @@ class Monitor(Node):
                                                msg.header.frame_id))
         return on_msg
 
-    def unmatched(self, lockstep: bool) -> list[str]:
+    def unmatched(self, lockstep: bool, recording: bool) -> list[str]:
         """Loop topics that do not yet have their publishers and subscribers."""
-        need = dict(LOOP_TOPICS)
         missing = []
-        for topic, (pubs, subs) in need.items():
+        for topic, (pubs, subs) in LOOP_TOPICS.items():
+            subs += 1 if recording else 0
             name = self.resolve_topic_name(topic)
             have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
             # the monitor itself subscribes to state, linear_control and command
@@ -229,14 +277,23 @@ class GraphRun:
     def start_processes(self) -> None:
         """Start the node processes (stdout/stderr to log files in log_dir)."""
         ros_args = self.ros_args()
+        extra: dict[str, list[str]] = {}
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
+            if self.opts.bag:
+                extra['composed'] = ['--record']
         else:
             targets = dict(NODE_MODULES)
+            if self.opts.bag:
+                targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
+            raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
+                               'pass --overwrite')
         for name, module in targets.items():
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
-            cmd = [sys.executable, '-m', module, '--executor', self.opts.executor, *ros_args]
+            cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,
+                   *extra.get(name, []), *ros_args]
             self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                                 start_new_session=True)
 
@@ -278,7 +335,7 @@ class GraphRun:
         monitor: Monitor | None = None
         try:
             monitor = Monitor(opts.namespace, context)
-            executor = SingleThreadedExecutor(context=context)
+            executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:
                 return self._supervise(monitor, executor, started)
@@ -299,7 +356,7 @@ class GraphRun:
             executor.spin_once(timeout_sec=0.05)
             if self.dead():
                 raise BringupError(self._death_text('before the loop started'))
-            missing = monitor.unmatched(lockstep)
+            missing = monitor.unmatched(lockstep, bool(opts.bag))
             if not missing and monitor.start_client.service_is_ready():
                 matched_at = matched_at or time.monotonic()
                 if time.monotonic() - matched_at > 1.0:

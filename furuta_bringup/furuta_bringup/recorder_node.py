@@ -1,14 +1,213 @@
-"""Placeholder for `recorder` of furuta_bringup: the real module replaces this file."""
+"""recorder node: writes every loop topic to a rosbag2 bag (MCAP or SQLite3) with rosbags.
+
+Subscriptions are *raw*: the serialized CDR bytes go to the bag untouched, so recording
+costs one callback and one buffered write per message and no (de)serialisation. The
+sample stamp is read straight from the CDR header to count gaps per loop topic.
+
+Loss on a crash: rosbags writes an MCAP bag in chunks of 1 MiB, so SIGKILL or power loss
+loses at most the chunk being filled (about 1.5 s of the loop's data at 1 kHz) plus the
+metadata.yaml, which :func:`repair_bag` rebuilds from what reached the disk. SIGINT or
+SIGTERM flush and close the bag completely.
+"""
 
 from __future__ import annotations
 
+import json
+import shutil
+import struct
 import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from furuta_control.node_support import (
+    ERROR,
+    OK,
+    WARN,
+    Diagnostics,
+    ParameterBinding,
+    run_nodes,
+)
+from furuta_core.errors import FurutaError
+from furuta_core.loop import period_ns
+from furuta_core.params import get_bool, get_float, get_str
+
+#: relative loop topics (stamped once per sample) and their ROS 2 type
+LOOP_TOPICS = ('joint_states', 'state', 'linear_control', 'friction_estimate', 'command',
+               'ground_truth')
+RUN_INFO_TOPIC = '/furuta/run_info'
+RUN_INFO_KEY = 'furuta.run_info'
+SUMMARY_KEY = 'furuta.recorder_summary'
+
+LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                      history=HistoryPolicy.KEEP_LAST, depth=1000)
+RELIABLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                          history=HistoryPolicy.KEEP_LAST, depth=100,
+                          durability=DurabilityPolicy.VOLATILE)
+
+STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+_STAMP = struct.Struct('<iI')     # Header.stamp right after the 4-byte CDR encapsulation
 
 
-def main(args: list[str] | None = None) -> int:
-    print('furuta_bringup recorder: not implemented yet', file=sys.stderr)
-    return 2
+class RecorderError(FurutaError):
+    """The bag cannot be opened or written."""
+
+
+class TopicTally:
+    """Messages and sample gaps of one recorded topic."""
+
+    __slots__ = ('count', 'gaps', 'last_ns', 'period_ns')
+
+    def __init__(self, period_ns_: int) -> None:
+        self.period_ns = period_ns_
+        self.count = 0
+        self.gaps = 0
+        self.last_ns = -1
+
+    def add(self, data: bytes) -> None:
+        self.count += 1
+        if self.period_ns <= 0 or len(data) < 12:
+            return
+        sec, nsec = _STAMP.unpack_from(data, 4)
+        stamp = sec * 1_000_000_000 + nsec
+        if self.last_ns >= 0:
+            step = (stamp - self.last_ns + self.period_ns // 2) // self.period_ns
+            if step > 1:
+                self.gaps += step - 1
+        if stamp > self.last_ns:
+            self.last_ns = stamp
+
+
+def open_writer(path: Path, storage: str, overwrite: bool) -> Writer:
+    """An open rosbags Writer at ``path``; refuses an existing path unless ``overwrite``."""
+    if path.exists():
+        if not overwrite:
+            raise RecorderError(f'bag {path} exists already; choose another path or set '
+                                'overwrite:=true')
+        shutil.rmtree(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = Writer(path, version=9, storage_plugin=STORAGES[storage])
+    writer.open()
+    return writer
+
+
+class RecorderNode(Node):
+    """Subscribes to the loop topics, /diagnostics and /clock and writes them to a bag."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        self._params = ParameterBinding(self, 'recorder', lambda v: dict(v))
+        values = self._params.values
+        self.path = Path(get_str(values, 'bag_path'))
+        self.typestore = get_typestore(Stores.ROS2_JAZZY)
+        self.writer: Writer | None = open_writer(self.path, get_str(values, 'storage'),
+                                                 get_bool(values, 'overwrite'))
+        self.failure = ''
+        self.written = 0
+        self.tallies: dict[str, TopicTally] = {}
+        self._connections: dict[str, Any] = {}
+        period = period_ns(get_float(values, 'period'))
+        for topic in LOOP_TOPICS:
+            self._record(topic, JointState, LOOP_QOS, period)
+        self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
+        self._record('/clock', Clock, LOOP_QOS, 0)
+        self._write_run_info(get_str(values, 'run_info'))
+        self._diag = Diagnostics(self, self._report)
+
+    def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
+        name = self.resolve_topic_name(topic)
+        ros_type = msg_type.__module__.split('.')[0] + '/msg/' + msg_type.__name__
+        assert self.writer is not None
+        conn = self.writer.add_connection(name, ros_type, typestore=self.typestore)
+        tally = TopicTally(period)
+        self.tallies[name] = tally
+        self._connections[name] = conn
+
+        def on_raw(data: bytes) -> None:
+            tally.add(data)
+            self._write(conn, data)
+        self.create_subscription(msg_type, topic, on_raw, qos, raw=True)
+
+    def _write_run_info(self, text: str) -> None:
+        if not text:
+            return
+        try:
+            json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise RecorderError(f'parameter run_info is not JSON: {exc}') from None
+        assert self.writer is not None
+        self.writer.set_custom_data(RUN_INFO_KEY, text)
+        conn = self.writer.add_connection(RUN_INFO_TOPIC, 'std_msgs/msg/String',
+                                          typestore=self.typestore)
+        msg = self.typestore.types['std_msgs/msg/String'](data=text)
+        self._write(conn, bytes(self.typestore.serialize_cdr(msg, 'std_msgs/msg/String')))
+
+    def _write(self, conn: Any, data: bytes) -> None:
+        writer = self.writer
+        if writer is None:
+            return
+        try:
+            writer.write(conn, time.time_ns(), data)
+            self.written += 1
+        except OSError as exc:
+            # disk full or gone: stop recording, say why, leave the control loop alone
+            self.failure = f'recording stopped: {exc.strerror or exc}'
+            self.get_logger().error(self.failure)
+            self.writer = None
+            try:
+                writer.close()
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        """Flush and close the bag (idempotent)."""
+        writer, self.writer = self.writer, None
+        if writer is not None:
+            summary = {name: {'messages': t.count, 'sample_gaps': t.gaps}
+                       for name, t in self.tallies.items()}
+            writer.set_custom_data(SUMMARY_KEY, json.dumps(summary))
+            writer.close()
+            text = f'bag closed: {self.path} ({self.written} messages, {self.gaps()} sample gaps)'
+            if self.context.ok():
+                self.get_logger().info(text)
+            else:  # after SIGINT/SIGTERM the context is gone and /rosout with it
+                print(f'[recorder] {text}', file=sys.stderr)
+
+    def gaps(self) -> int:
+        """Samples missing from the loop topics, summed over topics."""
+        return sum(t.gaps for t in self.tallies.values())
+
+    def destroy_node(self) -> None:
+        """Close the bag before the node goes."""
+        self.close()
+        super().destroy_node()
+
+    def _report(self) -> tuple[int, str, dict[str, object]]:
+        state = 'failed' if self.failure else ('recording' if self.writer else 'closed')
+        level = ERROR if self.failure else (WARN if self.gaps() else OK)
+        values: dict[str, object] = {'state': state, 'bag': str(self.path),
+                                     'written': self.written, 'gaps': self.gaps(),
+                                     'failure': self.failure}
+        for name, tally in self.tallies.items():
+            values[f'{name}.count'] = tally.count
+            if tally.period_ns:
+                values[f'{name}.gaps'] = tally.gaps
+        return level, state, values
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Run the recorder node."""
+    return run_nodes(lambda: [RecorderNode()], args, 'rosbag2 recorder for the Furuta loop')
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    raise SystemExit(main())

@@ -221,7 +221,8 @@ def make_executor(kind: str, context: rclpy.context.Context | None = None
     raise ParameterError(f'executor {kind!r} is not one of {EXECUTORS}')
 
 
-def split_args(args: Sequence[str] | None, description: str
+def split_args(args: Sequence[str] | None, description: str,
+               add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
                ) -> tuple[argparse.Namespace, list[str] | None]:
     """Parse this stack's own options (before --ros-args); ROS arguments pass through."""
     import sys
@@ -229,6 +230,8 @@ def split_args(args: Sequence[str] | None, description: str
     parser = argparse.ArgumentParser(prog=argv[0] if argv else None, description=description)
     parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                         help='rclpy executor (default: %(default)s)')
+    if add_arguments is not None:
+        add_arguments(parser)
     options = parser.parse_args(remove_ros_args(argv)[1:])
     return options, argv
 
@@ -245,19 +248,21 @@ def spin(nodes: Iterable[Node], executor_kind: str) -> None:
         executor.shutdown(timeout_sec=1.0)
 
 
-def run_nodes(factory: Callable[[], Sequence[Node]], args: Sequence[str] | None,
-              description: str) -> int:
+def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None,
+              description: str,
+              add_arguments: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
     """The Jazzy main() idiom around ``factory``; returns the process exit code.
 
     A bad parameter or another FurutaError during construction exits with code 2 and
-    one line naming what was wrong, never a traceback.
+    one line naming what was wrong, never a traceback. With ``add_arguments`` the factory
+    is called with the parsed options.
     """
-    options, argv = split_args(args, description)
+    options, argv = split_args(args, description, add_arguments)
     rclpy.init(args=argv)
     nodes: Sequence[Node] = ()
     code = 0
     try:
-        nodes = factory()
+        nodes = factory(options) if add_arguments is not None else factory()
         spin(nodes, options.executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -169,7 +169,8 @@ class Hello:
     """
 
     frame_type: ClassVar[int] = FrameType.HELLO
-    _struct: ClassVar[struct.Struct] = struct.Struct('<4sBHH')
+    #: payload layout, little-endian (PROTOCOL.md has the table)
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct('<4sBHH')
 
     #: requested sample period (us), 0 = board default
     sample_period_us: int = SAMPLE_PERIOD_US
@@ -182,7 +183,7 @@ class Hello:
 
     def payload(self) -> bytes:
         """Payload bytes (after the type byte, before the CRC)."""
-        return self._struct.pack(MAGIC, PROTOCOL_VERSION, self.sample_period_us,
+        return self.LAYOUT.pack(MAGIC, PROTOCOL_VERSION, self.sample_period_us,
                                  self.watchdog_ms)
 
 
@@ -195,7 +196,8 @@ class HelloAck:
     """
 
     frame_type: ClassVar[int] = FrameType.HELLO_ACK
-    _struct: ClassVar[struct.Struct] = struct.Struct('<4sBBHHHBB16s')
+    #: payload layout, little-endian (PROTOCOL.md has the table)
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct('<4sBBHHHBB16s')
     FIRMWARE_LEN: ClassVar[int] = 16
 
     #: :class:`AckStatus` value (an unknown value is kept as is)
@@ -229,7 +231,7 @@ class HelloAck:
 
     def payload(self) -> bytes:
         """Payload bytes (after the type byte, before the CRC)."""
-        return self._struct.pack(MAGIC, PROTOCOL_VERSION, self.status,
+        return self.LAYOUT.pack(MAGIC, PROTOCOL_VERSION, self.status,
                                  self.sample_period_us, self.watchdog_ms,
                                  self.counts_per_rev, self.adc_bits, self.dac_bits,
                                  self.firmware.encode('ascii'))
@@ -248,7 +250,8 @@ class Sample:
     """Board -> PC, one per sample period, sent right after the sensors are latched."""
 
     frame_type: ClassVar[int] = FrameType.SAMPLE
-    _struct: ClassVar[struct.Struct] = struct.Struct('<IihHBhI')
+    #: payload layout, little-endian (PROTOCOL.md has the table)
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct('<IihHBhI')
 
     #: sample number since HELLO_ACK (u32, +1 per period, wraps)
     seq: int
@@ -276,7 +279,7 @@ class Sample:
 
     def payload(self) -> bytes:
         """Payload bytes (after the type byte, before the CRC)."""
-        return self._struct.pack(self.seq, self.encoder, self.tach, self.pot, self.flags,
+        return self.LAYOUT.pack(self.seq, self.encoder, self.tach, self.pot, self.flags,
                                  self.dac_out, self.cmd_seq)
 
     @property
@@ -315,7 +318,8 @@ class Command:
     """PC -> board: the DAC code to apply at once and hold, answering sample ``seq``."""
 
     frame_type: ClassVar[int] = FrameType.COMMAND
-    _struct: ClassVar[struct.Struct] = struct.Struct('<IhB')
+    #: payload layout, little-endian (PROTOCOL.md has the table)
+    LAYOUT: ClassVar[struct.Struct] = struct.Struct('<IhB')
 
     #: ``Sample.seq`` of the sample this command was computed from (u32)
     seq: int
@@ -332,7 +336,7 @@ class Command:
 
     def payload(self) -> bytes:
         """Payload bytes (after the type byte, before the CRC)."""
-        return self._struct.pack(self.seq, self.dac, COMMAND_ENABLE if self.enable else 0)
+        return self.LAYOUT.pack(self.seq, self.dac, COMMAND_ENABLE if self.enable else 0)
 
     @classmethod
     def stop(cls, seq: int) -> Command:
@@ -348,7 +352,8 @@ class ForeignHandshake:
     raw. Encoding one is for tests and emulators of mismatched peers.
     """
 
-    _prefix: ClassVar[struct.Struct] = struct.Struct('<4sB')
+    #: the frozen prefix of HELLO/HELLO_ACK payloads in every version: magic, u8 version
+    PREFIX: ClassVar[struct.Struct] = struct.Struct('<4sB')
 
     #: FrameType.HELLO or FrameType.HELLO_ACK
     frame_type: int
@@ -374,17 +379,17 @@ class ForeignHandshake:
 
     def payload(self) -> bytes:
         """Payload bytes (after the type byte, before the CRC)."""
-        return self._prefix.pack(self.magic, self.protocol_version) + self.rest
+        return self.PREFIX.pack(self.magic, self.protocol_version) + self.rest
 
 
 #: Any decoded frame.
 Frame: TypeAlias = Hello | HelloAck | Sample | Command | ForeignHandshake
 
 _PAYLOAD_LEN: dict[int, int] = {
-    FrameType.HELLO: Hello._struct.size,
-    FrameType.HELLO_ACK: HelloAck._struct.size,
-    FrameType.SAMPLE: Sample._struct.size,
-    FrameType.COMMAND: Command._struct.size,
+    FrameType.HELLO: Hello.LAYOUT.size,
+    FrameType.HELLO_ACK: HelloAck.LAYOUT.size,
+    FrameType.SAMPLE: Sample.LAYOUT.size,
+    FrameType.COMMAND: Command.LAYOUT.size,
 }
 
 
@@ -476,25 +481,25 @@ def _decode_body(frame_type: int, payload: bytes) -> Frame:
     """Frame from its type byte and payload (CRC already checked)."""
     try:
         if frame_type == FrameType.SAMPLE:
-            if len(payload) == 19:
-                return Sample(*Sample._struct.unpack(payload))
+            if len(payload) == Sample.LAYOUT.size:
+                return Sample(*Sample.LAYOUT.unpack(payload))
         elif frame_type == FrameType.COMMAND:
-            if len(payload) == 7:
-                seq, dac, flags = Command._struct.unpack(payload)
+            if len(payload) == Command.LAYOUT.size:
+                seq, dac, flags = Command.LAYOUT.unpack(payload)
                 if flags & ~COMMAND_ENABLE:
                     raise MalformedFrameError(f'COMMAND reserved flag bits set: 0x{flags:02x}')
                 return Command(seq, dac, bool(flags))
         elif frame_type in (FrameType.HELLO, FrameType.HELLO_ACK):
             if len(payload) >= 5:
-                magic, version = ForeignHandshake._prefix.unpack_from(payload)
+                magic, version = ForeignHandshake.PREFIX.unpack_from(payload)
                 if magic != MAGIC or version != PROTOCOL_VERSION:
                     return ForeignHandshake(frame_type, magic, version, payload[5:])
-            if frame_type == FrameType.HELLO and len(payload) == Hello._struct.size:
-                _, _, period, watchdog = Hello._struct.unpack(payload)
+            if frame_type == FrameType.HELLO and len(payload) == Hello.LAYOUT.size:
+                _, _, period, watchdog = Hello.LAYOUT.unpack(payload)
                 return Hello(period, watchdog)
-            if frame_type == FrameType.HELLO_ACK and len(payload) == HelloAck._struct.size:
+            if frame_type == FrameType.HELLO_ACK and len(payload) == HelloAck.LAYOUT.size:
                 _, _, status, period, watchdog, cpr, adc, dac, raw_fw = \
-                    HelloAck._struct.unpack(payload)
+                    HelloAck.LAYOUT.unpack(payload)
                 fw = raw_fw.rstrip(b'\x00')
                 if 0 in fw:
                     raise MalformedFrameError('HELLO_ACK firmware has a 0x00 before its end')

@@ -222,11 +222,22 @@ COMPENSATOR = (
        1e6),
 )
 
+RECORDER = (
+    PERIOD,
+    ParamSpec('bag_path', 'str', 'directory of the rosbag2 bag to write', read_only=True),
+    ParamSpec('storage', 'str', 'bag storage plugin', choices=('mcap', 'sqlite3'),
+              read_only=True),
+    ParamSpec('overwrite', 'bool', 'replace an existing bag at bag_path', read_only=True),
+    ParamSpec('run_info', 'str', 'JSON description of the run, stored in the bag',
+              read_only=True),
+)
+
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'simulator': SIMULATOR,
     'theta_filter': THETA_FILTER,
     'controller': CONTROLLER,
     'friction_compensator': COMPENSATOR,
+    'recorder': RECORDER,
 }
 
 

@@ -9,11 +9,15 @@ Friction F (V) on the arm joint:
 
 * StaticFriction with stick-slip: while stuck the arm is held (phi_dot = 0, F = F_bar,
   the holding torque) as long as |F_bar| <= breakaway(sign F_bar); checked at the start
-  of every sub-step. Above it the arm breaks away in the direction of F_bar and the
-  sliding law applies, with the direction fixed over the sub-step (so the sub-step is
-  smooth). A sliding arm whose velocity crosses zero inside a sub-step is stopped at the
-  end of it (phi_dot = 0, stuck) and re-checked at the next sub-step.
-* LuGre: the bristle state z is integrated with the other states; no stick logic.
+  of every sub-step. F_bar is ``consts.holding_torque(theta, theta_dot, u + arm_torque)``
+  plus the reaction of pendulum_torque, -c cos(theta) pendulum_torque / J1. Above it the
+  arm breaks away in the direction of F_bar and the sliding law applies, with the
+  direction fixed over the sub-step (so the sub-step is smooth). A sliding arm whose
+  velocity crosses zero inside a sub-step is stopped there: the sub-step is redone up to
+  the (linearly interpolated) crossing, the arm is held for the rest of it (phi_dot = 0,
+  stuck) and re-checked at the next sub-step.
+* LuGre: the bristle state z is integrated with the other states; no stick logic (the
+  bristles do it). A sub-step is split where sigma0 |v| / g(v) exceeds 1 / h (fast arm).
 * Viscous-only and no friction: smooth laws, no stick logic.
 
 The inner loop uses plain floats and ``math`` (one step() of 10 sub-steps well under
@@ -173,8 +177,116 @@ def _hold(j1: float, c: float, g: float, uu: float, tp: float, h: float, th: flo
             (f1 + 2.0 * (f2 + f3) + f4) / 6.0)
 
 
+def _lugre(j0: float, j1: float, c: float, g: float, uu: float, tp: float, h: float,
+           phi: float, w: float, th: float, thd: float, z: float, s0: float, s1: float,
+           a0p: float, a0n: float, a1p: float, a1n: float, fvp: float, fvn: float,
+           ivs2: float, sc: float) -> tuple[float, float, float, float, float, float]:
+    """One RK4 step of length h (s) of the arm with LuGre friction (10), z included.
+
+    Returns (phi, phi_dot, theta, theta_dot, z, RK4-weighted mean friction over the step).
+    """
+    h2 = 0.5 * h
+    # stage 1
+    if w >= 0.0:
+        gv = (a0p + a1p * _exp(-w * w * ivs2)) * sc
+        zd1 = w - s0 * w * z / gv
+        f1 = s0 * z + s1 * zd1 + fvp * sc * w
+    else:
+        gv = (a0n + a1n * _exp(-w * w * ivs2)) * sc
+        zd1 = w + s0 * w * z / gv
+        f1 = s0 * z + s1 * zd1 + fvn * sc * w
+    s = _sin(th)
+    co = _cos(th)
+    m11 = j0 + j1 * s * s
+    m12 = c * co
+    r1 = uu - f1 - 2.0 * j1 * s * co * w * thd + c * s * thd * thd
+    r2 = j1 * s * co * w * w + g * s + tp
+    idet = 1.0 / (m11 * j1 - m12 * m12)
+    a1 = (j1 * r1 - m12 * r2) * idet
+    b1 = (m11 * r2 - m12 * r1) * idet
+    # stage 2
+    w2 = w + h2 * a1
+    th2 = th + h2 * thd
+    thd2 = thd + h2 * b1
+    z2 = z + h2 * zd1
+    if w2 >= 0.0:
+        gv = (a0p + a1p * _exp(-w2 * w2 * ivs2)) * sc
+        zd2 = w2 - s0 * w2 * z2 / gv
+        f2 = s0 * z2 + s1 * zd2 + fvp * sc * w2
+    else:
+        gv = (a0n + a1n * _exp(-w2 * w2 * ivs2)) * sc
+        zd2 = w2 + s0 * w2 * z2 / gv
+        f2 = s0 * z2 + s1 * zd2 + fvn * sc * w2
+    s = _sin(th2)
+    co = _cos(th2)
+    m11 = j0 + j1 * s * s
+    m12 = c * co
+    r1 = uu - f2 - 2.0 * j1 * s * co * w2 * thd2 + c * s * thd2 * thd2
+    r2 = j1 * s * co * w2 * w2 + g * s + tp
+    idet = 1.0 / (m11 * j1 - m12 * m12)
+    a2 = (j1 * r1 - m12 * r2) * idet
+    b2 = (m11 * r2 - m12 * r1) * idet
+    # stage 3
+    w3 = w + h2 * a2
+    th3 = th + h2 * thd2
+    thd3 = thd + h2 * b2
+    z3 = z + h2 * zd2
+    if w3 >= 0.0:
+        gv = (a0p + a1p * _exp(-w3 * w3 * ivs2)) * sc
+        zd3 = w3 - s0 * w3 * z3 / gv
+        f3 = s0 * z3 + s1 * zd3 + fvp * sc * w3
+    else:
+        gv = (a0n + a1n * _exp(-w3 * w3 * ivs2)) * sc
+        zd3 = w3 + s0 * w3 * z3 / gv
+        f3 = s0 * z3 + s1 * zd3 + fvn * sc * w3
+    s = _sin(th3)
+    co = _cos(th3)
+    m11 = j0 + j1 * s * s
+    m12 = c * co
+    r1 = uu - f3 - 2.0 * j1 * s * co * w3 * thd3 + c * s * thd3 * thd3
+    r2 = j1 * s * co * w3 * w3 + g * s + tp
+    idet = 1.0 / (m11 * j1 - m12 * m12)
+    a3 = (j1 * r1 - m12 * r2) * idet
+    b3 = (m11 * r2 - m12 * r1) * idet
+    # stage 4
+    w4 = w + h * a3
+    th4 = th + h * thd3
+    thd4 = thd + h * b3
+    z4 = z + h * zd3
+    if w4 >= 0.0:
+        gv = (a0p + a1p * _exp(-w4 * w4 * ivs2)) * sc
+        zd4 = w4 - s0 * w4 * z4 / gv
+        f4 = s0 * z4 + s1 * zd4 + fvp * sc * w4
+    else:
+        gv = (a0n + a1n * _exp(-w4 * w4 * ivs2)) * sc
+        zd4 = w4 + s0 * w4 * z4 / gv
+        f4 = s0 * z4 + s1 * zd4 + fvn * sc * w4
+    s = _sin(th4)
+    co = _cos(th4)
+    m11 = j0 + j1 * s * s
+    m12 = c * co
+    r1 = uu - f4 - 2.0 * j1 * s * co * w4 * thd4 + c * s * thd4 * thd4
+    r2 = j1 * s * co * w4 * w4 + g * s + tp
+    idet = 1.0 / (m11 * j1 - m12 * m12)
+    a4 = (j1 * r1 - m12 * r2) * idet
+    b4 = (m11 * r2 - m12 * r1) * idet
+    h6 = h / 6.0
+    return (phi + h6 * (w + 2.0 * (w2 + w3) + w4),
+            w + h6 * (a1 + 2.0 * (a2 + a3) + a4),
+            th + h6 * (thd + 2.0 * (thd2 + thd3) + thd4),
+            thd + h6 * (b1 + 2.0 * (b2 + b3) + b4),
+            z + h6 * (zd1 + 2.0 * (zd2 + zd3) + zd4),
+            (f1 + 2.0 * (f2 + f3) + f4) / 6.0)
+
+
 class Plant:
-    """Nonlinear Furuta pendulum with arm friction, one ``step`` per sample (ZOH input)."""
+    """Nonlinear Furuta pendulum with arm friction, one ``step`` per sample (ZOH input).
+
+    ``state``: snapshot of the current :class:`PlantState`. ``friction_force``: the
+    friction torque F (V) acting during the last sub-step (its RK4-weighted mean; the
+    holding torque F_bar while stuck). Bad construction arguments raise ParameterError,
+    non-finite run-time inputs InputError (the state is then left unchanged).
+    """
 
     def __init__(self, consts: FurutaConstants, friction: FrictionLaw, period: float = 1e-3,
                  substeps: int = 10, initial: PlantState | None = None) -> None:
@@ -349,13 +461,15 @@ class Plant:
         self.friction_force = force
 
     def _run_lugre(self, uu: float, tp: float, t: float) -> None:
-        """Sub-steps for LuGreFriction: z integrated with the mechanical states."""
+        """Sub-steps for LuGreFriction: z integrated with the mechanical states.
+
+        The bristle relaxation rate sigma0 |v| / g(v) grows with speed; a sub-step where it
+        exceeds 1 / h is split so that RK4 stays accurate and stable at any arm speed.
+        """
         law = self.friction
         assert isinstance(law, LuGreFriction)
         j0, j1, c, g = self._c
         h = self._h
-        h2 = 0.5 * h
-        h6 = h / 6.0
         s0 = law.sigma0
         s1 = law.sigma1
         a0p, a0n = self._fc
@@ -366,95 +480,20 @@ class Plant:
         force = self.friction_force
         for i in range(self.substeps):
             sc = self._scale(t + i * h)
-            # stage 1
             if w >= 0.0:
-                gv = (a0p + a1p * _exp(-w * w * ivs2)) * sc
-                zd1 = w - s0 * w * z / gv
-                f1 = s0 * z + s1 * zd1 + fvp * sc * w
+                rate = s0 * w / ((a0p + a1p * _exp(-w * w * ivs2)) * sc)
             else:
-                gv = (a0n + a1n * _exp(-w * w * ivs2)) * sc
-                zd1 = w + s0 * w * z / gv
-                f1 = s0 * z + s1 * zd1 + fvn * sc * w
-            s = _sin(th)
-            co = _cos(th)
-            m11 = j0 + j1 * s * s
-            m12 = c * co
-            r1 = uu - f1 - 2.0 * j1 * s * co * w * thd + c * s * thd * thd
-            r2 = j1 * s * co * w * w + g * s + tp
-            idet = 1.0 / (m11 * j1 - m12 * m12)
-            a1 = (j1 * r1 - m12 * r2) * idet
-            b1 = (m11 * r2 - m12 * r1) * idet
-            # stage 2
-            w2 = w + h2 * a1
-            th2 = th + h2 * thd
-            thd2 = thd + h2 * b1
-            z2 = z + h2 * zd1
-            if w2 >= 0.0:
-                gv = (a0p + a1p * _exp(-w2 * w2 * ivs2)) * sc
-                zd2 = w2 - s0 * w2 * z2 / gv
-                f2 = s0 * z2 + s1 * zd2 + fvp * sc * w2
-            else:
-                gv = (a0n + a1n * _exp(-w2 * w2 * ivs2)) * sc
-                zd2 = w2 + s0 * w2 * z2 / gv
-                f2 = s0 * z2 + s1 * zd2 + fvn * sc * w2
-            s = _sin(th2)
-            co = _cos(th2)
-            m11 = j0 + j1 * s * s
-            m12 = c * co
-            r1 = uu - f2 - 2.0 * j1 * s * co * w2 * thd2 + c * s * thd2 * thd2
-            r2 = j1 * s * co * w2 * w2 + g * s + tp
-            idet = 1.0 / (m11 * j1 - m12 * m12)
-            a2 = (j1 * r1 - m12 * r2) * idet
-            b2 = (m11 * r2 - m12 * r1) * idet
-            # stage 3
-            w3 = w + h2 * a2
-            th3 = th + h2 * thd2
-            thd3 = thd + h2 * b2
-            z3 = z + h2 * zd2
-            if w3 >= 0.0:
-                gv = (a0p + a1p * _exp(-w3 * w3 * ivs2)) * sc
-                zd3 = w3 - s0 * w3 * z3 / gv
-                f3 = s0 * z3 + s1 * zd3 + fvp * sc * w3
-            else:
-                gv = (a0n + a1n * _exp(-w3 * w3 * ivs2)) * sc
-                zd3 = w3 + s0 * w3 * z3 / gv
-                f3 = s0 * z3 + s1 * zd3 + fvn * sc * w3
-            s = _sin(th3)
-            co = _cos(th3)
-            m11 = j0 + j1 * s * s
-            m12 = c * co
-            r1 = uu - f3 - 2.0 * j1 * s * co * w3 * thd3 + c * s * thd3 * thd3
-            r2 = j1 * s * co * w3 * w3 + g * s + tp
-            idet = 1.0 / (m11 * j1 - m12 * m12)
-            a3 = (j1 * r1 - m12 * r2) * idet
-            b3 = (m11 * r2 - m12 * r1) * idet
-            # stage 4
-            w4 = w + h * a3
-            th4 = th + h * thd3
-            thd4 = thd + h * b3
-            z4 = z + h * zd3
-            if w4 >= 0.0:
-                gv = (a0p + a1p * _exp(-w4 * w4 * ivs2)) * sc
-                zd4 = w4 - s0 * w4 * z4 / gv
-                f4 = s0 * z4 + s1 * zd4 + fvp * sc * w4
-            else:
-                gv = (a0n + a1n * _exp(-w4 * w4 * ivs2)) * sc
-                zd4 = w4 + s0 * w4 * z4 / gv
-                f4 = s0 * z4 + s1 * zd4 + fvn * sc * w4
-            s = _sin(th4)
-            co = _cos(th4)
-            m11 = j0 + j1 * s * s
-            m12 = c * co
-            r1 = uu - f4 - 2.0 * j1 * s * co * w4 * thd4 + c * s * thd4 * thd4
-            r2 = j1 * s * co * w4 * w4 + g * s + tp
-            idet = 1.0 / (m11 * j1 - m12 * m12)
-            a4 = (j1 * r1 - m12 * r2) * idet
-            b4 = (m11 * r2 - m12 * r1) * idet
-            phi += h6 * (w + 2.0 * (w2 + w3) + w4)
-            w += h6 * (a1 + 2.0 * (a2 + a3) + a4)
-            th += h6 * (thd + 2.0 * (thd2 + thd3) + thd4)
-            thd += h6 * (b1 + 2.0 * (b2 + b3) + b4)
-            z += h6 * (zd1 + 2.0 * (zd2 + zd3) + zd4)
-            force = (f1 + 2.0 * (f2 + f3) + f4) / 6.0
+                rate = -s0 * w / ((a0n + a1n * _exp(-w * w * ivs2)) * sc)
+            if rate * h <= 1.0:
+                phi, w, th, thd, z, force = _lugre(j0, j1, c, g, uu, tp, h, phi, w, th, thd, z,
+                                                   s0, s1, a0p, a0n, a1p, a1n, fvp, fvn, ivs2,
+                                                   sc)
+                continue
+            m = math.ceil(rate * h)
+            hm = h / m
+            for _ in range(m):
+                phi, w, th, thd, z, force = _lugre(j0, j1, c, g, uu, tp, hm, phi, w, th, thd,
+                                                   z, s0, s1, a0p, a0n, a1p, a1n, fvp, fvn,
+                                                   ivs2, sc)
         self._phi, self._w, self._th, self._thd, self._z = phi, w, th, thd, z
         self.friction_force = force

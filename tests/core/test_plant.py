@@ -399,6 +399,18 @@ def test_lugre_plant_force_settles_on_g_sign_v(v0: float) -> None:
                                                            v), rel=1e-5)
 
 
+@pytest.mark.parametrize('v0', [80.0, -300.0])
+def test_lugre_plant_stays_accurate_at_high_arm_speed(v0: float) -> None:
+    """sigma0 |v| / g * h > 2.8 here: a plain 0.1 ms RK4 step on z would blow up."""
+    law = PAPER_LUGRE
+    assert 80.0 * abs(v0) / 0.21 * 1e-4 > 2.8
+    plant = Plant(ARM_ONLY, law, initial=state(phi_dot=v0))
+    for _ in range(100):
+        s = plant.step(law.steady_state_force(v0, 0.0))
+    assert s.phi_dot == pytest.approx(v0, rel=1e-5)
+    assert plant.friction_force == pytest.approx(math.copysign(0.21, v0), rel=1e-9)
+
+
 def test_lugre_plant_drift_scales_the_friction() -> None:
     drift = Drift(0.4, 1000.0, math.pi / 2)            # scale ~1.4 for the whole run
     law = LuGreFriction(Directional(0.21, 0.3), Directional(0.04, 0.06), 80.0, 1.5,
@@ -496,10 +508,10 @@ def test_bad_plant_parameters(kwargs: dict[str, float], words: tuple[str, ...]) 
 
 def test_too_few_substeps_for_a_stiff_lugre_law_is_refused() -> None:
     stiff = LuGreFriction(Directional(0.21, 0.21), Directional(0.02, 0.02), 80.0, 1000.0)
-    with pytest.raises(ParameterError, match=r'substeps=10 .* use substeps >= \d+'):
+    with pytest.raises(ParameterError, match=r'substeps=10 .* use substeps >= \d+') as info:
         Plant(K, stiff, substeps=10)
-    # the suggested number works and integrates stably
-    need = int(str(pytest.raises(ParameterError, Plant, K, stiff).value).rsplit(' ', 1)[1])
+    # the suggested number works and integrates stably (the bristles hold the arm)
+    need = int(str(info.value).rsplit(' ', 1)[1])
     plant = Plant(K, stiff, substeps=need, initial=state(theta=0.01))
     for _ in range(50):
         s = plant.step(0.1)

@@ -310,10 +310,10 @@ def test_sample_flag_properties() -> None:
 
 def test_malformed_frames_are_counted_and_skipped() -> None:
     good = Sample(5, 6, 7, 8, 0, 0, 0)
-    bad_pot = Sample._struct.pack(1, 0, 0, 4096, 0, 0, 0)
-    bad_tach = Sample._struct.pack(1, 0, 2047 + 1, 0, 0, 0, 0)
-    bad_dac = Command._struct.pack(1, -2049, 1)
-    bad_bits = Command._struct.pack(1, 0, 0x03)
+    bad_pot = Sample.LAYOUT.pack(1, 0, 0, 4096, 0, 0, 0)
+    bad_tach = Sample.LAYOUT.pack(1, 0, 2047 + 1, 0, 0, 0, 0)
+    bad_dac = Command.LAYOUT.pack(1, -2049, 1)
+    bad_bits = Command.LAYOUT.pack(1, 0, 0x03)
     ack = HelloAck(0, 1000, 50, 1000, 12, 12, 'fw').payload()
     cases = [
         p.frame_bytes(0x7A, b'\x01\x02'),  # unknown type

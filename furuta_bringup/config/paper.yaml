@@ -94,3 +94,27 @@ recorder:
     storage: mcap
     overwrite: false
     run_info: ''                  # furuta run fills it with the run's JSON description
+
+driver:                           # furuta_hw driver node (the real rig); see furuta_hw/README_hw.md
+  ros__parameters:
+    port: /dev/ttyACM0
+    baud: 921600                  # bit/s; PROTOCOL.md "Baud rate" has the budget
+    board_watchdog_ms: 50         # board: no valid command for 50 ms -> output 0, latched
+    command_timeout: 0.005        # s; PC side: no fresh command for five samples -> 0
+    connect_timeout: 0.0          # s; 0 = exit at once when the port is missing or busy
+    reconnect: true
+    retry_interval: 0.5           # s
+    sample_timeout: 0.1           # s
+    calibration:
+      counts_per_rev: 1000        # 250 pulses/rev x4 quadrature
+      encoder_direction: 1
+      encoder_zero: 0             # counts; ~/zero sets it
+      tach_gain: 1.0              # V per rad/s
+      tach_offset: 0.0            # V
+      pot_offset: 0.0             # rad; ~/zero sets it
+      pot_gain: 1.0
+      dac_scale: 1.0              # DAC V per V of command
+    limits:
+      u_max: 10.0                 # V
+      phi_max: 3.5                # rad; above the controller's phi_limit (3.0)
+      theta_max: 0.78             # rad; just inside the pot range (+-pi/4)

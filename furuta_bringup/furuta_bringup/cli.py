@@ -8,6 +8,7 @@ import math
 import os
 import sys
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -140,10 +141,20 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 1
     print_summary(result, args.compensator, args.settle)
     if args.bag:
-        print(f'bag: {args.bag}')
+        _finish_bag(args.bag, 'recorder' in result.dead or 'composed' in result.dead)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     return 0 if result.ok else 1
+
+
+def _finish_bag(bag: str, recorder_died: bool) -> None:
+    from furuta_bringup.recorder_node import repair_bag
+
+    if recorder_died and Path(bag).is_dir():
+        recovered = repair_bag(bag)
+        print(f'bag: {bag} (the recorder died; repaired, {recovered} messages recovered)')
+    else:
+        print(f'bag: {bag}')
 
 
 def loop_arrays(result: Any) -> dict[str, Any]:

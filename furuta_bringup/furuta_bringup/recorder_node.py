@@ -204,6 +204,76 @@ class RecorderNode(Node):
         return level, state, values
 
 
+def repair_bag(path: str | Path) -> int:
+    """Make a bag readable after the recorder was killed; return the messages recovered.
+
+    A killed MCAP bag has its complete chunks on disk but no summary and no
+    metadata.yaml. This reads every record up to the first incomplete one and writes
+    a complete bag in its place (the damaged file is kept as ``*.mcap.damaged``).
+    A bag that has its metadata.yaml is left alone and 0 is returned.
+    """
+    bag = Path(path)
+    if (bag / 'metadata.yaml').exists():
+        return 0
+    files = sorted(bag.glob('*.mcap'))
+    if not files:
+        raise RecorderError(f'{bag} holds no metadata.yaml and no .mcap file to repair')
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    damaged = files[0].with_suffix('.mcap.damaged')
+    files[0].rename(damaged)
+    try:
+        count = _rewrite(damaged, bag, files[0].name, typestore)
+    except BaseException:
+        damaged.rename(files[0])
+        shutil.rmtree(bag.with_name(bag.name + '.repairing'), ignore_errors=True)
+        raise
+    return count
+
+
+def _rewrite(damaged: Path, bag: Path, name: str, typestore: Any) -> int:
+    """Copy every complete record of ``damaged`` into a new complete bag at ``bag``."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message, Schema
+    from mcap.stream_reader import StreamReader
+
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    connections: dict[int, Any] = {}
+    count = 0
+    tmp = bag.with_name(bag.name + '.repairing')
+    writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    try:
+        with damaged.open('rb') as stream:
+            try:
+                for record in StreamReader(stream).records:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message) and record.channel_id in channels:
+                        if record.channel_id not in connections:
+                            ch = channels[record.channel_id]
+                            connections[record.channel_id] = writer.add_connection(
+                                ch.topic, schemas[ch.schema_id].name, typestore=typestore,
+                                serialization_format=ch.message_encoding)
+                        writer.write(connections[record.channel_id], record.log_time,
+                                     record.data)
+                        count += 1
+            except (McapError, EOFError, ValueError, struct.error):
+                pass  # the record the kill cut short, and everything after it
+    finally:
+        writer.close()
+    for produced in tmp.iterdir():
+        target = bag / (name if produced.suffix == '.mcap' else produced.name)
+        produced.rename(target)
+    tmp.rmdir()
+    if (bag / 'metadata.yaml').exists():
+        meta = (bag / 'metadata.yaml').read_text()
+        (bag / 'metadata.yaml').write_text(meta.replace(f'{tmp.name}.mcap', name))
+    return count
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Run the recorder node."""
     return run_nodes(lambda: [RecorderNode()], args, 'rosbag2 recorder for the Furuta loop')

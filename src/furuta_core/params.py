@@ -232,12 +232,53 @@ RECORDER = (
               read_only=True),
 )
 
+DRIVER = (
+    PERIOD,
+    ParamSpec('port', 'str', 'serial device of the board (a symlink works, e.g. the emulator '
+              'link)', read_only=True),
+    ParamSpec('baud', 'int', 'UART rate, 8N1 (ignored by USB CDC-ACM boards)', 'bit/s',
+              low=1200, high=12_000_000, read_only=True),
+    ParamSpec('board_watchdog_ms', 'int', 'board watchdog requested in HELLO: no valid command '
+              'for this long -> the board outputs 0 and latches WATCHDOG_TRIPPED', 'ms',
+              low=2, high=1000, read_only=True),
+    _f('command_timeout', 'PC-side watchdog: no fresh command for this long -> the driver '
+       'sends 0 (counted)', 's', 1e-4, 1.0),
+    _f('connect_timeout', 'at start, retry a missing, busy or silent port for this long '
+       '(0: exit at once)', 's', 0.0, 1e6, True),
+    ParamSpec('reconnect', 'bool', 'after an unplug, reconnect when the port returns (false: '
+              'exit non-zero)', read_only=True),
+    _f('retry_interval', 'time between attempts to reopen the port', 's', 0.05, 60.0),
+    _f('sample_timeout', 'no sample for this long while streaming -> stalled; twice this -> '
+       'new HELLO', 's', 0.005, 10.0),
+    ParamSpec('calibration.counts_per_rev', 'int', 'arm encoder counts per revolution (250 '
+              'pulses x4 quadrature); must match the board', 'counts', low=4, high=1_000_000,
+              read_only=True),
+    ParamSpec('calibration.encoder_direction', 'int', 'sign of phi per encoder count: 1 or -1',
+              low=-1, high=1, read_only=True),
+    ParamSpec('calibration.encoder_zero', 'int', 'encoder count that reads phi = 0 (~/zero '
+              'sets it)', 'counts', low=-2**31, high=2**31 - 1),
+    _f('calibration.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0),
+    _f('calibration.tach_offset', 'tachometer voltage at rest', 'V', -1.0, 1.0),
+    _f('calibration.pot_offset', 'potentiometer angle that reads theta = 0 (~/zero sets it)',
+       'rad', -1.5, 1.5),
+    _f('calibration.pot_gain', 'potentiometer gain, theta = gain (angle - offset); |gain| >= '
+       '1e-3', '', -100.0, 100.0),
+    _f('calibration.dac_scale', 'DAC volts per volt of command u (negative reverses the '
+       'motor); |scale| >= 1e-3', 'V/V', -10.0, 10.0, True),
+    _f('limits.u_max', 'commands are clamped to +-u_max', 'V', 0.0, 10.0),
+    _f('limits.phi_max', 'driver cut-off: output 0 while |phi| exceeds this', 'rad', 0.01,
+       1000.0),
+    _f('limits.theta_max', 'driver cut-off: output 0 while |theta| exceeds this', 'rad', 0.01,
+       0.79),
+)
+
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'simulator': SIMULATOR,
     'theta_filter': THETA_FILTER,
     'controller': CONTROLLER,
     'friction_compensator': COMPENSATOR,
     'recorder': RECORDER,
+    'driver': DRIVER,
 }
 
 

@@ -28,6 +28,7 @@ setup(
     entry_points={
         'console_scripts': [
             'driver = furuta_hw.driver_node:main',
+            'board_emulator = furuta_hw.board_emulator:main',
         ],
     },
 )

@@ -24,7 +24,7 @@ simulator:
     disturbance_pulse: 0.05
     substeps: 10
     seed: 0
-    initial_state: [0.0, 0.0, 0.0, 0.0]
+    initial_state: [0.0, 0.0, 0.02, 0.0]   # released 0.02 rad off upright
     lockstep_timeout: 0.5
     command_timeout: 0.005
     plant:                        # the true plant; equal to the design model here
@@ -47,7 +47,7 @@ simulator:
       drift_period: 60.0
     sensors:
       theta_noise: 0.0002          # rad, below one 12-bit pot step (3.8e-4 rad)
-      tach_noise: 0.005            # rad/s
+      tach_noise: 0.02             # rad/s: an analog tachometer on a brushed motor
       tach_gain: 1.0               # V per rad/s, read by a 12-bit ADC over +-10 V
       tach_offset: 0.0
 
@@ -66,16 +66,20 @@ controller:
     theta_limit: 0.7              # pot range is +-pi/4 = +-0.785 rad
     phi_limit: 3.0
     stale_after: 0.005            # five samples
+    excitation:                   # PRBS on u_bar for furuta identify; 0 V = off
+      amplitude: 0.0
+      bit_period: 0.05
+      seed: 1
 
 friction_compensator:
   ros__parameters:
     method: none
     coulomb:                      # (7) and (9)
       fc: 0.21
-      delta_v: 0.05
+      delta_v: 0.2                # 10 x the tachometer noise (0.02 rad/s): no chatter
     stiction:                     # (9)
       fs: 0.25
-      velocity_threshold: 0.05
+      velocity_threshold: 0.2     # as delta_v: below 10 sigma of tachometer noise is 'rest'
     lugre:                        # (11), (12), 5.5
       alpha0: 0.21
       alpha1: 0.022

@@ -128,9 +128,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    sets = parse_sets(args.set or [])
+    if args.excitation:
+        sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
                       executor=args.executor, duration=args.duration, params=args.params or (),
-                      sets=parse_sets(args.set or []), namespace=args.namespace or '',
+                      sets=sets, namespace=args.namespace or '',
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite)
     try:
@@ -240,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help='ROS 2 parameter file(s) applied over paper.yaml, in order')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='one parameter, e.g. controller.arm_hold=0.1 (YAML-typed)')
+    p.add_argument('--excitation', type=float, metavar='V',
+                   help='add a PRBS of this amplitude to u_bar while balancing (identification)')
     p.add_argument('--bag', metavar='DIR', help='record the run to a rosbag2 bag at DIR')
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='bag storage (default: %(default)s)')

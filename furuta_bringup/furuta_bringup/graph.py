@@ -76,6 +76,7 @@ class RunOptions:
     bag: str | None = None
     storage: str = 'mcap'
     overwrite: bool = False
+    watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -177,15 +178,17 @@ class NodeReport:
 class Monitor(Node):
     """The bringup's own node: graph checks, /diagnostics, and the loop signals."""
 
-    def __init__(self, namespace: str, context: rclpy.context.Context) -> None:
+    def __init__(self, namespace: str, context: rclpy.context.Context,
+                 watch_loop: bool = True) -> None:
         super().__init__('furuta_run', namespace=namespace or None, context=context)
         self.reports: dict[str, NodeReport] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        for topic in self.samples:
+        for topic in self.samples if watch_loop else ():
             self.create_subscription(JointState, topic, self._recorder(topic), MONITOR_QOS)
+        self._watching = watch_loop
         self.start_client = self.create_client(Trigger, 'simulator/start')
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -214,7 +217,7 @@ class Monitor(Node):
             name = self.resolve_topic_name(topic)
             have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
             # the monitor itself subscribes to state, linear_control and command
-            own = 1 if topic in self.samples else 0
+            own = 1 if self._watching and topic in self.samples else 0
             if have_p < pubs or have_s - own < subs:
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
@@ -334,7 +337,7 @@ class GraphRun:
         rclpy.init(context=context, args=['furuta_run'])
         monitor: Monitor | None = None
         try:
-            monitor = Monitor(opts.namespace, context)
+            monitor = Monitor(opts.namespace, context, opts.watch_loop)
             executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:

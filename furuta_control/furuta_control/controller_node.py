@@ -1,5 +1,8 @@
 """controller node: u_bar = -L x (4) with the supervisor that decides who may drive the arm.
 
+With ``excitation.amplitude`` > 0 a PRBS is added to u_bar while balancing (for
+``furuta identify``).
+
 Publishes ``linear_control`` (JointState, joint ``arm``, effort = u_bar in V) stamped with
 the state's t_k; header.frame_id carries the supervisor state (``disarmed``, ``waiting``,
 ``balancing``, ``fault``), which the compensator forwards with the command and the
@@ -18,6 +21,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from furuta_core.design import gain_from_params
+from furuta_core.excitation import Prbs, PrbsConfig
 from furuta_core.loop import linear_control, period_ns, stamp_seconds
 from furuta_core.params import ParamValue, get_float
 from furuta_core.supervisor import Supervisor, SupervisorConfig, SupervisorState
@@ -41,12 +45,14 @@ class ControllerConfig:
 
     gain: tuple[float, float, float, float]
     supervisor: SupervisorConfig
+    excitation: PrbsConfig
 
     @classmethod
     def from_params(cls, values: Mapping[str, ParamValue]) -> ControllerConfig:
         """Build (and validate) from the controller's parameter values."""
         g = [float(v) for v in gain_from_params(values)]
-        return cls(gain=(g[0], g[1], g[2], g[3]), supervisor=SupervisorConfig.from_params(values))
+        return cls(gain=(g[0], g[1], g[2], g[3]), supervisor=SupervisorConfig.from_params(values),
+                   excitation=PrbsConfig.from_params(values))
 
 
 class ControllerNode(Node):
@@ -59,6 +65,7 @@ class ControllerNode(Node):
         config: ControllerConfig = self._params.config
         self.gain = config.gain
         self.supervisor = supervisor or Supervisor(config.supervisor)
+        self.excitation = Prbs(config.excitation)
         self.period_ns = period_ns(get_float(self._params.values, 'period'))
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
         self.counter = StampCounter(self.period_ns)
@@ -77,6 +84,7 @@ class ControllerNode(Node):
 
     def _on_params(self, config: ControllerConfig, _values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor
+        self.excitation = Prbs(config.excitation)
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
 
     def _on_state(self, msg: JointState) -> None:
@@ -94,8 +102,10 @@ class ControllerNode(Node):
         age_ns = self.get_clock().now().nanoseconds - stamp_ns
         if age_ns > self._stale_ns:
             self.supervisor.stale(age_ns * 1e-9)
-        state = self.supervisor.update(x, stamp_seconds(stamp_ns))
-        u_bar = linear_control(self.gain, x) if state is SupervisorState.BALANCING else 0.0
+        t = stamp_seconds(stamp_ns)
+        state = self.supervisor.update(x, t)
+        u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
+                 if state is SupervisorState.BALANCING else 0.0)
         out = self._out
         out.header.stamp = msg.header.stamp
         out.header.frame_id = state.value

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from .compensators import Compensator, compensator_from_params
 from .design import gain_from_params
+from .excitation import Prbs, PrbsConfig
 from .filters import ThetaFilter
 from .loop import actuator_command, linear_control, stamp_seconds
 from .params import ParamValue, resolve
@@ -69,6 +70,7 @@ class ClosedLoop:
         self.filter = ThetaFilter.from_params(params['theta_filter'])
         self.gain = [float(v) for v in gain_from_params(params['controller'])]
         self.supervisor = Supervisor(SupervisorConfig.from_params(params['controller']))
+        self.excitation = Prbs(PrbsConfig.from_params(params['controller']))
         self.compensator: Compensator = compensator_from_params(
             params['friction_compensator'], np.asarray(self.gain))
 
@@ -80,7 +82,7 @@ class ClosedLoop:
         t = stamp_seconds(m.stamp_ns)
         state = self.supervisor.update(x, t)
         enabled = state is SupervisorState.BALANCING
-        u_bar = linear_control(self.gain, x) if enabled else 0.0
+        u_bar = linear_control(self.gain, x) + self.excitation.value(t) if enabled else 0.0
         f_hat = self.compensator.step(x, u_bar)
         u = actuator_command(u_bar, f_hat, enabled)
         self.rig.advance(u)

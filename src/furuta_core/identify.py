@@ -38,6 +38,7 @@ controller's excitation option does in the node graph.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -49,6 +50,7 @@ from numpy.typing import NDArray
 
 from .closed_loop import STATE_CODES, ClosedLoop, Trajectory, resolve_all
 from .errors import InputError, ParameterError, check_range
+from .model import FurutaConstants, LinearModel
 from .loop import actuator_command, linear_control, stamp_seconds
 from .params import ParamValue
 from .supervisor import SupervisorState
@@ -152,6 +154,7 @@ class ExcitedClosedLoop(ClosedLoop):
         start = len(self.theta_raw)
         traj = super().run(duration)
         traj.meta['theta_raw'] = np.asarray(self.theta_raw[start:], dtype=np.float64)
+        traj.meta['parameters'] = {node: dict(values) for node, values in self.params.items()}
         if self.excitation is not None:
             traj.meta['excitation'] = {'kind': 'prbs', 'amplitude': self.excitation.amplitude,
                                        'bit_period': self.excitation.bit_period,
@@ -206,7 +209,7 @@ class Identification:
     residual_std_theta: float       # rad/s^2
     samples: int                    # samples offered
     samples_used: int               # samples in the regression
-    breakaways: int
+    stuck_stretches: int            # stretches where the arm stuck (for Fs)
     settings: dict[str, float]
     notes: list[str] = field(default_factory=list)
 
@@ -252,50 +255,52 @@ def _dilate(mask: BoolArray, radius: int) -> BoolArray:
     return out
 
 
-def _hac_half_widths(x: FloatArray, e: FloatArray, lag: int) -> FloatArray:
-    """95 % half-widths of OLS coefficients with a Newey-West (Bartlett, ``lag``) covariance."""
-    xtx_inv = np.linalg.pinv(x.T @ x)
-    z = x * e[:, None]
-    s = z.T @ z
-    for j in range(1, min(lag, len(e) - 1) + 1):
-        g = z[j:].T @ z[:-j]
-        s += (1.0 - j / (lag + 1.0)) * (g + g.T)
-    cov = xtx_inv @ s @ xtx_inv
-    half: FloatArray = _Z95 * np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return half
-
-
-def _fit(x: FloatArray, y: FloatArray, lag: int) -> EquationFit:
-    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-    resid = y - x @ coef
-    ss_tot = float(np.sum((y - y.mean()) ** 2))
-    r2 = 1.0 - float(np.sum(resid ** 2)) / ss_tot if ss_tot > 0.0 else math.nan
-    half = _hac_half_widths(x, resid, lag)
-    return EquationFit(tuple(float(c) for c in coef), tuple(float(h) for h in half), r2,
-                       float(np.std(resid)))
-
-
 def _ratio(num: float, den: float, var_num: float, var_den: float) -> tuple[float, float]:
     """num/den and its delta-method variance (covariance neglected)."""
     r = num / den
     return r, var_num / den ** 2 + r ** 2 * var_den / den ** 2
 
 
+@dataclass
+class _Stretch:
+    """The filtered signals of one gap-free stretch (rad, rad/s, rad/s^2, V)."""
+
+    theta: FloatArray
+    theta_d: FloatArray
+    theta_dd: FloatArray
+    phi_d: FloatArray
+    phi_dd: FloatArray
+    u: FloatArray
+    sign: FloatArray
+    keep: BoolArray
+
+
+def _stretches(valid: BoolArray, gap: BoolArray, min_len: int) -> list[tuple[int, int]]:
+    """[start, stop) of the runs of ``valid`` with no gap inside, at least ``min_len`` long."""
+    out: list[tuple[int, int]] = []
+    for a, b in _segments(valid, 1):
+        cuts = [a, *[int(i) for i in np.flatnonzero(gap[a + 1:b]) + a + 1], b]
+        out.extend((c0, c1) for c0, c1 in itertools.pairwise(cuts) if c1 - c0 >= min_len)
+    return out
+
+
 def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatArray,
              u: FloatArray, valid: BoolArray, *, cutoff: float = 15.0,
              stick_velocity: float = 0.02, margin: float | None = None,
-             edge: float | None = None, min_breakaways: int = 3,
-             centrifugal: bool = True) -> Identification:
+             edge: float | None = None, nonlinear: bool = True,
+             min_breakaways: int = 3) -> Identification:
     """Identify (a23, a43, b21, b41, Fc, Fs) from sampled data (see the module docstring).
 
     t: sample times (s), uniformly spaced where valid; phi (rad, encoder), phi_dot (rad/s,
-    tachometer), theta (rad, raw potentiometer), u (V, the applied command); valid: samples
-    to use (e.g. balancing, no gap). cutoff: filter corner (Hz); stick_velocity (rad/s);
-    margin, edge (s): default 2 / cutoff and 3 / cutoff.
+    tachometer; NaN if none: the encoder's derivative is used), theta (rad, raw
+    potentiometer), u (V, the applied command); valid: samples to use (balancing).
+    cutoff: filter corner (Hz); stick_velocity (rad/s); margin, edge (s): default 2 / cutoff
+    and 3 / cutoff; nonlinear: correct for the terms of the nonlinear model that vanish
+    at upright (fixed-point iteration).
     """
-    arrays = {'phi': phi, 'phi_dot': phi_dot, 'theta': theta, 'u': u, 'valid': valid}
     n = t.shape[0]
-    for name, a in arrays.items():
+    for name, a in (('phi', phi), ('phi_dot', phi_dot), ('theta', theta), ('u', u),
+                    ('valid', valid)):
         if a.shape != (n,):
             raise InputError(f'{name} has shape {a.shape}; expected ({n},) like t')
     if n < 3:
@@ -303,93 +308,109 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     h = float(np.median(np.diff(t)))
     if not h > 0.0:
         raise InputError('t must increase')
-    nyquist = 0.5 / h
-    check_range('cutoff', cutoff, 0.0, 0.45 * nyquist, low_open=True)
+    check_range('cutoff', cutoff, 0.0, 0.2 / h, low_open=True)
     check_range('stick_velocity', stick_velocity, 0.0, low_open=True)
     margin = 2.0 / cutoff if margin is None else check_range('margin', margin, 0.0)
     edge = 3.0 / cutoff if edge is None else check_range('edge', edge, 0.0)
+    notes: list[str] = []
 
-    finite = np.isfinite(phi) & np.isfinite(phi_dot) & np.isfinite(theta) & np.isfinite(u)
-    gap = np.ones(n, dtype=bool)
-    gap[1:] = np.abs(np.diff(t) - h) > 0.25 * h        # sample k does not follow k-1
+    has_tach = bool(np.isfinite(phi_dot[valid]).all()) and bool(valid.any())
+    if not has_tach:
+        notes.append('no tachometer velocity: the encoder derivative is used (noisier)')
+    finite = np.isfinite(phi) & np.isfinite(theta) & np.isfinite(u)
+    if has_tach:
+        finite &= np.isfinite(phi_dot)
     usable = valid & finite
-    # a gap breaks a stretch: mark the first sample after it as a stretch start
-    usable_runs = usable.copy()
-    starts = np.flatnonzero(gap & usable)
+    gap = np.ones(n, dtype=bool)
+    gap[1:] = np.abs(np.diff(t) - h) > 0.25 * h        # sample k does not follow k - 1
     edge_n = int(round(edge / h))
     margin_n = int(round(margin / h))
-    min_len = 2 * edge_n + max(10, int(round(1.0 / (cutoff * h))))
+    bounds = _stretches(usable, gap, 2 * edge_n + max(10, int(round(1.0 / (cutoff * h)))))
+    if not bounds:
+        raise InputError(f'no gap-free balancing stretch longer than {2 * edge:g} s in the '
+                         f'data ({int(usable.sum())} usable samples)')
     sos = scipy.signal.butter(4, cutoff, fs=1.0 / h, output='sos')
 
+    def lp(x: FloatArray) -> FloatArray:
+        out: FloatArray = scipy.signal.sosfiltfilt(sos, x)
+        return out
+
+    # tachometer calibration against the encoder: w_true = gain * w_tach + offset
+    gain, offset = 1.0, 0.0
+    if has_tach:
+        enc_v = np.concatenate([np.gradient(lp(phi[a:b]), h)[edge_n:b - a - edge_n]
+                                for a, b in bounds])
+        tach_v = np.concatenate([lp(phi_dot[a:b])[edge_n:b - a - edge_n] for a, b in bounds])
+        (gain, offset), *_ = np.linalg.lstsq(np.column_stack([tach_v, np.ones_like(tach_v)]),
+                                             enc_v, rcond=None)
+        gain, offset = float(gain), float(offset)
+        if not 0.5 < gain < 2.0:
+            raise InputError(f'the tachometer does not match the encoder: gain {gain:.3g} '
+                             '(allowed 0.5..2); check sensors.tach_gain')
     u_mid = u.copy()
     u_mid[1:] = 0.5 * (u[1:] + u[:-1])
-    stuck_raw = np.abs(phi_dot) < stick_velocity
-    sign = np.sign(phi_dot) * ~stuck_raw
-    cent = theta * phi_dot ** 2
 
-    rows_phi: list[FloatArray] = []
-    rows_theta: list[FloatArray] = []
-    regs: list[FloatArray] = []
-    lag = max(1, int(round(3.0 / (cutoff * h))))
-    excluded = _dilate(stuck_raw, margin_n)
-    # split at gaps: each (start, stop) is a run of usable samples with no gap inside
-    bounds: list[tuple[int, int]] = []
-    for a, b in _segments(usable_runs, 1):
-        cuts = [a, *[int(s) for s in starts if a < s < b], b]
-        bounds.extend((c0, c1) for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True)
-                      if c1 - c0 >= min_len)
-    used = 0
-    hac_blocks: list[tuple[FloatArray, FloatArray, FloatArray]] = []
+    stretches: list[_Stretch] = []
     for a, b in bounds:
         sl = slice(a, b)
-        f = {name: scipy.signal.sosfiltfilt(sos, sig[sl]) for name, sig in
-             (('phi', phi), ('theta', theta), ('u', u_mid), ('s', sign), ('c', cent),
-              ('w', phi_dot))}
-        import os
-        if os.environ.get('TACH'):
-            phi_dd = np.gradient(f['w'], h)
+        phi_f = lp(phi[sl])
+        if has_tach:
+            w_raw = gain * phi_dot[sl] + offset
+            w_f = lp(w_raw)
         else:
-            phi_dd = np.gradient(np.gradient(f['phi'], h), h)
-        theta_d = np.gradient(f['theta'], h)
-        theta_dd = np.gradient(theta_d, h)
-        keep = ~excluded[sl]
+            w_f = np.gradient(phi_f, h)
+            w_raw = w_f
+        stuck = np.abs(w_raw) < stick_velocity
+        sign = np.where(stuck, 0.0, np.sign(w_raw))
+        th = lp(theta[sl])
+        th_d = np.gradient(th, h)
+        keep = ~_dilate(stuck, margin_n)
         keep[:edge_n] = False
         keep[len(keep) - edge_n:] = False
-        if keep.sum() < 10:
-            continue
-        cols = [f['theta'], f['u'], -f['s'], -np.ones(b - a)]
-        if centrifugal:
-            th, w = f['theta'], f['w']
-            cols += [th * w * w, th * w * theta_d, th * theta_d * theta_d]
-        x = np.column_stack(cols)[keep]
-        regs.append(x)
-        rows_phi.append(phi_dd[keep])
-        rows_theta.append(theta_dd[keep])
-        hac_blocks.append((x, phi_dd[keep], theta_dd[keep]))
-        used += int(keep.sum())
-    p = 7 if centrifugal else 4
-    if used < 20 * p:
+        stretches.append(_Stretch(theta=th, theta_d=th_d, theta_dd=np.gradient(th_d, h),
+                                  phi_d=w_f, phi_dd=np.gradient(w_f, h), u=lp(u_mid[sl]),
+                                  sign=lp(sign), keep=keep))
+    used = sum(int(s.keep.sum()) for s in stretches)
+    if used < 200:
         raise InputError(
             f'too little usable data for identification: {used} samples after removing '
             f'stuck-arm stretches (|phi_dot| < {stick_velocity:g} rad/s, +-{margin:g} s) and '
             f'filter edges from {int(usable.sum())} valid samples; record a longer run with '
             'more excitation (the arm must keep sliding)')
-    x_all = np.vstack(regs)
-    fit_phi = _fit_blocks(x_all, np.concatenate(rows_phi), hac_blocks, 1, lag)
-    fit_theta = _fit_blocks(x_all, np.concatenate(rows_theta), hac_blocks, 2, lag)
-
-    a23, b21, c1, k1 = fit_phi.coefficients[:4]
-    a43, b41, c2, k2 = fit_theta.coefficients[:4]
+    kept = [s for s in stretches if s.keep.any()]
+    cat = {name: np.concatenate([getattr(s, name)[s.keep] for s in kept])
+           for name in ('theta', 'theta_d', 'theta_dd', 'phi_d', 'phi_dd', 'u', 'sign')}
+    x = np.column_stack([cat['theta'], cat['u'], -cat['sign'], -np.ones(used)])
+    lengths = [int(s.keep.sum()) for s in kept]
+    lag = max(1, int(round(3.0 / (cutoff * h))))
+    corr1 = np.zeros(used)
+    corr2 = np.zeros(used)
+    iterations = 0
+    for iterations in range(1, 21 if nonlinear else 2):
+        fit_phi = _fit(x, cat['phi_dd'] - corr1, lengths, lag)
+        fit_theta = _fit(x, cat['theta_dd'] - corr2, lengths, lag)
+        if not nonlinear:
+            break
+        new1, new2 = _nonlinear_terms(fit_phi, fit_theta, cat)
+        if new1 is None or new2 is None:
+            notes.append('the estimate is not a physical Furuta pendulum: no nonlinear '
+                         'correction')
+            break
+        step = max(float(np.abs(new1 - corr1).max()), float(np.abs(new2 - corr2).max()))
+        corr1, corr2 = new1, new2
+        if step < 1e-9:
+            break
+    a23, b21, c1, k1 = fit_phi.coefficients
+    a43, b41, c2, k2 = fit_theta.coefficients
     v1 = fit_phi.covariance_diag()
     v2 = fit_theta.covariance_diag()
-    notes: list[str] = []
     fc1, vf1 = _ratio(c1, b21, v1[2], v1[1])
     fc2, vf2 = _ratio(c2, b41, v2[2], v2[1])
     w1, w2 = 1.0 / max(vf1, 1e-300), 1.0 / max(vf2, 1e-300)
     fc = (w1 * fc1 + w2 * fc2) / (w1 + w2)
     fc_var = 1.0 / (w1 + w2)
-    # constants: k1 = a23 th0 + b21 dF, k2 = a43 th0 + b41 dF  (theta_meas = theta + th0
-    # puts -a th0 on the right-hand side; both k enter with a minus sign in the regressor)
+    # constants: k1 = a23 th0 + b21 dF, k2 = a43 th0 + b41 dF (th0: pot zero error,
+    # dF: friction asymmetry (fc_pos - fc_neg) / 2)
     det = a23 * b41 - a43 * b21
     if abs(det) > 1e-12:
         th0 = (k1 * b41 - k2 * b21) / det
@@ -397,48 +418,70 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     else:
         th0, d_f = math.nan, math.nan
         notes.append('the two offset equations are singular: asymmetry not separated')
-    fs, breakaways = _breakaway(phi_dot, theta - (th0 if math.isfinite(th0) else 0.0), u,
-                                usable, a23, b21, stick_velocity)
-    if breakaways < min_breakaways:
-        notes.append(f'{breakaways} stuck-to-moving transitions (< {min_breakaways}): '
-                     'Fs not identified, Fs = Fc written')
+    w_all = gain * phi_dot + offset if has_tach else np.gradient(phi, h)
+    fs, holds = _holding_level(w_all, theta - (th0 if math.isfinite(th0) else 0.0), u,
+                               usable, a23, b21, stick_velocity)
+    if holds < min_breakaways:
+        notes.append(f'{holds} stuck stretches (< {min_breakaways}): Fs not identified, '
+                     'Fs = Fc written')
         fs = fc
-    elif fs < fc:
-        notes.append(f'breakaway level {fs:.3g} V < Fc: no stiction seen, Fs = Fc written')
+    elif not fs > 1.1 * fc:
+        notes.append(f'largest holding torque seen {fs:.3g} V is not above Fc: no stiction '
+                     'seen, Fs = Fc written')
         fs = fc
     if fit_phi.r2 < 0.9 or fit_theta.r2 < 0.9:
         notes.append('R^2 below 0.9: the excitation may be too small for the noise')
     ci = {'a23': fit_phi.half_widths_95[0], 'b21': fit_phi.half_widths_95[1],
           'a43': fit_theta.half_widths_95[0], 'b41': fit_theta.half_widths_95[1],
-          'fc': _Z95 * math.sqrt(fc_var), 'fc_from_phi': _Z95 * math.sqrt(vf1),
-          'fc_from_theta': _Z95 * math.sqrt(vf2)}
+          'fc': _Z95 * math.sqrt(fc_var)}
     return Identification(
         a23=a23, a43=a43, b21=b21, b41=b41, fc=fc, fs=fs,
         fc_pos=fc + d_f, fc_neg=fc - d_f, theta_offset=th0, ci95=ci,
         r2_phi=fit_phi.r2, r2_theta=fit_theta.r2, residual_std_phi=fit_phi.residual_std,
         residual_std_theta=fit_theta.residual_std, samples=int(usable.sum()),
-        samples_used=used, breakaways=breakaways,
+        samples_used=used, stuck_stretches=holds,
         settings={'cutoff_hz': cutoff, 'stick_velocity': stick_velocity, 'margin_s': margin,
                   'edge_s': edge, 'period_s': h, 'fc_from_phi': fc1, 'fc_from_theta': fc2,
-                  'centrifugal': float(centrifugal)},
+                  'tach_gain': gain, 'tach_offset': offset, 'nonlinear': float(nonlinear),
+                  'iterations': float(iterations)},
         notes=notes)
 
 
-def _fit_blocks(x: FloatArray, y: FloatArray,
-                blocks: Sequence[tuple[FloatArray, FloatArray, FloatArray]], which: int,
-                lag: int) -> EquationFit:
-    """OLS over all blocks; HAC covariance summed per block (no lags across gaps)."""
+def _nonlinear_terms(fit_phi: EquationFit, fit_theta: EquationFit,
+                     cat: Mapping[str, FloatArray]) -> tuple[FloatArray | None,
+                                                            FloatArray | None]:
+    """Nonlinear-minus-linear accelerations (rad/s^2) of the current estimate, per sample."""
+    a23, b21, c1, k1 = fit_phi.coefficients
+    a43, b41 = fit_theta.coefficients[:2]
+    try:
+        consts = FurutaConstants.from_linear(LinearModel(a23=a23, a43=a43, b21=b21, b41=b41))
+    except ParameterError:
+        return None, None
+    # torque u - F with F = Fc sign + offset, as the phi equation sees it (in V)
+    torque = cat['u'] - (c1 * cat['sign'] + k1) / b21
+    th, w, th_d = cat['theta'], cat['phi_d'], cat['theta_d']
+    acc = [consts.accelerations(float(q), float(v), float(qd), float(tq))
+           for q, v, qd, tq in zip(th, w, th_d, torque, strict=True)]
+    nl = np.asarray(acc, dtype=np.float64)
+    lin1 = a23 * th + b21 * torque
+    lin2 = a43 * th + b41 * torque
+    return nl[:, 0] - lin1, nl[:, 1] - lin2
+
+
+def _fit(x: FloatArray, y: FloatArray, lengths: Sequence[int], lag: int) -> EquationFit:
+    """OLS; Newey-West covariance summed per stretch (no lags across stretches)."""
     coef, *_ = np.linalg.lstsq(x, y, rcond=None)
     resid = y - x @ coef
     ss_tot = float(np.sum((y - y.mean()) ** 2))
     r2 = 1.0 - float(np.sum(resid ** 2)) / ss_tot if ss_tot > 0.0 else math.nan
     xtx_inv = np.linalg.pinv(x.T @ x)
     s = np.zeros((x.shape[1], x.shape[1]))
-    for block in blocks:
-        xb, yb = block[0], block[which]
-        z = xb * (yb - xb @ coef)[:, None]
+    start = 0
+    for length in lengths:
+        z = x[start:start + length] * resid[start:start + length, None]
+        start += length
         s += z.T @ z
-        for j in range(1, min(lag, len(yb) - 1) + 1):
+        for j in range(1, min(lag, length - 1) + 1):
             g = z[j:].T @ z[:-j]
             s += (1.0 - j / (lag + 1.0)) * (g + g.T)
     cov = xtx_inv @ s @ xtx_inv
@@ -447,31 +490,24 @@ def _fit_blocks(x: FloatArray, y: FloatArray,
                        float(np.std(resid)))
 
 
-def _breakaway(phi_dot: FloatArray, theta: FloatArray, u: FloatArray, usable: BoolArray,
-               a23: float, b21: float, stick_velocity: float) -> tuple[float, int]:
-    """Median |holding torque| (V) at the last stuck sample before each breakaway."""
-    stuck = (np.abs(phi_dot) < 0.5 * stick_velocity) & usable
-    moving = (np.abs(phi_dot) > 2.0 * stick_velocity) & usable
-    levels: list[float] = []
-    i = 0
-    n = len(phi_dot)
-    min_stuck = 5
-    while i < n:
-        if not stuck[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < n and stuck[j + 1]:
-            j += 1
-        k = j + 1
-        while k < n and usable[k] and not stuck[k] and not moving[k] and k - j < 50:
-            k += 1
-        if j - i + 1 >= min_stuck and k < n and moving[k]:
-            levels.append(abs(float(u[j]) + a23 / b21 * float(theta[j])))
-        i = k if k > j else j + 1
-    if not levels:
+def _holding_level(w: FloatArray, theta: FloatArray, u: FloatArray, usable: BoolArray,
+                   a23: float, b21: float, stick_velocity: float, min_len: int = 10,
+                   tail: int = 5) -> tuple[float, int]:
+    """Breakaway level Fs (V) from the holding torque |u + (a23 / b21) theta| when stuck.
+
+    Stuck stretches: at least ``min_len`` samples with |w| < stick_velocity / 2. The last
+    ``tail`` samples of each are dropped (the arm may already be breaking loose below the
+    tachometer's noise); the maximum of the rest is the largest torque that stretch held.
+    Returns (upper quartile of those maxima, number of stretches): with a PRBS input most
+    stretches end by a jump of u well past Fs, so their maxima scatter below Fs.
+    """
+    stuck = (np.abs(w) < 0.5 * stick_velocity) & usable
+    runs = [(a, b) for a, b in _segments(stuck, min_len)]
+    if not runs:
         return math.nan, 0
-    return float(np.median(levels)), len(levels)
+    maxima = [float(np.abs(u[a:b - tail] + a23 / b21 * theta[a:b - tail]).max())
+              for a, b in runs]
+    return float(np.percentile(maxima, 75.0)), len(runs)
 
 
 def trajectory_arrays(traj: Trajectory) -> dict[str, FloatArray | BoolArray]:

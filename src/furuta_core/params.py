@@ -194,10 +194,17 @@ SUPERVISOR = (
     _f('stale_after', 'fault when the newest state is older than this', 's', 1e-4, 1.0),
 )
 
+EXCITATION = (
+    _f('excitation.amplitude', 'PRBS added to u_bar while balancing, for identification '
+       '(0: off)', 'V', 0.0, 5.0),
+    _f('excitation.bit_period', 'duration of one PRBS bit', 's', 1e-4, 10.0),
+    ParamSpec('excitation.seed', 'int', 'PRBS generator seed', low=1, high=2**15 - 1),
+)
+
 CONTROLLER = (PERIOD, *MODEL, *DESIGN,
               ParamSpec('gain', 'float_array', 'explicit L (empty: designed from design.*)',
                         '', -1e4, 1e4, read_only=True, length=4),
-              *SUPERVISOR)
+              *SUPERVISOR, *EXCITATION)
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,

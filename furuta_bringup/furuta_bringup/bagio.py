@@ -1,0 +1,682 @@
+"""Reading (and, for tests and tools, writing) rosbag2 bags of the Furuta loop.
+
+``load_run(path)`` reads any rosbag2 bag of the loop topics: a bag directory with
+``metadata.yaml`` (MCAP or SQLite3 storage, as written by our recorder or by
+``ros2 bag record``), a bare ``.mcap`` / ``.db3`` file, or a bag directory whose recorder
+was killed before it wrote ``metadata.yaml`` (its one storage file is read directly).
+Messages are decoded with rosbags' ROS 2 Jazzy type store (or the definitions the bag
+carries).
+
+Samples: one sample is a /state message and the /linear_control message with the same
+header stamp (the Table 1 signals); every other loop topic is aligned to those stamps by
+its header stamp, NaN (or '') where it has no message for a sample. ``t`` is the stamp
+minus the first sample's stamp, in s. Drops are counted from the stamps of each topic
+on the sampling grid (furuta_core.analysis.stamp_gaps / loop_drops), not from the
+recorder's receive times; the receive times (the bag's record timestamps, wall clock) are
+kept per topic for latency.
+
+The topic names may carry a namespace (``/rig1/state``): the prefix in front of the
+known names is detected; /diagnostics and /clock are looked up under it and at the root.
+Run metadata is the JSON of the bag's ``custom_data['furuta.run_info']`` or, failing
+that, of the /furuta/run_info message; a bag without it (``ros2 bag record``) still
+loads, with what is unknown listed in ``RunData.unknowns``.
+
+``write_trajectory_bag`` writes a furuta_core Trajectory with exactly the schema the
+node graph publishes (see its docstring), for tests and offline tools.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from furuta_core.analysis import StampGaps, align_to, loop_drops, stamp_gaps
+from furuta_core.errors import FurutaError
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Loop topics (relative to the namespace) and their message type.
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+LOOP_TOPICS = ('joint_states', 'state', 'linear_control', 'friction_estimate', 'command',
+               'ground_truth')
+DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
+CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+STRING_TYPE = 'std_msgs/msg/String'
+RUN_INFO_TOPIC = 'furuta/run_info'
+RUN_INFO_KEY = 'furuta.run_info'
+#: What ``load_run`` needs by default: the Table 1 signals.
+REQUIRED = ('state', 'linear_control')
+STORAGES = ('mcap', 'sqlite3')
+BAG_VERSION = 9
+DEFAULT_PERIOD_NS = 1_000_000
+JOINTS = ('arm', 'pendulum')
+
+
+class BagError(FurutaError):
+    """A bag cannot be used: the message says what is wrong and what is expected."""
+
+
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+# --- reading ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DiagStatus:
+    """One DiagnosticStatus of a /diagnostics message (times in ns)."""
+
+    receive_ns: int
+    stamp_ns: int
+    name: str
+    level: int
+    message: str
+    values: dict[str, str]
+
+
+@dataclass
+class RunData:
+    """One recorded run, aligned per sample (rad, rad/s, V; t in s from the first sample)."""
+
+    path: Path
+    storage: str                        # 'mcap' | 'sqlite3'
+    namespace: str                      # '' or e.g. '/rig1'
+    stamps_ns: IntArray                 # header stamp t_k of each sample
+    t: FloatArray
+    phi: FloatArray                     # /state: the state x the controller used
+    phi_dot: FloatArray
+    theta: FloatArray                   # filtered
+    theta_dot: FloatArray               # filtered
+    phi_raw: FloatArray                 # /joint_states (encoder)
+    phi_dot_raw: FloatArray             # /joint_states (tachometer)
+    theta_raw: FloatArray               # /joint_states (potentiometer)
+    u_bar: FloatArray                   # /linear_control
+    supervisor: NDArray[np.str_]        # /linear_control frame_id
+    f_hat: FloatArray                   # /friction_estimate
+    u: FloatArray                       # /command (after clamp and gating)
+    truth: dict[str, FloatArray] | None     # /ground_truth: phi, theta, phi_dot, theta_dot,
+    #                                         friction, applied_u (simulator only)
+    receive_ns: dict[str, IntArray]     # per loop topic: record time per sample (-1: none)
+    topic_stamps: dict[str, IntArray]   # per loop topic: every header stamp, arrival order
+    topic_receive: dict[str, IntArray]  # per loop topic: every record time, arrival order
+    topics: dict[str, tuple[str, int]]  # every topic of the bag: (type, message count)
+    period_ns: int
+    drops: dict[str, StampGaps]         # per loop topic present
+    dropped: int                        # samples missing from some loop topic (overlap span)
+    diagnostics: list[DiagStatus]
+    run_info: dict[str, Any] | None
+    mode: str | None                    # 'lockstep' | 'realtime' | None (unknown)
+    compensator: str | None
+    unknowns: list[str] = field(default_factory=list)
+
+    @property
+    def samples(self) -> int:
+        """Number of aligned samples."""
+        return int(self.t.shape[0])
+
+    @property
+    def balancing(self) -> NDArray[np.bool_]:
+        """Per sample: the supervisor state was 'balancing'."""
+        out: NDArray[np.bool_] = self.supervisor == 'balancing'
+        return out
+
+    @property
+    def label(self) -> str:
+        """A short name: the bag directory (or file stem)."""
+        return self.path.stem if self.path.is_file() else self.path.name
+
+
+@dataclass
+class _Topic:
+    stamps: list[int] = field(default_factory=list)
+    receive: list[int] = field(default_factory=list)
+    rows: list[tuple[float, ...]] = field(default_factory=list)
+    frames: list[str] = field(default_factory=list)
+
+
+def _storage_target(path: Path) -> tuple[Path, str, Path | None]:
+    """(what rosbags opens, storage name, metadata.yaml or None) for a user path."""
+    if not path.exists():
+        raise BagError(f'{path}: no such file or directory; expected a rosbag2 bag '
+                       '(a directory with metadata.yaml, or a .mcap / .db3 file)')
+    suffix_storage = {'.mcap': 'mcap', '.db3': 'sqlite3'}
+    if path.is_file():
+        if path.name == 'metadata.yaml':
+            return _storage_target(path.parent)
+        if path.suffix in suffix_storage:
+            return path, suffix_storage[path.suffix], None
+        raise BagError(f'{path} is not a rosbag2 bag: expected a bag directory with '
+                       'metadata.yaml, or a .mcap / .db3 storage file')
+    meta = path / 'metadata.yaml'
+    if meta.is_file():
+        try:
+            doc = yaml.safe_load(meta.read_text()) or {}
+            ident = doc['rosbag2_bagfile_information']['storage_identifier']
+        except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+            raise BagError(f'{meta} is not a valid rosbag2 metadata file ({exc}); expected '
+                           'rosbag2_bagfile_information with a storage_identifier') from None
+        if ident not in STORAGES:
+            raise BagError(f'{path}: storage {ident!r} is not supported; allowed: '
+                           f'{", ".join(STORAGES)}')
+        return path, str(ident), meta
+    files = sorted(p for p in path.iterdir() if p.suffix in suffix_storage)
+    if len(files) == 1:
+        return files[0], suffix_storage[files[0].suffix], None
+    if not files:
+        raise BagError(f'{path} is not a rosbag2 bag: no metadata.yaml and no .mcap or .db3 '
+                       'file in it')
+    raise BagError(f'{path} has no metadata.yaml and {len(files)} storage files '
+                   f'({", ".join(p.name for p in files)}); give one of them')
+
+
+def _custom_run_info(meta: Path | None) -> str | None:
+    if meta is None:
+        return None
+    try:
+        doc = yaml.safe_load(meta.read_text()) or {}
+        custom = doc['rosbag2_bagfile_information'].get('custom_data') or {}
+    except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
+        return None
+    value = custom.get(RUN_INFO_KEY) if isinstance(custom, Mapping) else None
+    return value if isinstance(value, str) else None
+
+
+def _detect_namespace(topics: Mapping[str, Any], require: Sequence[str],
+                      namespace: str | None, path: Path) -> str:
+    if namespace is not None:
+        ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        missing = [f'{ns}/{n}' for n in require if f'{ns}/{n}' not in topics]
+        if missing:
+            raise BagError(f'{path}: the bag has no {", ".join(missing)} (namespace {ns or "/"}); '
+                           f'its topics: {", ".join(sorted(topics)) or "none"}')
+        return ns
+    prefixes: set[str] = set()
+    for topic in topics:
+        for name in LOOP_TOPICS:
+            if topic.endswith('/' + name):
+                prefixes.add(topic[:-len(name) - 1])
+    complete = sorted(p for p in prefixes if all(f'{p}/{n}' in topics for n in require))
+    if len(complete) == 1:
+        return complete[0]
+    if len(complete) > 1:
+        raise BagError(f'{path}: the bag holds the loop of several namespaces '
+                       f'({", ".join(p or "/" for p in complete)}); choose one with --namespace')
+    need = ', '.join('/' + n for n in require)
+    found = ', '.join(sorted(topics)) or 'none'
+    raise BagError(f'{path}: the bag lacks the needed topics {need} (under any namespace); '
+                   f'its topics: {found}')
+
+
+def _joint_index(names: Sequence[str], joint: str, position: int) -> int:
+    try:
+        return list(names).index(joint)
+    except ValueError:
+        return position
+
+
+def _pick(values: Any, index: int) -> float:
+    try:
+        return float(values[index])
+    except (IndexError, TypeError):
+        return math.nan
+
+
+def _stamp_ns(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def load_run(path: str | Path, *, namespace: str | None = None,
+             require: Sequence[str] = REQUIRED) -> RunData:
+    """Read and align one bag (see the module docstring); BagError if it cannot be used.
+
+    namespace: the loop's namespace ('' for none; None: detect). require: loop topics
+    (relative names) the caller needs; their absence is an error naming them.
+    """
+    from rosbags.highlevel import AnyReader, AnyReaderError
+    from rosbags.rosbag2 import ReaderError
+
+    path = Path(path)
+    target, storage, meta = _storage_target(path)
+    unknowns: list[str] = []
+    if meta is None and target != path:
+        unknowns.append(f'metadata.yaml is missing (recorder killed?): read {target.name} '
+                        'directly')
+    try:
+        reader = AnyReader([target], default_typestore=_typestore())
+        reader.open()
+    except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
+        raise BagError(f'{path} cannot be read as a rosbag2 bag: {exc}') from None
+    try:
+        return _read(reader, path, storage, meta, namespace, require, unknowns)
+    finally:
+        reader.close()
+
+
+def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: str | None,
+          require: Sequence[str], unknowns: list[str]) -> RunData:
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    counts: dict[str, int] = {}
+    for c in reader.connections:
+        counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
+    ns = _detect_namespace(topics, require, namespace, path)
+    wanted: dict[str, str] = {}
+    for name in LOOP_TOPICS:
+        topic = f'{ns}/{name}'
+        if topic in topics:
+            if topics[topic] != JOINT_STATE:
+                raise BagError(f'{path}: {topic} has type {topics[topic]}; expected '
+                               f'{JOINT_STATE}')
+            wanted[topic] = name
+    for name, typ in (('diagnostics', DIAGNOSTICS_TYPE), ('clock', CLOCK_TYPE),
+                      (RUN_INFO_TOPIC, STRING_TYPE)):
+        for topic in dict.fromkeys((f'{ns}/{name}', f'/{name}')):
+            if topics.get(topic) == typ:
+                wanted[topic] = name
+                break
+
+    data = {name: _Topic() for name in LOOP_TOPICS}
+    diagnostics: list[DiagStatus] = []
+    clock_count = 0
+    run_info_text = _custom_run_info(meta)
+    run_info_topic_text: str | None = None
+    conns = [c for c in reader.connections if c.topic in wanted]
+    try:
+        for conn, timestamp, raw in reader.messages(connections=conns):
+            name = wanted[conn.topic]
+            msg = reader.deserialize(raw, conn.msgtype)
+            if name == 'diagnostics':
+                stamp = _stamp_ns(msg.header)
+                for st in msg.status:
+                    diagnostics.append(DiagStatus(
+                        int(timestamp), stamp, str(st.name), int(st.level), str(st.message),
+                        {str(kv.key): str(kv.value) for kv in st.values}))
+                continue
+            if name == 'clock':
+                clock_count += 1
+                continue
+            if name == RUN_INFO_TOPIC:
+                if run_info_topic_text is None:
+                    run_info_topic_text = str(msg.data)
+                continue
+            _append(data[name], name, msg, int(timestamp))
+    except Exception as exc:  # rosbags raises many types for truncated or corrupt data
+        from rosbags.highlevel import AnyReaderError
+        from rosbags.rosbag2 import ReaderError
+        if isinstance(exc, (AnyReaderError, ReaderError, ValueError, KeyError, EOFError,
+                            OSError)):
+            raise BagError(f'{path}: cannot decode the messages ({exc}); expected standard '
+                           'CDR messages of the loop topics') from None
+        raise
+
+    # --- run info ---------------------------------------------------------------------
+    run_info: dict[str, Any] | None = None
+    for source, text in (('metadata custom_data', run_info_text),
+                         (f'{ns}/{RUN_INFO_TOPIC}', run_info_topic_text)):
+        if text is None:
+            continue
+        try:
+            parsed = json.loads(text)
+        except ValueError:
+            unknowns.append(f'run_info in {source} is not valid JSON: ignored')
+            continue
+        if isinstance(parsed, dict):
+            run_info = parsed
+            break
+        unknowns.append(f'run_info in {source} is not a JSON object: ignored')
+    if run_info is None:
+        unknowns.append('no run_info in the bag (not recorded by furuta run --bag?): '
+                        'compensator, mode, parameters and project version are unknown')
+
+    # --- samples ----------------------------------------------------------------------
+    for name in require:
+        if not data[name].stamps:
+            raise BagError(f'{path}: {ns}/{name} has no messages; the analysis needs '
+                           f'{", ".join(f"{ns}/{n}" for n in require)}')
+    arrays = {name: _arrays(d) for name, d in data.items() if d.stamps}
+    ref_names = [n for n in REQUIRED if n in arrays] or [require[0]]
+    ref = arrays[ref_names[0]][0]
+    ref = np.unique(ref)
+    for name in ref_names[1:]:
+        ref = np.intersect1d(ref, arrays[name][0])
+    if ref.size == 0:
+        raise BagError(f'{path}: {" and ".join(f"{ns}/{n}" for n in ref_names)} have no '
+                       'header stamp in common: no complete sample')
+
+    def col(name: str, j: int) -> FloatArray:
+        if name not in arrays:
+            return np.full(ref.size, math.nan)
+        stamps, _, rows, _ = arrays[name]
+        out: FloatArray = align_to(ref, stamps, rows[:, j])
+        return out
+
+    def frames(name: str) -> NDArray[np.str_]:
+        if name not in arrays:
+            return np.full(ref.size, '', dtype='<U16')
+        stamps, _, _, fr = arrays[name]
+        out: NDArray[np.str_] = align_to(ref, stamps, fr, fill='')
+        return out
+
+    receive = {}
+    for name, (stamps, rec, _, _) in arrays.items():
+        receive[name] = align_to(ref, stamps, rec, fill=-1)
+    truth = None
+    if 'ground_truth' in arrays:
+        truth = {k: col('ground_truth', j) for j, k in enumerate(
+            ('phi', 'theta', 'phi_dot', 'theta_dot', 'friction', 'applied_u'))}
+
+    # --- mode, period, drops ----------------------------------------------------------
+    mode = run_info.get('mode') if run_info else None
+    if mode not in ('lockstep', 'realtime'):
+        if mode is not None:
+            unknowns.append(f'run_info mode {mode!r} is not lockstep or realtime: ignored')
+        if clock_count:
+            mode = 'lockstep'
+            unknowns.append('mode not recorded: lockstep inferred from /clock messages')
+        else:
+            mode = None
+            unknowns.append('mode not recorded (no /clock: realtime or unknown)')
+    period_ns = _period_ns(run_info, arrays, unknowns)
+    drops = {f'{ns}/{name}': stamp_gaps(stamps, period_ns)
+             for name, (stamps, _, _, _) in arrays.items()}
+    loop_names = [n for n in ('state', 'linear_control', 'friction_estimate', 'command')
+                  if n in arrays]
+    dropped = loop_drops([arrays[n][0] for n in loop_names], period_ns)
+    for name in ('friction_estimate', 'command', 'joint_states'):
+        if name not in arrays:
+            unknowns.append(f'{ns}/{name} is not in the bag: its signals are NaN')
+
+    compensator = None
+    if run_info:
+        comp = run_info.get('compensator')
+        if comp is None:
+            params = run_info.get('parameters') or {}
+            comp = (params.get('friction_compensator') or {}).get('method') \
+                if isinstance(params, Mapping) else None
+        compensator = str(comp) if comp is not None else None
+    if compensator is None and run_info is not None:
+        unknowns.append('run_info names no compensator')
+
+    return RunData(
+        path=path, storage=storage, namespace=ns, stamps_ns=ref,
+        t=(ref - ref[0]).astype(np.float64) * 1e-9,
+        phi=col('state', 0), theta=col('state', 1), phi_dot=col('state', 2),
+        theta_dot=col('state', 3),
+        phi_raw=col('joint_states', 0), theta_raw=col('joint_states', 1),
+        phi_dot_raw=col('joint_states', 2),
+        u_bar=col('linear_control', 0), supervisor=frames('linear_control'),
+        f_hat=col('friction_estimate', 0), u=col('command', 0), truth=truth,
+        receive_ns=receive,
+        topic_stamps={n: a[0] for n, a in arrays.items()},
+        topic_receive={n: a[1] for n, a in arrays.items()},
+        topics={t: (typ, counts.get(t, 0)) for t, typ in sorted(topics.items())},
+        period_ns=period_ns, drops=drops, dropped=dropped, diagnostics=diagnostics,
+        run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns)
+
+
+def _append(d: _Topic, name: str, msg: Any, receive: int) -> None:
+    d.stamps.append(_stamp_ns(msg.header))
+    d.receive.append(receive)
+    if name in ('state', 'joint_states', 'ground_truth'):
+        names = list(msg.name)
+        ia = _joint_index(names, 'arm', 0)
+        ip = _joint_index(names, 'pendulum', 1)
+        pos, vel = msg.position, msg.velocity
+        if name == 'state':
+            row: tuple[float, ...] = (_pick(pos, ia), _pick(pos, ip), _pick(vel, ia),
+                                      _pick(vel, ip))
+        elif name == 'joint_states':
+            row = (_pick(pos, ia), _pick(pos, ip), _pick(vel, ia))
+        else:   # ground truth: effort is (friction, applied u), not per joint
+            row = (_pick(pos, ia), _pick(pos, ip), _pick(vel, ia), _pick(vel, ip),
+                   _pick(msg.effort, 0), _pick(msg.effort, 1))
+    else:
+        row = (_pick(msg.effort, _joint_index(list(msg.name), 'arm', 0)),)
+    d.rows.append(row)
+    d.frames.append(str(msg.header.frame_id))
+
+
+def _arrays(d: _Topic) -> tuple[IntArray, IntArray, FloatArray, NDArray[np.str_]]:
+    return (np.asarray(d.stamps, dtype=np.int64), np.asarray(d.receive, dtype=np.int64),
+            np.asarray(d.rows, dtype=np.float64), np.asarray(d.frames, dtype='<U16'))
+
+
+def _period_ns(run_info: Mapping[str, Any] | None,
+               arrays: Mapping[str, tuple[IntArray, IntArray, FloatArray, Any]],
+               unknowns: list[str]) -> int:
+    params = (run_info or {}).get('parameters')
+    if isinstance(params, Mapping):
+        for node in ('simulator', 'driver', 'theta_filter', 'controller', '/**'):
+            value = (params.get(node) or {}).get('period') \
+                if isinstance(params.get(node), Mapping) else None
+            if isinstance(value, (int, float)) and value > 0:
+                return int(round(float(value) * 1e9))
+    for name in ('joint_states', 'state', 'linear_control'):
+        if name in arrays:
+            diffs = np.diff(np.unique(arrays[name][0]))
+            if diffs.size:
+                est = int(np.median(diffs))
+                unknowns.append(f'sampling period not recorded: {est * 1e-6:.4g} ms estimated '
+                                f'from the /{name} stamps')
+                return max(est, 1)
+    unknowns.append('sampling period unknown: 1 ms assumed')
+    return DEFAULT_PERIOD_NS
+
+
+# --- writing ----------------------------------------------------------------------------
+
+def _qos(reliable: bool, depth: int, transient: bool = False) -> Any:
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if transient else QosDurability.VOLATILE,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+
+
+def project_version() -> str:
+    """The installed furuta_bringup version, or 'unknown'."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version('furuta_bringup')
+    except PackageNotFoundError:
+        return 'unknown'
+
+
+def write_trajectory_bag(traj: Any, path: str | Path, storage: str = 'mcap', *,
+                         namespace: str = '', mode: str = 'lockstep',
+                         run_info: Mapping[str, Any] | None | bool = True,
+                         parameters: Mapping[str, Mapping[str, Any]] | None = None,
+                         latency_ns: int | Sequence[int] | IntArray = 300_000,
+                         wall_start_ns: int | None = None,
+                         omit_topics: Iterable[str] = (),
+                         drop: Mapping[str, Iterable[int]] | None = None,
+                         diagnostics: bool = True, fault_reason: str = '') -> Path:
+    """Write a furuta_core Trajectory as a bag with the node graph's schema; returns the path.
+
+    Per sample k (stamp t_k = 1 s + t[k] in lockstep, wall_start + t[k] in realtime):
+    /joint_states (phi, theta raw (traj.meta['theta_raw'], else NaN), phi_dot, NaN),
+    /ground_truth (true state at t_k; effort = friction and DAC-applied u of the interval
+    that ended at t_k, the simulator node's convention), /clock (lockstep), /state,
+    /linear_control (frame_id = supervisor state), /friction_estimate, /command (frame_id
+    = supervisor state); /diagnostics of the four nodes once per s; /furuta/run_info
+    once, and the same JSON in custom_data['furuta.run_info'].
+
+    storage: 'mcap' | 'sqlite3'. namespace: prefix of the loop topics (e.g. '/rig1').
+    run_info: True (built from traj.meta, ``parameters`` and ``mode``), a mapping (written
+    as is) or None/False (none: like ``ros2 bag record``). latency_ns: command receive time
+    minus stamp (scalar or per sample; earlier hops get fractions of it). omit_topics:
+    relative names not to write. drop: {relative topic: sample indices} not to write.
+    fault_reason: the controller's diagnostics fault_reason while the trajectory is in FAULT.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
+
+    from furuta_core.closed_loop import STATE_CODES
+    from furuta_core.sensors import Dac
+
+    if storage not in STORAGES:
+        raise BagError(f'storage {storage!r} is not allowed: one of {", ".join(STORAGES)}')
+    if mode not in ('lockstep', 'realtime'):
+        raise BagError(f"mode {mode!r} is not allowed: 'lockstep' or 'realtime'")
+    path = Path(path)
+    if path.exists():
+        raise BagError(f'{path} exists already; a bag is never overwritten')
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    omit = set(omit_topics)
+    unknown = omit - set(LOOP_TOPICS) - {'diagnostics', 'clock', RUN_INFO_TOPIC}
+    if unknown:
+        raise BagError(f'omit_topics {sorted(unknown)} are not topics of the schema')
+    drops = {k: set(v) for k, v in (drop or {}).items()}
+    n = int(traj.t.shape[0])
+    lat = np.broadcast_to(np.asarray(latency_ns, dtype=np.int64), (n,))
+    wall0 = time.time_ns() if wall_start_ns is None else int(wall_start_ns)
+    t_ns = np.rint(np.asarray(traj.t) * 1e9).astype(np.int64)
+    stamp0 = 1_000_000_000 if mode == 'lockstep' else wall0
+    stamps = stamp0 + t_ns
+    wall = wall0 + t_ns
+    names = {code: state.value for state, code in STATE_CODES.items()}
+    theta_raw = traj.meta.get('theta_raw')
+    theta_raw = (np.asarray(theta_raw, dtype=np.float64) if theta_raw is not None
+                 else np.full(n, math.nan))
+    dac = Dac()
+    applied = np.array([dac.to_si(dac.to_raw(float(v))) for v in traj.u])
+
+    info: dict[str, Any] | None
+    if run_info is True:
+        info = {'compensator': traj.meta.get('compensator'), 'mode': mode,
+                'project_version': project_version(),
+                'start_time': datetime.fromtimestamp(wall0 * 1e-9, UTC).isoformat(),
+                'parameters': dict(parameters or traj.meta.get('parameters') or {}),
+                'source': 'furuta_bringup.bagio.write_trajectory_bag'}
+        if 'excitation' in traj.meta:
+            info['excitation'] = traj.meta['excitation']
+    elif run_info is False or run_info is None:
+        info = None
+    else:
+        info = dict(run_info)
+
+    ts = _typestore()
+    m = ts.types
+    header = m['std_msgs/msg/Header']
+    stamp_t = m['builtin_interfaces/msg/Time']
+
+    def hdr(stamp: int, frame: str = '') -> Any:
+        return header(stamp=stamp_t(sec=int(stamp // 1_000_000_000),
+                                    nanosec=int(stamp % 1_000_000_000)), frame_id=frame)
+
+    def joint(stamp: int, frame: str, names_: list[str], pos: Sequence[float],
+              vel: Sequence[float], eff: Sequence[float]) -> Any:
+        return m[JOINT_STATE](header=hdr(stamp, frame), name=names_,
+                              position=np.asarray(pos, dtype=np.float64),
+                              velocity=np.asarray(vel, dtype=np.float64),
+                              effort=np.asarray(eff, dtype=np.float64))
+
+    writer = Writer(path, version=BAG_VERSION, storage_plugin=(
+        StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3))
+    if info is not None:
+        writer.set_custom_data(RUN_INFO_KEY, json.dumps(info))
+    try:
+        writer.open()
+    except WriterError as exc:
+        raise BagError(f'cannot create the bag {path}: {exc}') from None
+    control = _qos(False, 5)
+    conns: dict[str, Any] = {}
+    for name in LOOP_TOPICS:
+        if name not in omit:
+            conns[name] = writer.add_connection(f'{ns}/{name}', JOINT_STATE, typestore=ts,
+                                                offered_qos_profiles=[control])
+    if mode == 'lockstep' and 'clock' not in omit:
+        conns['clock'] = writer.add_connection('/clock', CLOCK_TYPE, typestore=ts,
+                                               offered_qos_profiles=[_qos(True, 10)])
+    if diagnostics and 'diagnostics' not in omit:
+        conns['diagnostics'] = writer.add_connection(
+            '/diagnostics', DIAGNOSTICS_TYPE, typestore=ts, offered_qos_profiles=[_qos(True, 10)])
+    if info is not None and RUN_INFO_TOPIC not in omit:
+        conns[RUN_INFO_TOPIC] = writer.add_connection(
+            f'{ns}/{RUN_INFO_TOPIC}', STRING_TYPE, typestore=ts,
+            offered_qos_profiles=[_qos(True, 1, transient=True)])
+
+    def put(name: str, k: int, receive: int, msg: Any) -> None:
+        if name in conns and k not in drops.get(name, ()):
+            writer.write(conns[name], int(receive),
+                         ts.serialize_cdr(msg, conns[name].msgtype))
+
+    try:
+        if RUN_INFO_TOPIC in conns:
+            writer.write(conns[RUN_INFO_TOPIC], int(wall[0]) - 1,
+                         ts.serialize_cdr(m[STRING_TYPE](data=json.dumps(info)), STRING_TYPE))
+        period = float(np.median(np.diff(traj.t))) if n > 1 else 1e-3
+        diag_every = max(1, int(round(1.0 / period)))
+        for k in range(n):
+            s = int(stamps[k])
+            lk = int(lat[k])
+            state = names[int(traj.supervisor[k])]
+            x = traj.x[k]
+            put('joint_states', k, wall[k] + lk // 4,
+                joint(s, '', list(JOINTS), (x[0], theta_raw[k]), (x[1], math.nan), ()))
+            prev_f = float(traj.friction[k - 1]) if k else 0.0
+            prev_u = float(applied[k - 1]) if k else 0.0
+            tr = traj.truth[k]
+            put('ground_truth', k, wall[k] + lk // 4,
+                joint(s, '', list(JOINTS), (tr[0], tr[2]), (tr[1], tr[3]), (prev_f, prev_u)))
+            if 'clock' in conns:
+                writer.write(conns['clock'], int(wall[k]),
+                             ts.serialize_cdr(m[CLOCK_TYPE](clock=hdr(s).stamp), CLOCK_TYPE))
+            put('state', k, wall[k] + lk // 2,
+                joint(s, '', list(JOINTS), (x[0], x[2]), (x[1], x[3]), ()))
+            put('linear_control', k, wall[k] + (3 * lk) // 4,
+                joint(s, state, ['arm'], (), (), (traj.u_bar[k],)))
+            put('friction_estimate', k, wall[k] + lk,
+                joint(s, '', ['arm'], (), (), (traj.f_hat[k],)))
+            put('command', k, wall[k] + lk, joint(s, state, ['arm'], (), (), (traj.u[k],)))
+            if 'diagnostics' in conns and (k + 1) % diag_every == 0:
+                _write_diagnostics(writer, conns['diagnostics'], ts, hdr(s), int(wall[k]) + lk,
+                                   ns, k + 1, state, fault_reason, mode)
+    except BaseException:
+        writer.close()
+        raise
+    writer.close()
+    return path
+
+
+def _write_diagnostics(writer: Any, conn: Any, ts: Any, header: Any, receive: int, ns: str,
+                       samples: int, state: str, fault_reason: str, mode: str) -> None:
+    m = ts.types
+    kv = m['diagnostic_msgs/msg/KeyValue']
+    status = m['diagnostic_msgs/msg/DiagnosticStatus']
+    reports = {
+        'simulator': (0, 'running', {'state': 'running', 'mode': mode, 'samples': samples,
+                                     'commands': samples, 'dropped_commands': 0, 'misses': 0,
+                                     'overruns': 0, 'watchdog_zeroed': 0,
+                                     'rejected_non_finite': 0}),
+        'theta_filter': (0, 'ok', {'received': samples, 'dropped': 0}),
+        'controller': ({'balancing': 0, 'fault': 2}.get(state, 1), state,
+                       {'state': state, 'fault_reason': fault_reason if state == 'fault' else '',
+                        'received': samples, 'dropped': 0, 'overruns': 0}),
+        'friction_compensator': (0, 'ok', {'states': samples, 'dropped_states': 0,
+                                           'dropped_controls': 0}),
+    }
+    for i, (node, (level, message, values)) in enumerate(reports.items()):
+        st = status(level=level, name=f'{ns}/{node}', message=message,
+                    hardware_id=f'{ns}/{node}',
+                    values=[kv(key=k, value=str(v)) for k, v in values.items()])
+        msg = m[DIAGNOSTICS_TYPE](header=header, status=[st])     # one array per node
+        writer.write(conn, receive + i, ts.serialize_cdr(msg, DIAGNOSTICS_TYPE))

@@ -1,0 +1,637 @@
+"""furuta board-emulator: a Furuta rig's board on a pseudo-terminal, for the driver without a rig.
+
+It opens a pseudo-terminal, prints the path of its slave end on stdout (again after every
+emulated re-plug) and, with ``--link PATH``, keeps PATH a symlink to it, so the driver can
+be started with ``-p port:=PATH``. Behind the board protocol of ``furuta_hw/PROTOCOL.md``
+(HELLO/HELLO_ACK, one SAMPLE per 1 ms timer tick, COMMAND applied at once and held, the
+board watchdog that outputs 0 and latches WATCHDOG_TRIPPED) it runs the simulator's rig
+model ``furuta_core.rig.RigSimulation``: nonlinear plant, arm friction, encoder,
+tachometer, potentiometer and DAC, with the simulator's parameters (paper.yaml, ``--params``,
+``--set``).
+
+Timing: the board timer runs on CLOCK_MONOTONIC with absolute deadlines (sleeping in
+``select`` until the next tick, reading commands meanwhile). If the process falls behind,
+the missed ticks are run at once (the samples go out as a burst, as from a late USB read);
+beyond 50 ticks behind, samples are not sent (TX_OVERRUN). The plant integrates each
+period with the DAC output in force at its end, like the simulator node in realtime mode.
+
+The operator holds the pendulum at its initial state (``--initial-theta``) until the first
+COMMAND that enables the amplifier (``--no-hold``: the plant runs from the first handshake).
+
+Fault injection (times in s of board time since the first HELLO_ACK): ``--corrupt`` and
+``--drop`` a fraction of the SAMPLE frames on the wire, ``--stall-at/--stall-for`` (the link
+stops both ways, the board's timer and watchdog keep running), ``--disconnect-at/
+--disconnect-for`` (the pty is closed and the link removed, then a new pty appears at the
+same link: an unplug and re-plug of a self-powered board), ``--fault-at/--fault-for``
+(BOARD_FAULT, latched). Events go to stderr, one line each, with the board time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import random
+import select
+import signal
+import sys
+import time
+import tty
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+from furuta_core.errors import FurutaError
+from furuta_core.params import NODE_SPECS, read_params_file, resolve
+from furuta_core.rig import RigSimulation
+
+from .protocol import (
+    ADC_BITS,
+    DAC_BITS,
+    DAC_LSB_V,
+    DEFAULT_WATCHDOG_MS,
+    MAGIC,
+    NO_COMMAND,
+    PROTOCOL_VERSION,
+    SEQ_MODULUS,
+    AckStatus,
+    Command,
+    ForeignHandshake,
+    FrameType,
+    Hello,
+    HelloAck,
+    Sample,
+    SampleFlag,
+    StreamDecoder,
+    encode,
+)
+
+#: Ticks the emulator may fall behind and still send every sample (as a burst).
+MAX_BURST = 50
+#: Firmware id in HELLO_ACK.
+FIRMWARE = 'furuta-emu 1.0'
+#: Board watchdogs v1 firmware accepts (ms).
+WATCHDOG_RANGE = (2, 1000)
+
+
+@dataclass
+class FaultPlan:
+    """What to break and when (fractions in [0, 1]; times in s since the first HELLO_ACK)."""
+
+    corrupt: float = 0.0
+    drop: float = 0.0
+    stall_at: float | None = None
+    stall_for: float = 0.0
+    disconnect_at: float | None = None
+    disconnect_for: float = 0.0
+    fault_at: float | None = None
+    fault_for: float = 0.5
+
+
+class Pty:
+    """A pseudo-terminal in raw mode: our master end, the slave path for the driver."""
+
+    def __init__(self, link: Path | None) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)      # no echo, no CR/LF translation: a binary link
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.link = link
+        if link is not None:
+            tmp = link.with_name(f'.{link.name}.{os.getpid()}.tmp')
+            try:
+                tmp.unlink()
+            except FileNotFoundError:
+                pass
+            os.symlink(self.path, tmp)
+            os.replace(tmp, link)     # atomic: the link never dangles while we run
+
+    def close(self) -> None:
+        """Close both ends (the driver sees a hang-up) and remove the link if it is ours."""
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        if self.link is not None:
+            try:
+                if os.readlink(self.link) == self.path:
+                    self.link.unlink()
+            except OSError:
+                pass
+
+
+@dataclass
+class Session:
+    """Board state of one HELLO_ACK'd session."""
+
+    watchdog_ticks: int
+    last_cmd_tick: int
+    seq: int = 0
+    cmd_seq: int = NO_COMMAND
+    amp: bool = False
+    dac: int = 0
+    tripped: bool = False
+    tx_missed: bool = False
+
+
+class BoardEmulator:
+    """The board: protocol, timer, watchdog and faults around a RigSimulation."""
+
+    def __init__(self, rig: RigSimulation, plan: FaultPlan, *, link: Path | None = None,
+                 watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE,
+                 protocol_version: int = PROTOCOL_VERSION, hold: bool = True,
+                 seed: int = 0, out: TextIO = sys.stdout, log: TextIO | None = sys.stderr
+                 ) -> None:
+        self.rig = rig
+        self.plan = plan
+        self.link = link
+        self.period_ns = rig.period_ns
+        self.period_us = round(rig.period_ns / 1000)
+        self.default_watchdog_ms = watchdog_ms
+        self.firmware = firmware
+        self.protocol_version = protocol_version
+        self.held = hold
+        self._rng = random.Random(seed)
+        self._out = out
+        self._log = log
+        self._stop = False
+        self.pty: Pty | None = None
+        self.decoder = StreamDecoder()
+        self._rx_errors_seen = 0
+        self._rx_error = False
+        self.session: Session | None = None
+        self.tick = 0
+        self.t0_tick: int | None = None
+        self.stalled = False
+        self._stall_done = False
+        self._disconnect_state = 0    # 0 before, 1 unplugged, 2 re-plugged
+        self._fault_state = 0         # 0 before, 1 cause present, 2 cause gone
+        self.fault_latched = False
+        # counters (printed at exit)
+        self.sessions = 0
+        self.samples_sent = 0
+        self.samples_unsent = 0
+        self.dropped = 0
+        self.corrupted = 0
+        self.commands = 0
+        self.enable_ignored = 0
+        self.watchdog_trips = 0
+        self.late_ticks = 0
+        self._late_logged = 0
+
+    # --- log ------------------------------------------------------------------------
+
+    def board_time(self) -> float | None:
+        """Seconds since the first HELLO_ACK (None before it)."""
+        if self.t0_tick is None:
+            return None
+        return (self.tick - self.t0_tick) * self.period_ns * 1e-9
+
+    def event(self, text: str) -> None:
+        """One line on the event log: the board time and what happened."""
+        if self._log is None:
+            return
+        t = self.board_time()
+        when = 't=idle   ' if t is None else f't={t:8.3f} s'
+        print(f'board-emulator [{when}] {text}', file=self._log, flush=True)
+
+    # --- main loop ------------------------------------------------------------------
+
+    def stop(self, *_: Any) -> None:
+        """Ask the loop to end (signal handler)."""
+        self._stop = True
+
+    def run(self) -> int:
+        """Run until stop(); returns the exit code (0)."""
+        self._plug()
+        period = self.period_ns
+        next_ns = time.monotonic_ns() + period
+        try:
+            while not self._stop:
+                now = time.monotonic_ns()
+                if now >= next_ns:
+                    due = (now - next_ns) // period + 1
+                    if due > 1:
+                        # late (CPU load): what the PC sent meanwhile came in time on a
+                        # real board, so handle it before the ticks that are due
+                        self._wait(0.0)
+                        self.late_ticks += due - 1
+                        if due > 10 and now - self._late_logged > 1_000_000_000:
+                            self._late_logged = now
+                            self.event(f'emulator {due} ms late (CPU load): catching up')
+                    for i in range(due):
+                        self._tick(send=due - i <= MAX_BURST)
+                    next_ns += due * period
+                    continue
+                self._wait(min((next_ns - now) * 1e-9, 0.1))
+        finally:
+            if self.pty is not None:
+                self.pty.close()
+                self.pty = None
+            self.event(f'exit: {self.sessions} sessions, {self.samples_sent} samples sent, '
+                       f'{self.samples_unsent} not sent, {self.dropped} dropped, '
+                       f'{self.corrupted} corrupted, {self.commands} commands, '
+                       f'{self.decoder.stats().errors} bad frames received, '
+                       f'{self.watchdog_trips} watchdog trips, {self.late_ticks} late ticks')
+        return 0
+
+    def _plug(self) -> None:
+        self.pty = Pty(self.link)
+        self.decoder = StreamDecoder()
+        self._rx_errors_seen = 0
+        print(self.pty.path, file=self._out, flush=True)
+        where = f' (link {self.link} -> {self.pty.path})' if self.link else ''
+        self.event(f'pty {self.pty.path}{where}')
+
+    def _unplug(self) -> None:
+        if self.pty is not None:
+            self.pty.close()
+            self.pty = None
+
+    def _wait(self, timeout: float) -> None:
+        """Sleep up to ``timeout`` s, handling whatever the PC sends meanwhile."""
+        pty = self.pty
+        if pty is None or self.stalled:
+            time.sleep(timeout)
+            return
+        try:
+            ready, _, _ = select.select([pty.master], [], [], timeout)
+        except InterruptedError:
+            return
+        if not ready:
+            return
+        while True:
+            try:
+                data = os.read(pty.master, 4096)
+            except BlockingIOError:
+                break
+            except OSError:      # EIO: no slave end open right now
+                time.sleep(timeout)
+                break
+            if not data:
+                break
+            for frame in self.decoder.feed(data):
+                self._on_frame(frame)
+            if len(data) < 4096:
+                break
+        errors = self.decoder.stats().errors
+        if errors != self._rx_errors_seen:
+            self._rx_errors_seen = errors
+            self._rx_error = True
+
+    def _write(self, data: bytes) -> bool:
+        pty = self.pty
+        if pty is None or self.stalled:
+            return False
+        try:
+            return os.write(pty.master, data) == len(data)
+        except OSError:           # buffer full (nobody reads) or no slave end
+            return False
+
+    # --- received frames ------------------------------------------------------------
+
+    def _on_frame(self, frame: object) -> None:
+        if isinstance(frame, Hello):
+            self._on_hello(frame)
+        elif isinstance(frame, ForeignHandshake) and frame.frame_type == FrameType.HELLO \
+                and frame.magic == MAGIC:
+            self._set_output(False, 0)
+            self.session = None
+            self._write(encode(self._ack(AckStatus.VERSION_UNSUPPORTED, 0)))
+            self.event(f'HELLO for protocol v{frame.protocol_version} refused: '
+                       f'VERSION_UNSUPPORTED (board speaks v{PROTOCOL_VERSION})')
+        elif isinstance(frame, Command):
+            self._on_command(frame)
+        else:
+            self._rx_error = True   # a frame the board does not expect
+
+    def _ack(self, status: int, watchdog_ms: int) -> HelloAck:
+        return HelloAck(status=status, sample_period_us=self.period_us,
+                        watchdog_ms=watchdog_ms,
+                        counts_per_rev=self.rig.sensors.encoder.counts_per_rev,
+                        adc_bits=ADC_BITS, dac_bits=DAC_BITS, firmware=self.firmware)
+
+    def _on_hello(self, hello: Hello) -> None:
+        self._set_output(False, 0)   # any state: stop output and streaming
+        self.session = None
+        if self.protocol_version != PROTOCOL_VERSION:
+            rest = self._ack(AckStatus.OK, self.default_watchdog_ms).payload()[5:]
+            self._write(encode(ForeignHandshake(FrameType.HELLO_ACK, MAGIC,
+                                                self.protocol_version, rest)))
+            self.event(f'HELLO answered as a protocol v{self.protocol_version} board')
+            return
+        wd = hello.watchdog_ms or self.default_watchdog_ms
+        if hello.sample_period_us not in (0, self.period_us) \
+                or not WATCHDOG_RANGE[0] <= wd <= WATCHDOG_RANGE[1]:
+            self._write(encode(self._ack(AckStatus.SETTINGS_REJECTED, wd)))
+            self.event(f'HELLO refused: SETTINGS_REJECTED (asked {hello.sample_period_us} us, '
+                       f'{hello.watchdog_ms} ms; runs {self.period_us} us, watchdog '
+                       f'{WATCHDOG_RANGE[0]}..{WATCHDOG_RANGE[1]} ms)')
+            return
+        if self._fault_state == 1:
+            self._write(encode(self._ack(AckStatus.BOARD_FAULT, wd)))
+            self.event('HELLO refused: BOARD_FAULT (self-test fails while the fault lasts)')
+            return
+        self.fault_latched = False
+        if not self._write(encode(self._ack(AckStatus.OK, wd))):
+            self.event('HELLO_ACK could not be sent')
+            return
+        self.session = Session(watchdog_ticks=max(1, round(wd * 1e6 / self.period_ns)),
+                               last_cmd_tick=self.tick)
+        self.sessions += 1
+        if self.t0_tick is None:
+            self.t0_tick = self.tick
+        self.event(f'session {self.sessions} started: {self.period_us} us, watchdog {wd} ms')
+
+    def _on_command(self, cmd: Command) -> None:
+        s = self.session
+        if s is None:
+            return                   # an idle board ignores commands
+        self.commands += 1
+        s.last_cmd_tick = self.tick
+        s.cmd_seq = cmd.seq
+        if not cmd.enable:
+            self._set_output(False, 0)
+            if s.tripped:
+                s.tripped = False
+                self.event('WATCHDOG_TRIPPED cleared (command with ENABLE clear)')
+            if self.fault_latched and self._fault_state != 1:
+                self.fault_latched = False
+                self.event('BOARD_FAULT cleared (command with ENABLE clear)')
+            return
+        if s.tripped or self.fault_latched:
+            self.enable_ignored += 1   # latched: output stays 0 until ENABLE clear
+            return
+        self._set_output(True, cmd.dac)
+        if self.held:
+            self.held = False
+            self.event('first enabled command: the operator lets go of the pendulum')
+
+    def _set_output(self, amp: bool, dac: int) -> None:
+        s = self.session
+        if s is None:
+            return                   # no session: the output is 0 already
+        if amp != s.amp:
+            self.event('amplifier enabled' if amp else 'amplifier disabled, output 0')
+        s.amp, s.dac = amp, dac if amp else 0
+
+    # --- timer tick -----------------------------------------------------------------
+
+    def _tick(self, send: bool) -> None:
+        self.tick += 1
+        self._faults()
+        s = self.session
+        if s is not None and not s.tripped \
+                and self.tick - s.last_cmd_tick >= s.watchdog_ticks:
+            s.tripped = True
+            self.watchdog_trips += 1
+            last = (s.last_cmd_tick - (self.t0_tick or 0)) * self.period_ns * 1e-9
+            self._set_output(False, 0)
+            self.event(f'WATCHDOG_TRIPPED: no valid command for {s.watchdog_ticks} ms '
+                       f'(last at t={last:.3f} s); output 0, amplifier disabled')
+        u = s.dac * DAC_LSB_V if s is not None and s.amp else 0.0
+        if not self.held:
+            self.rig.advance(u)
+        if s is None:
+            return
+        m = self.rig.measure()
+        raw = m.raw
+        flags = 0
+        if s.amp:
+            flags |= SampleFlag.AMP_ENABLED
+        if s.tripped:
+            flags |= SampleFlag.WATCHDOG_TRIPPED
+        if self.rig.sensors.saturated(raw):
+            flags |= SampleFlag.ADC_SATURATED
+        if self.fault_latched:
+            flags |= SampleFlag.BOARD_FAULT
+        if self._rx_error:
+            flags |= SampleFlag.RX_ERROR
+        if s.tx_missed:
+            flags |= SampleFlag.TX_OVERRUN
+        sample = Sample(seq=s.seq, encoder=raw.encoder, tach=raw.tach, pot=raw.pot,
+                        flags=int(flags), dac_out=s.dac if s.amp else 0, cmd_seq=s.cmd_seq)
+        s.seq = (s.seq + 1) % SEQ_MODULUS
+        data = encode(sample)
+        if not send or self.pty is None or self.stalled:
+            s.tx_missed = True
+            self.samples_unsent += 1
+            return
+        plan = self.plan
+        if plan.drop and self._rng.random() < plan.drop:
+            self.dropped += 1          # lost on the wire: the board does not know
+            self._rx_error = False
+            return
+        if plan.corrupt and self._rng.random() < plan.corrupt:
+            buf = bytearray(data)
+            i = self._rng.randrange(len(buf) - 1)      # never the delimiter
+            buf[i] ^= 1 << self._rng.randrange(8)
+            data = bytes(buf)
+            self.corrupted += 1
+        if self._write(data):
+            self.samples_sent += 1
+            s.tx_missed = False
+            self._rx_error = False
+        else:
+            s.tx_missed = True
+            self.samples_unsent += 1
+
+    def _faults(self) -> None:
+        t = self.board_time()
+        if t is None:
+            return
+        p = self.plan
+        if p.stall_at is not None and not self._stall_done:
+            if not self.stalled and t >= p.stall_at:
+                self.stalled = True
+                self.event(f'link stalled for {p.stall_for:g} s (nothing sent or read)')
+            elif self.stalled and t >= p.stall_at + p.stall_for:
+                self.stalled = False
+                self._stall_done = True
+                self.event('link resumed')
+        if p.disconnect_at is not None:
+            if self._disconnect_state == 0 and t >= p.disconnect_at:
+                self._disconnect_state = 1
+                self._unplug()
+                self.event(f'unplugged for {p.disconnect_for:g} s (pty closed, link removed)')
+            elif self._disconnect_state == 1 and t >= p.disconnect_at + p.disconnect_for:
+                self._disconnect_state = 2
+                self._plug()
+                self.event('plugged in again')
+        if p.fault_at is not None:
+            if self._fault_state == 0 and t >= p.fault_at:
+                self._fault_state = 1
+                self.fault_latched = True
+                self._set_output(False, 0)
+                self.event(f'BOARD_FAULT raised (amplifier fault for {p.fault_for:g} s); '
+                           'output 0, amplifier disabled')
+            elif self._fault_state == 1 and t >= p.fault_at + p.fault_for:
+                self._fault_state = 2
+                self.event('fault cause gone; BOARD_FAULT stays latched until a command '
+                           'with ENABLE clear')
+
+
+# --- command line -------------------------------------------------------------------
+
+
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f'{v:g} is outside [0, 1]')
+    return v
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise argparse.ArgumentTypeError(f'{v:g} s must be >= 0')
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The board-emulator's command line."""
+    parser = argparse.ArgumentParser(
+        prog='furuta board-emulator',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Emulate the Furuta rig's board on a pseudo-terminal: the board protocol "
+                    '(furuta_hw/PROTOCOL.md) in front of the simulated rig (plant, friction, '
+                    'sensors, DAC) at 1 kHz. Prints the pty path on stdout; events go to '
+                    'stderr. Stop with Ctrl-C or SIGTERM.',
+        epilog='example:\n'
+               '  furuta board-emulator --link /tmp/furuta-board --initial-theta 0.02 &\n'
+               '  python -m furuta_hw.driver_node --ros-args -p port:=/tmp/furuta-board\n'
+               '\nFault times are seconds of board time since the first HELLO_ACK (the\n'
+               'driver connecting). The pendulum is held at its initial state until the\n'
+               'first command that enables the amplifier, unless --no-hold.')
+    parser.add_argument('--link', type=Path, metavar='PATH',
+                        help='keep PATH a symlink to the pty (replaced atomically, removed '
+                             'at exit)')
+    rig = parser.add_argument_group('the simulated rig (simulator parameters)')
+    rig.add_argument('--params', type=Path, metavar='FILE',
+                     help='ROS parameter file; its simulator section is used (default: '
+                          'furuta_bringup/config/paper.yaml)')
+    rig.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                     help='one simulator parameter, YAML value, e.g. friction.law=lugre '
+                          '(repeatable)')
+    rig.add_argument('--seed', type=int, default=None,
+                     help='seed of the sensor noise and of the fault injection')
+    rig.add_argument('--initial-theta', type=float, default=None, metavar='RAD',
+                     help='initial pendulum angle (rad, 0 = upright); the default is the '
+                          "simulator's initial_state")
+    rig.add_argument('--no-hold', action='store_true',
+                     help='let the plant run from the first handshake instead of holding '
+                          'the pendulum until the first enabled command')
+    board = parser.add_argument_group('the board')
+    board.add_argument('--watchdog-ms', type=int, default=DEFAULT_WATCHDOG_MS, metavar='MS',
+                       help='board watchdog when the HELLO asks for the default '
+                            '(default: %(default)s)')
+    board.add_argument('--firmware', default=FIRMWARE,
+                       help='firmware id reported in HELLO_ACK (default: %(default)r)')
+    board.add_argument('--protocol-version', type=int, default=PROTOCOL_VERSION, metavar='N',
+                       help='answer HELLO as a board of protocol version N (a mismatched '
+                            'board; default: %(default)s)')
+    faults = parser.add_argument_group('fault injection (board time since the first '
+                                       'HELLO_ACK)')
+    faults.add_argument('--corrupt', type=_fraction, default=0.0, metavar='FRACTION',
+                        help='flip one bit in this fraction of the SAMPLE frames')
+    faults.add_argument('--drop', type=_fraction, default=0.0, metavar='FRACTION',
+                        help='lose this fraction of the SAMPLE frames on the wire')
+    faults.add_argument('--stall-at', type=_seconds, metavar='S',
+                        help='the link stops both ways at S (timer and watchdog go on)')
+    faults.add_argument('--stall-for', type=_seconds, default=0.2, metavar='S',
+                        help='length of the stall (default: %(default)s s)')
+    faults.add_argument('--disconnect-at', type=_seconds, metavar='S',
+                        help='unplug at S: close the pty and remove the link')
+    faults.add_argument('--disconnect-for', type=_seconds, default=1.0, metavar='S',
+                        help='then a new pty appears at the same link after S s (default: '
+                             '%(default)s)')
+    faults.add_argument('--fault-at', type=_seconds, metavar='S',
+                        help='raise BOARD_FAULT (latched) at S')
+    faults.add_argument('--fault-for', type=_seconds, default=0.5, metavar='S',
+                        help="how long the fault's cause lasts (default: %(default)s s)")
+    parser.add_argument('--quiet', action='store_true', help='no event log on stderr')
+    return parser
+
+
+def rig_values(params: Path | None, sets: Sequence[str], seed: int | None,
+               initial_theta: float | None) -> dict[str, Any]:
+    """Simulator parameter values for the rig (raises FurutaError naming the bad one)."""
+    known = {s.name for s in NODE_SPECS['simulator']}
+    overrides: dict[str, Any] = {}
+    if params is not None:
+        tree = read_params_file(params)
+        section: Mapping[str, Any] = tree.get('simulator', tree.get('/**', {}))
+        overrides.update({k: v for k, v in section.items() if k in known})
+    for item in sets:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise FurutaError(f'--set {item!r}: expected NAME=VALUE, e.g. friction.law=lugre')
+        if name.startswith('simulator.'):
+            name = name[len('simulator.'):]
+        if name not in known:
+            raise FurutaError(f'--set {item!r}: the simulator has no parameter {name!r}; '
+                              f'it has {", ".join(sorted(known))}')
+        try:
+            overrides[name] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise FurutaError(f'--set {item!r}: the value is not valid YAML') from None
+    if seed is not None:
+        overrides['seed'] = seed
+    values = resolve('simulator', overrides)
+    if initial_theta is not None:
+        x0 = list(values['initial_state']) or [0.0] * 4  # type: ignore[arg-type]
+        x0[2] = initial_theta
+        values = resolve('simulator', {**overrides, 'initial_state': x0})
+    return values
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the board emulator until SIGINT/SIGTERM; 0 on a clean exit, 2 on a bad option."""
+    parser = build_parser()
+    opts = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if opts.link is not None and opts.link.exists() and not opts.link.is_symlink():
+        parser.error(f'--link {opts.link} exists and is not a symlink; choose another path')
+    if not 0 <= opts.protocol_version <= 255:
+        parser.error(f'--protocol-version {opts.protocol_version} is outside 0..255')
+    if not WATCHDOG_RANGE[0] <= opts.watchdog_ms <= WATCHDOG_RANGE[1]:
+        parser.error(f'--watchdog-ms {opts.watchdog_ms} is outside {WATCHDOG_RANGE[0]}..'
+                     f'{WATCHDOG_RANGE[1]}')
+    try:
+        HelloAck(0, 1000, 50, 1000, 12, 12, opts.firmware)
+    except ValueError as exc:
+        parser.error(f'--firmware: {exc}')
+    try:
+        rig = RigSimulation(rig_values(opts.params, opts.set, opts.seed, opts.initial_theta))
+    except FurutaError as exc:
+        print(f'furuta board-emulator: error: {exc}', file=sys.stderr)
+        return 2
+    plan = FaultPlan(corrupt=opts.corrupt, drop=opts.drop, stall_at=opts.stall_at,
+                     stall_for=opts.stall_for, disconnect_at=opts.disconnect_at,
+                     disconnect_for=opts.disconnect_for, fault_at=opts.fault_at,
+                     fault_for=opts.fault_for)
+    seed = opts.seed if opts.seed is not None else 0
+    emulator = BoardEmulator(rig, plan, link=opts.link, watchdog_ms=opts.watchdog_ms,
+                             firmware=opts.firmware, protocol_version=opts.protocol_version,
+                             hold=not opts.no_hold, seed=seed + 1,
+                             log=None if opts.quiet else sys.stderr)
+    signal.signal(signal.SIGINT, emulator.stop)
+    signal.signal(signal.SIGTERM, emulator.stop)
+    try:
+        return emulator.run()
+    except OSError as exc:
+        print(f'furuta board-emulator: error: {exc}', file=sys.stderr)
+        return 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

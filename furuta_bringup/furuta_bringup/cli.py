@@ -256,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--settle', type=float, default=2.0, help='s cut after balancing starts')
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
     p.set_defaults(func=cmd_run)
+
+    from furuta_bringup import analyze, identify_cli, paper
+    analyze.add_parser(sub)
+    paper.add_parser(sub)
+    identify_cli.add_parser(sub)
     return parser
 
 

@@ -14,7 +14,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,6 +77,7 @@ class RunOptions:
     storage: str = 'mcap'
     overwrite: bool = False
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
+    progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -376,6 +377,7 @@ class GraphRun:
         timeout = opts.timeout if opts.timeout is not None else max(60.0, 30.0 * opts.duration)
         run_deadline = time.monotonic() + timeout
         finished = False
+        last_report: NodeReport | None = None
         try:
             while time.monotonic() < run_deadline:
                 executor.spin_once(timeout_sec=0.05)
@@ -385,6 +387,9 @@ class GraphRun:
                 if sim is not None and sim.message == 'finished':
                     finished = True
                     break
+                if sim is not None and opts.progress is not None and sim is not last_report:
+                    last_report = sim
+                    opts.progress(float(sim.values.get('sim_time', 0.0)))
         except KeyboardInterrupt:
             problems.append('interrupted (Ctrl-C)')
         dead = self.dead()

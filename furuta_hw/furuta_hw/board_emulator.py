@@ -11,9 +11,12 @@ tachometer, potentiometer and DAC, with the simulator's parameters (paper.yaml, 
 
 Timing: the board timer runs on CLOCK_MONOTONIC with absolute deadlines (sleeping in
 ``select`` until the next tick, reading commands meanwhile). If the process falls behind,
-the missed ticks are run at once (the samples go out as a burst, as from a late USB read);
-beyond 50 ticks behind, samples are not sent (TX_OVERRUN). The plant integrates each
-period with the DAC output in force at its end, like the simulator node in realtime mode.
+what the PC sent meanwhile is read first and the missed ticks are run at once (their
+samples go out as a burst, as from a late USB read). More than 20 ticks behind means the
+host stalled the emulator: those ticks are skipped (seq jumps, TX_OVERRUN, the plant
+pauses, the watchdog does not count them), so the board's time stays on the wall clock.
+The plant integrates each period with the DAC output in force at its end, like the
+simulator node in realtime mode.
 
 The operator holds the pendulum at its initial state (``--initial-theta``) until the first
 COMMAND that enables the amplifier (``--no-hold``: the plant runs from the first handshake).
@@ -69,8 +72,9 @@ from .protocol import (
     encode,
 )
 
-#: Ticks the emulator may fall behind and still send every sample (as a burst).
-MAX_BURST = 50
+#: Ticks the emulator may fall behind and still run them all (samples sent as a burst);
+#: beyond that the host stalled it and the ticks are skipped.
+MAX_BURST = 20
 #: Firmware id in HELLO_ACK.
 FIRMWARE = 'furuta-emu 1.0'
 #: Board watchdogs v1 firmware accepts (ms).
@@ -181,6 +185,7 @@ class BoardEmulator:
         self.enable_ignored = 0
         self.watchdog_trips = 0
         self.late_ticks = 0
+        self.skipped_ticks = 0
         self._late_logged = 0
 
     # --- log ------------------------------------------------------------------------
@@ -215,17 +220,17 @@ class BoardEmulator:
                 now = time.monotonic_ns()
                 if now >= next_ns:
                     due = (now - next_ns) // period + 1
+                    next_ns += due * period
                     if due > 1:
                         # late (CPU load): what the PC sent meanwhile came in time on a
                         # real board, so handle it before the ticks that are due
                         self._wait(0.0)
                         self.late_ticks += due - 1
-                        if due > 10 and now - self._late_logged > 1_000_000_000:
-                            self._late_logged = now
-                            self.event(f'emulator {due} ms late (CPU load): catching up')
-                    for i in range(due):
-                        self._tick(send=due - i <= MAX_BURST)
-                    next_ns += due * period
+                    if due > MAX_BURST:
+                        self._skip(due - 1)
+                        due = 1
+                    for _ in range(due):
+                        self._tick()
                     continue
                 self._wait(min((next_ns - now) * 1e-9, 0.1))
         finally:
@@ -236,7 +241,8 @@ class BoardEmulator:
                        f'{self.samples_unsent} not sent, {self.dropped} dropped, '
                        f'{self.corrupted} corrupted, {self.commands} commands, '
                        f'{self.decoder.stats().errors} bad frames received, '
-                       f'{self.watchdog_trips} watchdog trips, {self.late_ticks} late ticks')
+                       f'{self.watchdog_trips} watchdog trips, {self.late_ticks} late ticks, '
+                       f'{self.skipped_ticks} skipped')
         return 0
 
     def _plug(self) -> None:
@@ -381,7 +387,28 @@ class BoardEmulator:
 
     # --- timer tick -----------------------------------------------------------------
 
-    def _tick(self, send: bool) -> None:
+    def _skip(self, ticks: int) -> None:
+        """The host stalled this process for ``ticks`` periods: skip them, pause the plant.
+
+        The board time and ``seq`` jump (the samples are missing, TX_OVERRUN), so stamps
+        stay on the wall clock; the watchdog does not count the stall, since the PC could
+        not be heard during it.
+        """
+        self.tick += ticks
+        self.skipped_ticks += ticks
+        s = self.session
+        if s is not None:
+            s.seq = (s.seq + ticks) % SEQ_MODULUS
+            s.last_cmd_tick += ticks
+            s.tx_missed = True
+            self.samples_unsent += ticks
+        now = time.monotonic_ns()
+        if now - self._late_logged > 1_000_000_000:
+            self._late_logged = now
+            self.event(f'the host stalled the emulator for {ticks} ms: samples skipped '
+                       '(TX_OVERRUN), plant paused')
+
+    def _tick(self) -> None:
         self.tick += 1
         self._faults()
         s = self.session
@@ -417,7 +444,7 @@ class BoardEmulator:
                         flags=int(flags), dac_out=s.dac if s.amp else 0, cmd_seq=s.cmd_seq)
         s.seq = (s.seq + 1) % SEQ_MODULUS
         data = encode(sample)
-        if not send or self.pty is None or self.stalled:
+        if self.pty is None or self.stalled:
             s.tx_missed = True
             self.samples_unsent += 1
             return
@@ -503,10 +530,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='furuta board-emulator',
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="Emulate the Furuta rig's board on a pseudo-terminal: the board protocol "
-                    '(furuta_hw/PROTOCOL.md) in front of the simulated rig (plant, friction, '
-                    'sensors, DAC) at 1 kHz. Prints the pty path on stdout; events go to '
-                    'stderr. Stop with Ctrl-C or SIGTERM.',
+        description="Emulate the Furuta rig's board on a pseudo-terminal: the board\n"
+                    'protocol (furuta_hw/PROTOCOL.md) in front of the simulated rig (plant,\n'
+                    'friction, sensors, DAC) at 1 kHz. Prints the pty path on stdout (again\n'
+                    'after each emulated re-plug); events go to stderr, one line each.\n'
+                    'Stop with Ctrl-C or SIGTERM.',
         epilog='example:\n'
                '  furuta board-emulator --link /tmp/furuta-board --initial-theta 0.02 &\n'
                '  python -m furuta_hw.driver_node --ros-args -p port:=/tmp/furuta-board\n'

@@ -63,8 +63,10 @@ from .protocol import (
     Command,
     Hello,
     HelloAck,
+    ProtocolError,
     Sample,
     SampleFlag,
+    check_hello_ack,
 )
 from .sample_clock import SampleClock
 
@@ -111,9 +113,15 @@ class DriverConfig:
         if not port:
             raise ParameterError('parameter port is empty: name the serial device, e.g. '
                                  '-p port:=/dev/ttyACM0')
+        board_ms = get_int(values, 'board_watchdog_ms')
+        timeout = get_float(values, 'command_timeout')
+        if not timeout * 1e3 < board_ms:
+            raise ParameterError(f'parameter command_timeout={timeout:g} s is not allowed with '
+                                 f'board_watchdog_ms={board_ms}: the PC watchdog must send 0 '
+                                 'before the board watchdog trips, so command_timeout < '
+                                 'board_watchdog_ms / 1000')
         return cls(port=port, baud=get_int(values, 'baud'), period_ns=ns,
-                   board_watchdog_ms=get_int(values, 'board_watchdog_ms'),
-                   command_timeout_ns=round(get_float(values, 'command_timeout') * 1e9),
+                   board_watchdog_ms=board_ms, command_timeout_ns=round(timeout * 1e9),
                    connect_timeout=get_float(values, 'connect_timeout'),
                    reconnect=get_bool(values, 'reconnect'),
                    retry_interval=get_float(values, 'retry_interval'),
@@ -195,7 +203,11 @@ class DriverNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, self._housekeeping, clock=steady)
         self._diag = Diagnostics(self, self._report)
-        self._connect_at_start(cfg)
+        try:
+            self._connect_at_start(cfg)
+        except BaseException:
+            self.link.close()        # the caller reports the reason; leave the port free
+            raise
         self._thread = threading.Thread(target=self._reader, name='furuta-driver-serial',
                                         daemon=True)
         self._thread.start()
@@ -285,6 +297,8 @@ class DriverNode(Node):
                 for frame in frames:
                     if type(frame) is Sample:
                         self._on_sample(frame, arrival)
+                    elif type(frame) is HelloAck:
+                        self._on_late_ack(frame)
                 self._check_silence()
             except BoardRefused as exc:
                 self._die(str(exc))
@@ -375,6 +389,22 @@ class DriverNode(Node):
             self._fault = 'the board reports BOARD_FAULT (amplifier or board fault)'
             log.error(f'{self._fault}: output 0; check the amplifier and the supply, then call '
                       '~/reset', throttle_duration_sec=1.0)
+
+    def _on_late_ack(self, ack: HelloAck) -> None:
+        """A HELLO_ACK while streaming: the board answered a resent HELLO, a new session."""
+        cfg = self.config
+        try:
+            check_hello_ack(ack, sample_period_us=cfg.sample_period_us,
+                            watchdog_ms=cfg.board_watchdog_ms,
+                            counts_per_rev=cfg.calibration.counts_per_rev)
+        except ProtocolError as exc:
+            raise BoardRefused(f'board on {cfg.port} refused: {exc}') from None
+        self._start_session(ack)
+        self.rehandshakes += 1
+        self._rearm = self._rearm or 'new board session'
+        self.get_logger().warn('the board started a new session (it answered a HELLO late); '
+                               'output 0 until the controller re-arms',
+                               throttle_duration_sec=1.0)
 
     def _check_silence(self) -> None:
         if self.state not in ('running', 'stalled'):

@@ -1,39 +1,60 @@
 """Least-squares identification of the linear model (2) and the arm's Coulomb friction (5.1).
 
-Model, near upright and while the arm slides (x = (phi, phi', theta, theta'), u in V)::
+Model near upright (x = (phi, phi', theta, theta'), u and friction F in V)::
 
-    phi''   = a23 theta + b21 (u - F),   theta'' = a43 theta + b41 (u - F)
-    F       = Fc sign(phi') + dF                        (dF: half the asymmetry)
+    phi'' = a23 theta + b21 (u - F),   theta'' = a43 theta + b41 (u - F)
+    sliding: F = Fc sign(phi') + Fv phi' + dF    (dF: half the asymmetry fc_pos - fc_neg)
+    stuck:   phi' = phi'' = 0, F = u + (a23 / b21) theta (the holding torque)
 
-Method (a *state-variable filter* regression): the same zero-phase low-pass (Butterworth,
-``cutoff`` Hz, run forwards and backwards) is applied to every signal; because the model is
-linear in its signals, the filtered signals obey the same equations, and their derivatives
-can be taken numerically without amplifying the sensor noise above the cutoff. Per equation
-the regression is ``y = [theta, u, -sign(phi'), -1, theta phi'^2] p`` with y = phi'' or
-theta''; the last column absorbs the centrifugal term J1 theta phi'^2 of the nonlinear model
-(it vanishes at upright, but biases a43 by several % when the arm moves at ~1 rad/s) and the
-constant absorbs friction asymmetry and a potentiometer offset (the two constants of the two
-equations separate them).
+Method: a *state-variable filter* regression. One zero-phase low-pass (Butterworth,
+``cutoff`` Hz, forwards and backwards) is applied to every signal; the model is linear in
+its signals, so the filtered signals obey the same equations and their derivatives can be
+taken numerically without amplifying the noise above the cutoff. Substituting the two
+friction cases, with s = slide indicator and k = stuck indicator per sample::
 
-Data used: contiguous stretches of the balancing window (no dropped samples), minus
-``edge`` s at each stretch end (filter transients) and minus every sample within ``margin``
-s of a sample where the arm is (nearly) stuck, |phi'| < ``stick_velocity``: while stuck the
-friction is the holding torque, not Fc sign(phi'), so those stretches do not obey the model.
-The input is u from /command (what the actuator got); a command u_k is held over
-[t_k, t_k + h], which the regression models by its sample-midpoint value (u_{k-1} + u_k) / 2
-at t_k (the half-sample lag of a zero-order hold).
+    phi''   = a23 (theta s) + b21 (u s) - b21 Fc (sign s) - b21 Fv (phi' s)
+              - (a23 th0 + b21 dF) s
+    theta'' = a43 (theta s) + b41 (u s) - b41 Fc (sign s) - b41 Fv (phi' s)
+              - (a43 th0 + b41 dF) s + kappa (theta k) + c k
+
+so every regressor is a filtered product of measured signals and indicators, and stuck
+stretches are used as well. kappa = G / J1 = a43 - b41 a23 / b21 is not free: it is
+moved to the left-hand side with the current estimate (fixed point). th0 is the
+potentiometer zero error; the two constants give th0 and dF. The viscous level Fv is
+not in the paper's model and no compensator uses it, but without it a plant with viscous
+friction biases a23 by tens of % (it is reported, not written).
+
+phi'' is the derivative of the tachometer velocity (calibrated against the
+encoder in the same data: gain and offset by least squares), theta'' the second
+derivative of the raw potentiometer angle, u the applied command from /command with the
+zero-order hold modelled by the sample-midpoint value (u_{k-1} + u_k) / 2.
+
+Sliding / stuck: from the tachometer velocity filtered at 100 Hz: |v| below the threshold
+(``stick_velocity``, raised to 4 sigma of the velocity noise measured in the data) for at
+least ``stick_time`` is stuck (3 ms trimmed at both ends), above it sliding; a short dip
+(a reversal) or a trimmed end is ambiguous, and every sample within ``margin`` s of one is
+left out of the regression (its friction is neither of the two models). ``edge`` s at
+both ends of each gap-free balancing stretch are left out too (filter transients).
+
+Nonlinear correction (``nonlinear=True``): the terms of the nonlinear Furuta model
+(furuta_core.model) that vanish at upright (theta phi'^2, theta phi' theta', ...) bias
+a23 and a43 by several % once the arm moves at ~1 rad/s. They are computed from the
+current estimate, moved to the left-hand side and the fit repeated (fixed point, a few
+passes).
 
 Fit quality: R^2 and residual std (rad/s^2) per equation; 95 % confidence half-widths from
 a Newey-West (Bartlett) covariance, because the filtered residuals are strongly correlated
-from sample to sample and the plain least-squares formula would understate them by ~10x.
-Fc is estimated from both equations (Fc = p3 / b) and combined with inverse-variance
-weights (delta method). Fs (for the stiction compensator) is the median breakaway holding
-torque |u + (a23 / b21) theta| at the last stuck sample before motion, when at least
-``min_breakaways`` stuck-to-moving transitions are in the data; otherwise Fs = Fc.
+from sample to sample (the plain least-squares formula would understate them ~10x). Fc is
+estimated from both equations and combined with inverse-variance weights (delta method).
+Fs (for the stiction compensator) is the upper quartile of the largest holding torque of
+each stuck stretch (see :func:`_holding_level`); when fewer than ``min_breakaways``
+stretches are seen or the level is within 10 % of Fc, Fs = Fc is written and a note says so.
 
-:class:`Prbs` is the excitation (a maximum-length pseudo-random binary sequence added to
-u_bar while balancing); :class:`ExcitedClosedLoop` runs the ROS-free loop with it, as the
-controller's excitation option does in the node graph.
+Excitation: the controller's PRBS on u_bar (``excitation.*`` parameters,
+furuta_core.excitation), e.g. 0.5 V with 0.1 s bits (:func:`excitation_overrides`); 30 s of
+balancing then give a23 within ~2 % and the other four within ~0.5 % on the simulator.
+:class:`RecordingClosedLoop` runs the ROS-free loop and keeps the raw potentiometer angle
+that /joint_states carries.
 """
 
 from __future__ import annotations
@@ -51,122 +72,71 @@ from numpy.typing import NDArray
 from .closed_loop import STATE_CODES, ClosedLoop, Trajectory, resolve_all
 from .errors import InputError, ParameterError, check_range
 from .model import FurutaConstants, LinearModel
-from .loop import actuator_command, linear_control, stamp_seconds
 from .params import ParamValue
+from .rig import Measurement, RigSimulation
 from .supervisor import SupervisorState
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Feedback taps (1-based) of maximum-length Fibonacci LFSRs, by register length.
-_LFSR_TAPS: dict[int, tuple[int, ...]] = {
-    5: (5, 3), 6: (6, 5), 7: (7, 6), 8: (8, 6, 5, 4), 9: (9, 5), 10: (10, 7), 11: (11, 9),
-    12: (12, 6, 4, 1), 13: (13, 4, 3, 1), 14: (14, 5, 3, 1), 15: (15, 14), 16: (16, 15, 13, 4),
-}
-
 _Z95 = 1.959963984540054
+#: Zero-phase low-pass (Hz) of the velocity that decides stuck / sliding / ambiguous.
+_DETECT_HZ = 100.0
+#: Samples trimmed (s) at both ends of a stuck stretch (breakaway and arrival).
+_TRIM = 0.003
+#: Passes of the fixed-point iteration at most.
+_MAX_PASSES = 50
 
 
-# --- excitation -----------------------------------------------------------------------
+# --- simulated data -------------------------------------------------------------------
 
-class Prbs:
-    """Maximum-length PRBS: +-amplitude (V), one bit per ``bit_period`` s, period 2^order - 1.
+class _RecordingRig(RigSimulation):
+    """RigSimulation that keeps the raw potentiometer angle (rad) of every sample."""
 
-    ``at(t)`` is the value at time t (s) since the excitation started (0 for t < 0);
-    ``seed`` (1 .. 2^order - 1) is the initial register, so a seed fixes the sequence.
-    """
-
-    def __init__(self, amplitude: float, bit_period: float, order: int = 11,
-                 seed: int = 1) -> None:
-        self.amplitude = check_range('excitation amplitude', amplitude, 0.0, 10.0)
-        self.bit_period = check_range('excitation bit period', bit_period, 0.0, 10.0,
-                                      low_open=True)
-        if order not in _LFSR_TAPS:
-            raise ParameterError(f'PRBS order={order!r} is not allowed: one of '
-                                 f'{min(_LFSR_TAPS)}..{max(_LFSR_TAPS)}')
-        if isinstance(seed, bool) or not isinstance(seed, int) or not 1 <= seed < 2 ** order:
-            raise ParameterError(f'PRBS seed={seed!r} is outside the allowed range '
-                                 f'[1, {2 ** order - 1}]')
-        self.order = order
-        self.seed = seed
-        self.bits = _m_sequence(order, seed)
-
-    def at(self, t: float) -> float:
-        """Excitation (V) at ``t`` s after it started."""
-        if t < 0.0 or self.amplitude == 0.0:
-            return 0.0
-        i = int(math.floor(t / self.bit_period + 1e-9)) % len(self.bits)
-        return self.amplitude if self.bits[i] else -self.amplitude
-
-
-def _m_sequence(order: int, seed: int) -> list[bool]:
-    taps = _LFSR_TAPS[order]
-    state = seed
-    out: list[bool] = []
-    for _ in range(2 ** order - 1):
-        out.append(bool(state & 1))
-        fb = 0
-        for tap in taps:
-            fb ^= (state >> (order - tap)) & 1
-        state = (state >> 1) | (fb << (order - 1))
-    return out
-
-
-class ExcitedClosedLoop(ClosedLoop):
-    """:class:`ClosedLoop` with ``excitation`` added to u_bar while balancing.
-
-    The excitation clock starts at the first balancing sample. Also records the raw
-    potentiometer angle of every sample in ``meta['theta_raw']`` (rad), which /joint_states
-    carries and a plain Trajectory does not. Per-sample arithmetic is ClosedLoop.step's
-    with u_bar = -L x + e(t - t_balance) (keep the two in step).
-    """
-
-    def __init__(self, params: Mapping[str, Mapping[str, ParamValue]],
-                 excitation: Prbs | None = None) -> None:
-        super().__init__(params)
-        self.excitation = excitation
+    def __init__(self, values: Mapping[str, ParamValue]) -> None:
+        super().__init__(values)
         self.theta_raw: list[float] = []
-        self._t_balance: float | None = None
 
-    def step(self) -> tuple[float, list[float], float, float, float, SupervisorState]:
-        """One sample: (t_k, x_k, u_bar_k, F_hat_k, u_k, supervisor state)."""
-        m = self.rig.measure()
+    def measure(self) -> Measurement:
+        """Sensor readings of the current sample; the pot angle is recorded."""
+        m = super().measure()
         self.theta_raw.append(m.theta)
-        theta_f, theta_f_dot = self.filter.step(m.theta)
-        x = [m.phi, m.phi_dot, theta_f, theta_f_dot]
-        t = stamp_seconds(m.stamp_ns)
-        state = self.supervisor.update(x, t)
-        enabled = state is SupervisorState.BALANCING
-        u_bar = 0.0
-        if enabled:
-            if self._t_balance is None:
-                self._t_balance = t
-            u_bar = linear_control(self.gain, x)
-            if self.excitation is not None:
-                u_bar += self.excitation.at(t - self._t_balance)
-        f_hat = self.compensator.step(x, u_bar)
-        u = actuator_command(u_bar, f_hat, enabled)
-        self.rig.advance(u)
-        return t, x, u_bar, f_hat, u, state
+        return m
+
+
+class RecordingClosedLoop(ClosedLoop):
+    """:class:`ClosedLoop` whose trajectories also carry what /joint_states has.
+
+    ``run`` adds ``meta['theta_raw']`` (the raw potentiometer angle per sample, rad; a plain
+    Trajectory has only the filtered one) and ``meta['parameters']`` (every node's values).
+    The excitation is the controller's own (``excitation.*`` parameters, a PRBS on u_bar
+    while balancing), exactly as in the node graph.
+    """
+
+    def __init__(self, params: Mapping[str, Mapping[str, ParamValue]]) -> None:
+        super().__init__(params)
+        self.rig: _RecordingRig = _RecordingRig(params['simulator'])
 
     def run(self, duration: float) -> Trajectory:
-        """Run ``duration`` s of sim time; ``meta['theta_raw']`` holds the raw pot angles."""
-        start = len(self.theta_raw)
+        """Run ``duration`` s of sim time (see the class docstring for ``meta``)."""
+        start = len(self.rig.theta_raw)
         traj = super().run(duration)
-        traj.meta['theta_raw'] = np.asarray(self.theta_raw[start:], dtype=np.float64)
+        traj.meta['theta_raw'] = np.asarray(self.rig.theta_raw[start:], dtype=np.float64)
         traj.meta['parameters'] = {node: dict(values) for node, values in self.params.items()}
-        if self.excitation is not None:
-            traj.meta['excitation'] = {'kind': 'prbs', 'amplitude': self.excitation.amplitude,
-                                       'bit_period': self.excitation.bit_period,
-                                       'order': self.excitation.order,
-                                       'seed': self.excitation.seed}
         return traj
 
 
-def simulate_excited(duration: float, overrides: Mapping[str, Mapping[str, Any]] | None = None,
-                     excitation: Prbs | None = None) -> Trajectory:
-    """paper.yaml + ``overrides``, run ``duration`` s with ``excitation`` on u_bar."""
-    return ExcitedClosedLoop(resolve_all(overrides), excitation).run(duration)
+def excitation_overrides(amplitude: float, bit_period: float = 0.01, seed: int = 1
+                         ) -> dict[str, dict[str, Any]]:
+    """Controller overrides that switch the PRBS excitation on (V, s)."""
+    return {'controller': {'excitation.amplitude': amplitude,
+                           'excitation.bit_period': bit_period, 'excitation.seed': seed}}
+
+
+def simulate_recorded(duration: float,
+                      overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Trajectory:
+    """paper.yaml + ``overrides`` run for ``duration`` s by :class:`RecordingClosedLoop`."""
+    return RecordingClosedLoop(resolve_all(overrides)).run(duration)
 
 
 # --- identification -------------------------------------------------------------------
@@ -199,6 +169,7 @@ class Identification:
     b41: float
     fc: float
     fs: float
+    fv: float                       # viscous friction V s/rad (reported, not written)
     fc_pos: float
     fc_neg: float
     theta_offset: float             # rad, potentiometer zero error
@@ -215,7 +186,8 @@ class Identification:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None)."""
-        return _json_ready(asdict(self))
+        out: dict[str, Any] = _json_ready(asdict(self))
+        return out
 
     def parameters(self) -> dict[str, dict[str, float]]:
         """{node: {dotted parameter: value}} for a ROS 2 parameter file."""
@@ -261,18 +233,16 @@ def _ratio(num: float, den: float, var_num: float, var_den: float) -> tuple[floa
     return r, var_num / den ** 2 + r ** 2 * var_den / den ** 2
 
 
-@dataclass
-class _Stretch:
-    """The filtered signals of one gap-free stretch (rad, rad/s, rad/s^2, V)."""
+def _combined(c1: float, b1: float, c2: float, b2: float, v1: Sequence[float],
+              v2: Sequence[float], j: int) -> tuple[float, float, float, float]:
+    """A level estimated twice, as c1 / b1 and c2 / b2 (coefficient j over coefficient 1).
 
-    theta: FloatArray
-    theta_d: FloatArray
-    theta_dd: FloatArray
-    phi_d: FloatArray
-    phi_dd: FloatArray
-    u: FloatArray
-    sign: FloatArray
-    keep: BoolArray
+    Returns (from eq. 1, from eq. 2, inverse-variance weighted mean, its variance).
+    """
+    r1, var1 = _ratio(c1, b1, v1[j], v1[1])
+    r2, var2 = _ratio(c2, b2, v2[j], v2[1])
+    w1, w2 = 1.0 / max(var1, 1e-300), 1.0 / max(var2, 1e-300)
+    return r1, r2, (w1 * r1 + w2 * r2) / (w1 + w2), 1.0 / (w1 + w2)
 
 
 def _stretches(valid: BoolArray, gap: BoolArray, min_len: int) -> list[tuple[int, int]]:
@@ -286,8 +256,8 @@ def _stretches(valid: BoolArray, gap: BoolArray, min_len: int) -> list[tuple[int
 
 def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatArray,
              u: FloatArray, valid: BoolArray, *, cutoff: float = 15.0,
-             stick_velocity: float = 0.02, margin: float | None = None,
-             edge: float | None = None, nonlinear: bool = True,
+             stick_velocity: float = 0.02, stick_time: float = 0.02,
+             margin: float | None = None, edge: float | None = None, nonlinear: bool = True,
              min_breakaways: int = 3) -> Identification:
     """Identify (a23, a43, b21, b41, Fc, Fs) from sampled data (see the module docstring).
 
@@ -299,10 +269,10 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     at upright (fixed-point iteration).
     """
     n = t.shape[0]
-    for name, a in (('phi', phi), ('phi_dot', phi_dot), ('theta', theta), ('u', u),
-                    ('valid', valid)):
-        if a.shape != (n,):
-            raise InputError(f'{name} has shape {a.shape}; expected ({n},) like t')
+    for name, arr in (('phi', phi), ('phi_dot', phi_dot), ('theta', theta), ('u', u),
+                      ('valid', valid)):
+        if arr.shape != (n,):
+            raise InputError(f'{name} has shape {arr.shape}; expected ({n},) like t')
     if n < 3:
         raise InputError(f'identification needs data: got {n} samples')
     h = float(np.median(np.diff(t)))
@@ -350,65 +320,106 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     u_mid = u.copy()
     u_mid[1:] = 0.5 * (u[1:] + u[:-1])
 
-    stretches: list[_Stretch] = []
+    detect_hz = min(_DETECT_HZ, 0.2 / h)
+    fast = scipy.signal.butter(2, detect_hz, fs=1.0 / h, output='sos')
+    # stuck threshold: at least 4 sigma of the velocity noise left after the 100 Hz filter;
+    # the tachometer's white noise sigma from the MAD of its second difference (robust to
+    # the sparse kinks of stick-slip and PRBS steps)
+    v_threshold = stick_velocity
+    noise = math.nan
+    if has_tach:
+        d2 = np.concatenate([np.diff(gain * phi_dot[a:b], 2) for a, b in bounds])
+        noise = 1.4826 * float(np.median(np.abs(d2))) / math.sqrt(6.0)
+        noise *= math.sqrt(detect_hz * 2.0 * h)
+        v_threshold = max(stick_velocity, 4.0 * noise)
+    stick_n = max(1, int(round(stick_time / h)))
+    trim_n = int(round(_TRIM / h))
+    cols: dict[str, list[FloatArray]] = {k: [] for k in (
+        'theta', 'theta_d', 'theta_dd', 'phi_d', 'phi_dd', 'u', 'u_s', 'theta_s', 'sign',
+        'slide', 'theta_k', 'stuck', 'w_s')}
+    lengths: list[int] = []
+    w_filtered = np.full(n, math.nan)          # calibrated arm velocity, 100 Hz (rad/s)
+    n_amb = 0
+    n_stuck = 0
     for a, b in bounds:
         sl = slice(a, b)
-        phi_f = lp(phi[sl])
-        if has_tach:
-            w_raw = gain * phi_dot[sl] + offset
-            w_f = lp(w_raw)
-        else:
-            w_f = np.gradient(phi_f, h)
-            w_raw = w_f
-        stuck = np.abs(w_raw) < stick_velocity
-        sign = np.where(stuck, 0.0, np.sign(w_raw))
-        th = lp(theta[sl])
-        th_d = np.gradient(th, h)
-        keep = ~_dilate(stuck, margin_n)
+        w_r = gain * phi_dot[sl] + offset if has_tach else np.gradient(lp(phi[sl]), h)
+        w_d = scipy.signal.sosfiltfilt(fast, w_r)
+        w_filtered[sl] = w_d
+        low = np.abs(w_d) < v_threshold
+        stuck = np.zeros(b - a, dtype=bool)
+        for r0, r1 in _segments(low, stick_n):
+            stuck[r0 + trim_n:r1 - trim_n] = True
+        amb = low & ~stuck
+        n_amb += int(amb.sum())
+        n_stuck += int(stuck.sum())
+        slide = ~low
+        keep = ~_dilate(amb, margin_n)
+        sign = np.where(slide, np.sign(w_d), 0.0)
         keep[:edge_n] = False
         keep[len(keep) - edge_n:] = False
-        stretches.append(_Stretch(theta=th, theta_d=th_d, theta_dd=np.gradient(th_d, h),
-                                  phi_d=w_f, phi_dd=np.gradient(w_f, h), u=lp(u_mid[sl]),
-                                  sign=lp(sign), keep=keep))
-    used = sum(int(s.keep.sum()) for s in stretches)
+        if not keep.any():
+            continue
+        w_f = lp(w_r)
+        th = lp(theta[sl])
+        th_d = np.gradient(th, h)
+        fs_ = slide.astype(np.float64)
+        fk = stuck.astype(np.float64)
+        sig = {'theta': th, 'theta_d': th_d, 'theta_dd': np.gradient(th_d, h), 'phi_d': w_f,
+               'phi_dd': np.gradient(w_f, h), 'u': lp(u_mid[sl]),
+               'u_s': lp(u_mid[sl] * fs_), 'theta_s': lp(theta[sl] * fs_),
+               'sign': lp(sign), 'slide': lp(fs_), 'theta_k': lp(theta[sl] * fk),
+               'stuck': lp(fk), 'w_s': lp(w_r * fs_)}
+        for k, v in sig.items():
+            cols[k].append(v[keep])
+        lengths.append(int(keep.sum()))
+    used = sum(lengths)
     if used < 200:
         raise InputError(
             f'too little usable data for identification: {used} samples after removing '
-            f'stuck-arm stretches (|phi_dot| < {stick_velocity:g} rad/s, +-{margin:g} s) and '
-            f'filter edges from {int(usable.sum())} valid samples; record a longer run with '
-            'more excitation (the arm must keep sliding)')
-    kept = [s for s in stretches if s.keep.any()]
-    cat = {name: np.concatenate([getattr(s, name)[s.keep] for s in kept])
-           for name in ('theta', 'theta_d', 'theta_dd', 'phi_d', 'phi_dd', 'u', 'sign')}
-    x = np.column_stack([cat['theta'], cat['u'], -cat['sign'], -np.ones(used)])
-    lengths = [int(s.keep.sum()) for s in kept]
+            f'the +-{margin:g} s around velocity reversals and filter edges from '
+            f'{int(usable.sum())} balancing samples; record a longer run with excitation '
+            '(e.g. furuta run --excitation 0.5 --set controller.excitation.bit_period=0.1)')
+    cat = {k: np.concatenate(v) for k, v in cols.items()}
+    x1 = np.column_stack([cat['theta_s'], cat['u_s'], -cat['sign'], -cat['slide'],
+                          -cat['w_s']])
+    x2 = np.column_stack([x1, cat['stuck']])
     lag = max(1, int(round(3.0 / (cutoff * h))))
     corr1 = np.zeros(used)
     corr2 = np.zeros(used)
+    kappa = 0.0
+    theta_k_max = float(np.abs(cat['theta_k']).max())
     iterations = 0
-    for iterations in range(1, 21 if nonlinear else 2):
-        fit_phi = _fit(x, cat['phi_dd'] - corr1, lengths, lag)
-        fit_theta = _fit(x, cat['theta_dd'] - corr2, lengths, lag)
-        if not nonlinear:
-            break
-        new1, new2 = _nonlinear_terms(fit_phi, fit_theta, cat)
-        if new1 is None or new2 is None:
-            notes.append('the estimate is not a physical Furuta pendulum: no nonlinear '
-                         'correction')
-            break
-        step = max(float(np.abs(new1 - corr1).max()), float(np.abs(new2 - corr2).max()))
-        corr1, corr2 = new1, new2
-        if step < 1e-9:
-            break
-    a23, b21, c1, k1 = fit_phi.coefficients
-    a43, b41, c2, k2 = fit_theta.coefficients
+    converged = False
+    while iterations < _MAX_PASSES and not converged:
+        iterations += 1
+        fit_phi = _fit(x1, cat['phi_dd'] - corr1, lengths, lag)
+        fit_theta = _fit(x2, cat['theta_dd'] - corr2 - kappa * cat['theta_k'], lengths, lag)
+        # stuck: theta'' = kappa theta, kappa = G / J1 = a43 - b41 a23 / b21 (moved to the
+        # left-hand side with the current estimate, like the nonlinear terms)
+        (p_a23, p_b21), (p_a43, p_b41) = fit_phi.coefficients[:2], fit_theta.coefficients[:2]
+        new_kappa = p_a43 - p_b41 * p_a23 / p_b21
+        new1, new2 = corr1, corr2
+        if nonlinear:
+            terms = _nonlinear_terms(fit_phi, fit_theta, cat)
+            if terms is None:
+                notes.append('an intermediate estimate is not a physical Furuta pendulum: '
+                             'no nonlinear correction')
+                nonlinear = False
+            else:
+                new1, new2 = terms[0] * cat['slide'], terms[1] * cat['slide']
+        step = max(float(np.abs(new1 - corr1).max()), float(np.abs(new2 - corr2).max()),
+                   abs(new_kappa - kappa) * theta_k_max)
+        corr1, corr2, kappa = new1, new2, new_kappa
+        converged = step < 1e-9
+    if not converged:
+        notes.append(f'the fixed-point iteration did not converge in {_MAX_PASSES} passes')
+    a23, b21, c1, k1, cv1 = fit_phi.coefficients
+    a43, b41, c2, k2, cv2 = fit_theta.coefficients[:5]
     v1 = fit_phi.covariance_diag()
     v2 = fit_theta.covariance_diag()
-    fc1, vf1 = _ratio(c1, b21, v1[2], v1[1])
-    fc2, vf2 = _ratio(c2, b41, v2[2], v2[1])
-    w1, w2 = 1.0 / max(vf1, 1e-300), 1.0 / max(vf2, 1e-300)
-    fc = (w1 * fc1 + w2 * fc2) / (w1 + w2)
-    fc_var = 1.0 / (w1 + w2)
+    fc1, fc2, fc, fc_var = _combined(c1, b21, c2, b41, v1, v2, 2)
+    _, _, fv, fv_var = _combined(cv1, b21, cv2, b41, v1, v2, 4)
     # constants: k1 = a23 th0 + b21 dF, k2 = a43 th0 + b41 dF (th0: pot zero error,
     # dF: friction asymmetry (fc_pos - fc_neg) / 2)
     det = a23 * b41 - a43 * b21
@@ -418,9 +429,10 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     else:
         th0, d_f = math.nan, math.nan
         notes.append('the two offset equations are singular: asymmetry not separated')
-    w_all = gain * phi_dot + offset if has_tach else np.gradient(phi, h)
-    fs, holds = _holding_level(w_all, theta - (th0 if math.isfinite(th0) else 0.0), u,
-                               usable, a23, b21, stick_velocity)
+    fs, holds = _holding_level(w_filtered, theta - (th0 if math.isfinite(th0) else 0.0), u,
+                               usable, a23, b21, v_threshold,
+                               min_len=max(2, int(round(0.02 / h))),
+                               tail=int(round(0.01 / h)))
     if holds < min_breakaways:
         notes.append(f'{holds} stuck stretches (< {min_breakaways}): Fs not identified, '
                      'Fs = Fc written')
@@ -433,32 +445,38 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
         notes.append('R^2 below 0.9: the excitation may be too small for the noise')
     ci = {'a23': fit_phi.half_widths_95[0], 'b21': fit_phi.half_widths_95[1],
           'a43': fit_theta.half_widths_95[0], 'b41': fit_theta.half_widths_95[1],
-          'fc': _Z95 * math.sqrt(fc_var)}
+          'fc': _Z95 * math.sqrt(fc_var), 'fv': _Z95 * math.sqrt(fv_var)}
+    for name, value in (('a23', a23), ('a43', a43), ('b21', b21), ('b41', b41), ('fc', fc)):
+        if ci[name] > 0.1 * abs(value):
+            notes.append(f'{name} is poorly determined (95 % half-width '
+                         f'{100.0 * ci[name] / abs(value):.0f} %): more excitation or a '
+                         'longer run would help')
     return Identification(
-        a23=a23, a43=a43, b21=b21, b41=b41, fc=fc, fs=fs,
+        a23=a23, a43=a43, b21=b21, b41=b41, fc=fc, fs=fs, fv=fv,
         fc_pos=fc + d_f, fc_neg=fc - d_f, theta_offset=th0, ci95=ci,
         r2_phi=fit_phi.r2, r2_theta=fit_theta.r2, residual_std_phi=fit_phi.residual_std,
         residual_std_theta=fit_theta.residual_std, samples=int(usable.sum()),
         samples_used=used, stuck_stretches=holds,
-        settings={'cutoff_hz': cutoff, 'stick_velocity': stick_velocity, 'margin_s': margin,
+        settings={'cutoff_hz': cutoff, 'stick_velocity': v_threshold, 'margin_s': margin,
                   'edge_s': edge, 'period_s': h, 'fc_from_phi': fc1, 'fc_from_theta': fc2,
                   'tach_gain': gain, 'tach_offset': offset, 'nonlinear': float(nonlinear),
-                  'iterations': float(iterations)},
+                  'iterations': float(iterations), 'stuck_samples': float(n_stuck),
+                  'velocity_noise': noise,
+                  'ambiguous_samples': float(n_amb), 'kappa_g_over_j1': kappa},
         notes=notes)
 
 
 def _nonlinear_terms(fit_phi: EquationFit, fit_theta: EquationFit,
-                     cat: Mapping[str, FloatArray]) -> tuple[FloatArray | None,
-                                                            FloatArray | None]:
+                     cat: Mapping[str, FloatArray]) -> tuple[FloatArray, FloatArray] | None:
     """Nonlinear-minus-linear accelerations (rad/s^2) of the current estimate, per sample."""
-    a23, b21, c1, k1 = fit_phi.coefficients
+    a23, b21, c1, k1, cv1 = fit_phi.coefficients
     a43, b41 = fit_theta.coefficients[:2]
     try:
         consts = FurutaConstants.from_linear(LinearModel(a23=a23, a43=a43, b21=b21, b41=b41))
     except ParameterError:
-        return None, None
+        return None
     # torque u - F with F = Fc sign + offset, as the phi equation sees it (in V)
-    torque = cat['u'] - (c1 * cat['sign'] + k1) / b21
+    torque = cat['u'] - (c1 * cat['sign'] + k1 * cat['slide'] + cv1 * cat['w_s']) / b21
     th, w, th_d = cat['theta'], cat['phi_d'], cat['theta_d']
     acc = [consts.accelerations(float(q), float(v), float(qd), float(tq))
            for q, v, qd, tq in zip(th, w, th_d, torque, strict=True)]
@@ -491,18 +509,19 @@ def _fit(x: FloatArray, y: FloatArray, lengths: Sequence[int], lag: int) -> Equa
 
 
 def _holding_level(w: FloatArray, theta: FloatArray, u: FloatArray, usable: BoolArray,
-                   a23: float, b21: float, stick_velocity: float, min_len: int = 10,
-                   tail: int = 5) -> tuple[float, int]:
+                   a23: float, b21: float, stick_velocity: float, min_len: int = 20,
+                   tail: int = 10) -> tuple[float, int]:
     """Breakaway level Fs (V) from the holding torque |u + (a23 / b21) theta| when stuck.
 
-    Stuck stretches: at least ``min_len`` samples with |w| < stick_velocity / 2. The last
-    ``tail`` samples of each are dropped (the arm may already be breaking loose below the
-    tachometer's noise); the maximum of the rest is the largest torque that stretch held.
+    Stuck stretches: at least ``min_len`` samples (20 ms) with |w| < stick_velocity / 2
+    (w: the 100 Hz velocity, rad/s). The last ``tail`` samples (10 ms) of each are dropped
+    (the arm may already be breaking loose below the velocity noise); the maximum of the
+    rest is the largest torque that stretch held.
     Returns (upper quartile of those maxima, number of stretches): with a PRBS input most
     stretches end by a jump of u well past Fs, so their maxima scatter below Fs.
     """
-    stuck = (np.abs(w) < 0.5 * stick_velocity) & usable
-    runs = [(a, b) for a, b in _segments(stuck, min_len)]
+    stuck = (np.abs(w) < 0.5 * stick_velocity) & usable & np.isfinite(w)
+    runs = [(a, b) for a, b in _segments(stuck, min_len) if b - tail > a]
     if not runs:
         return math.nan, 0
     maxima = [float(np.abs(u[a:b - tail] + a23 / b21 * theta[a:b - tail]).max())

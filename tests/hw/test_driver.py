@@ -1,0 +1,765 @@
+"""The driver against the board emulator over a real pty; the emulator itself; stamps.
+
+Every process a test starts is stopped by that test (``Proc`` context managers, SIGINT,
+then SIGKILL of its process group), also when the test fails. The whole-graph tests are
+marked ``graph``. This machine (2 shared cores) stalls whole processes for tens of ms now
+and then, so the balancing runs relax the two timeouts such a stall trips at once: the
+controller's stale-state fault and the board watchdog (their own behaviour is tested below
+with the defaults).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from furuta_hw import protocol as p
+from furuta_hw.link import BoardLink, BoardRefused
+from furuta_hw.sample_clock import SampleClock
+
+REPO = Path(__file__).resolve().parents[2]
+PAPER = REPO / 'furuta_bringup' / 'config' / 'paper.yaml'
+GRAPH_MODULES = {
+    'theta_filter': 'furuta_control.theta_filter_node',
+    'controller': 'furuta_control.controller_node',
+    'friction_compensator': 'furuta_friction.compensator_node',
+}
+EVENT = re.compile(r'board-emulator \[t=\s*(?P<t>-?[\d.]+) s\] (?P<text>.*)')
+
+
+# --- processes -------------------------------------------------------------------------
+
+
+class Proc:
+    """One child process with its output in a log file; stop() always leaves it dead."""
+
+    def __init__(self, name: str, cmd: list[str], log_dir: Path) -> None:
+        self.name = name
+        self.log = log_dir / f'{name}.log'
+        self.err = log_dir / f'{name}.err'
+        with open(self.log, 'wb') as out, open(self.err, 'wb') as err:
+            self.popen = subprocess.Popen(cmd, stdout=out, stderr=err, cwd=REPO,
+                                          start_new_session=True)
+
+    def stop(self, sig: int = signal.SIGINT, grace: float = 5.0) -> int:
+        """Signal, wait up to ``grace`` s, then SIGKILL the group; the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout=grace)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.popen.pid, signal.SIGKILL)
+                self.popen.wait()
+        return self.popen.returncode
+
+    def output(self) -> str:
+        """stdout and stderr so far."""
+        return self.log.read_text(errors='replace') + self.err.read_text(errors='replace')
+
+
+@contextmanager
+def processes() -> Iterator[list[Proc]]:
+    """A list to put started processes in; all are stopped at the end, in reverse order."""
+    procs: list[Proc] = []
+    try:
+        yield procs
+    finally:
+        for proc in reversed(procs):
+            proc.stop()
+
+
+def start_emulator(procs: list[Proc], tmp: Path, *args: str) -> Path:
+    """Start the board emulator with a link in ``tmp``; wait until the link is there."""
+    link = tmp / 'board'
+    proc = Proc('emulator', [sys.executable, '-m', 'furuta_hw.board_emulator', '--link',
+                             str(link), *args], tmp)
+    procs.append(proc)
+    deadline = time.monotonic() + 20.0
+    while not link.exists():
+        assert proc.popen.poll() is None, proc.output()
+        assert time.monotonic() < deadline, 'the emulator did not create its link'
+        time.sleep(0.05)
+    return link
+
+
+def emulator_events(tmp: Path) -> list[tuple[float, str]]:
+    """(board time s, text) of each timed event the emulator logged."""
+    text = (tmp / 'emulator.err').read_text(errors='replace')
+    return [(float(m['t']), m['text']) for m in map(EVENT.match, text.splitlines()) if m]
+
+
+def write_overrides(tmp: Path, nodes: dict[str, dict[str, Any]]) -> Path:
+    path = tmp / 'overrides.yaml'
+    path.write_text(yaml.safe_dump({n: {'ros__parameters': v} for n, v in nodes.items()}))
+    return path
+
+
+def ros_node(procs: list[Proc], tmp: Path, name: str, module: str, overrides: Path) -> Proc:
+    proc = Proc(name, [sys.executable, '-m', module, '--ros-args', '--params-file', str(PAPER),
+                       '--params-file', str(overrides)], tmp)
+    procs.append(proc)
+    return proc
+
+
+# --- an rclpy observer in the test process --------------------------------------------
+
+
+class Observer:
+    """/diagnostics by node, joint_states counts, and optionally a stand-in controller.
+
+    The stand-in answers every joint_states sample with ``u`` V and ``frame_id = mode``,
+    as the compensator does. With ``auto_rearm`` it re-arms (0.1 s of 'waiting') when the
+    driver reports that it waits for a re-arm, as an operator would after a stall on this
+    noisy machine tripped a watchdog.
+    """
+
+    def __init__(self, fake_controller: bool = False, u: float = 0.0) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+        from sensor_msgs.msg import JointState
+
+        from furuta_control.node_support import CONTROL_QOS, make_executor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, args=['test_driver'])
+        self.node = Node('test_observer', context=self.context)
+        self.executor = make_executor('events', self.context)
+        self.executor.add_node(self.node)
+        self.diags: list[tuple[float, str, str, dict[str, str]]] = []
+        self.samples = 0
+        self.mode = 'waiting'
+        self.u = u
+        self.auto_rearm = False
+        self._back_at = 0.0
+        self._js = JointState
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
+        self.node.create_subscription(JointState, 'joint_states', self._on_joint_states,
+                                      CONTROL_QOS)
+        self._pub = (self.node.create_publisher(JointState, 'command', CONTROL_QOS)
+                     if fake_controller else None)
+
+    def _on_diag(self, msg: Any) -> None:
+        for s in msg.status:
+            values = {kv.key: kv.value for kv in s.values}
+            self.diags.append((time.monotonic(), s.name, s.message, values))
+            if self.auto_rearm and s.name == '/driver' and self.mode == 'balancing' \
+                    and 're-arm' in values.get('output_inhibited', ''):
+                self.mode = 'waiting'
+                self._back_at = time.monotonic() + 0.1
+
+    def _on_joint_states(self, msg: Any) -> None:
+        self.samples += 1
+        if self._back_at and time.monotonic() > self._back_at:
+            self.mode, self._back_at = 'balancing', 0.0
+        if self._pub is not None:
+            out = self._js()
+            out.header.stamp = msg.header.stamp
+            out.header.frame_id = self.mode
+            out.name = ['arm']
+            out.effort = [self.u if self.mode == 'balancing' else 0.0]
+            self._pub.publish(out)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def spin_until(self, condition: Callable[[], bool], timeout: float, what: str,
+                   procs: list[Proc] | None = None) -> None:
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if procs:
+                dead = [f'{q.name} exited {q.popen.returncode}:\n{q.output()[-3000:]}'
+                        for q in procs if q.popen.poll() is not None]
+                assert not dead, '\n'.join(dead)
+            if time.monotonic() > deadline:
+                logs = '\n'.join(f'--- {q.name}\n{q.output()[-2000:]}' for q in procs or [])
+                raise AssertionError(f'timed out after {timeout:g} s waiting for {what}\n{logs}')
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def of(self, name: str) -> list[tuple[float, str, dict[str, str]]]:
+        """(time, message, values) of the reports of node ``name`` (e.g. '/driver')."""
+        return [(t, m, v) for t, n, m, v in self.diags if n == name]
+
+    def last(self, name: str) -> dict[str, str]:
+        reports = self.of(name)
+        return reports[-1][2] if reports else {}
+
+    def close(self) -> None:
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+@contextmanager
+def observer(**kwargs: Any) -> Iterator[Observer]:
+    obs = Observer(**kwargs)
+    try:
+        yield obs
+    finally:
+        obs.close()
+
+
+# --- stamps (no processes) --------------------------------------------------------------
+
+
+def test_sample_clock_late_reads_do_not_shift_the_stamps() -> None:
+    h = 1_000_000
+    clock = SampleClock(h, window=1000)
+    t0 = 5_000_000_000
+    stamps, delays = [], []
+    for k in range(3000):
+        # 200 us transport floor plus jitter; samples 100 j .. 100 j + 6 are read late,
+        # all at once when sample 100 j + 7 arrives (a 7 ms burst)
+        late = k % 100 < 7
+        delay = (7 - k % 100) * h + 200_000 if late else 200_000 + (k * 7919) % 150_000
+        idx = clock.advance(k)
+        assert idx == k
+        stamps.append(clock.stamp(idx, t0 + k * h + delay))
+        delays.append(delay)
+    errors = [s - (t0 + k * h) for k, s in enumerate(stamps)]
+    assert all(s2 > s1 for s1, s2 in zip(stamps, stamps[1:], strict=False))
+    # never after arrival (but for 1 ns steps that keep the very first burst increasing)
+    assert all(e <= d + 10 for e, d in zip(errors, delays, strict=True))
+    # once a window has passed, every stamp is t_k + the transport floor: bursts and
+    # jitter do not move it
+    assert 200_000 <= min(errors[1000:]) and max(errors[1000:]) < 210_000
+    assert clock.lost == 0
+
+
+def test_sample_clock_counts_gaps_and_wraps() -> None:
+    clock = SampleClock(1_000_000)
+    seqs = [p.SEQ_MODULUS - 2, p.SEQ_MODULUS - 1, 1, 2, 2, 1, 5]
+    idx = [clock.advance(s) for s in seqs]
+    assert idx == [p.SEQ_MODULUS - 2, p.SEQ_MODULUS - 1, p.SEQ_MODULUS + 1,
+                   p.SEQ_MODULUS + 2, None, None, p.SEQ_MODULUS + 5]
+    assert clock.lost == 1 + 2
+    assert clock.out_of_order == 2
+
+
+# --- the emulator at the protocol level (no ROS) -----------------------------------------
+
+
+def test_emulator_speaks_the_protocol_and_its_watchdog_trips(tmp_path: Path) -> None:
+    with processes() as procs:
+        link_path = start_emulator(procs, tmp_path, '--seed', '3')
+        link = BoardLink(str(link_path), p.DEFAULT_BAUD)
+        link.open()
+        try:
+            ack = link.handshake(p.Hello(1000, 100), counts_per_rev=1000)
+            assert ack.watchdog_ms == 100 and ack.firmware.startswith('furuta-emu')
+            seen: list[p.Sample] = []
+            deadline = time.monotonic() + 10.0
+            phase = 'drive'
+            last_cmd = -1
+            while time.monotonic() < deadline and phase != 'done':
+                frames, _ = link.read(0.05)
+                for f in frames:
+                    if not isinstance(f, p.Sample):
+                        continue
+                    seen.append(f)
+                    if phase == 'drive':           # 50 samples with 0.98 V, enabled
+                        link.send(p.Command(f.seq, 200, True))
+                        last_cmd = f.seq
+                        if f.seq >= 50:
+                            phase = 'silent'
+                    elif phase == 'silent' and f.watchdog_tripped:
+                        trip = f
+                        link.send(p.Command(f.seq, 300, True))   # ignored: latched
+                        phase = 'ignored'
+                    elif phase == 'ignored' and f.seq >= trip.seq + 5:
+                        assert f.watchdog_tripped and f.dac_out == 0 and not f.amp_enabled
+                        link.send(p.Command.stop(f.seq))        # ENABLE clear: unlatch
+                        phase = 'cleared'
+                    elif phase == 'cleared' and f.seq >= trip.seq + 10:
+                        assert not f.watchdog_tripped
+                        link.send(p.Command(f.seq, 300, True))
+                        phase = 'again'
+                    elif phase == 'again' and f.seq >= trip.seq + 15:
+                        assert f.amp_enabled and f.dac_out == 300
+                        phase = 'done'
+            assert phase == 'done', f'stuck in phase {phase}'
+        finally:
+            link.close()
+    assert seen[0].seq == 0 or seen[0].tx_overrun   # (the host may stall the emulator)
+    driven = [s for s in seen if 10 <= s.seq <= 45]
+    assert all(s.amp_enabled and s.dac_out == 200 for s in driven)
+    # the trip comes 100 board ticks after the last valid command, whatever the load
+    assert 100 <= trip.seq - last_cmd <= 105 or trip.tx_overrun, (trip, last_cmd)
+    assert trip.dac_out == 0 and not trip.amp_enabled
+    text = (tmp_path / 'emulator.err').read_text()
+    assert 'operator lets go of the pendulum' in text
+    t, event = next((t, e) for t, e in emulator_events(tmp_path)
+                    if e.startswith('WATCHDOG_TRIPPED: no valid command for 100 ms'))
+    last = float(re.search(r'last at t=([\d.]+)', event).group(1))  # type: ignore[union-attr]
+    assert t - last == pytest.approx(0.100, abs=1e-6)
+
+
+def test_emulator_as_a_mismatched_board_is_refused(tmp_path: Path) -> None:
+    with processes() as procs:
+        link_path = start_emulator(procs, tmp_path, '--protocol-version', '2')
+        link = BoardLink(str(link_path), p.DEFAULT_BAUD)
+        link.open()
+        try:
+            with pytest.raises(BoardRefused, match='version mismatch.*v2.*v1'):
+                link.handshake(p.Hello(), counts_per_rev=1000)
+        finally:
+            link.close()
+
+
+def test_emulator_help_and_bad_options() -> None:
+    out = subprocess.run([sys.executable, '-m', 'furuta_hw.board_emulator', '--help'],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    for option in ('--link', '--corrupt', '--drop', '--stall-at', '--disconnect-at',
+                   '--fault-at', '--initial-theta', '--seed', '--set'):
+        assert option in out.stdout
+    bad = subprocess.run([sys.executable, '-m', 'furuta_hw.board_emulator', '--corrupt', '2'],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and 'outside [0, 1]' in bad.stderr
+    bad = subprocess.run([sys.executable, '-m', 'furuta_hw.board_emulator', '--set',
+                          'friction.law=magic'], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and 'friction.law' in bad.stderr
+    assert 'Traceback' not in bad.stderr
+
+
+# --- (e) the driver refuses to start, with the reason ------------------------------------
+
+
+def run_driver(tmp: Path, port: str, timeout: float = 60.0,
+               **params: Any) -> subprocess.CompletedProcess[str]:
+    overrides = write_overrides(tmp, {'driver': {'port': port, **params}})
+    return subprocess.run([sys.executable, '-m', 'furuta_hw.driver_node', '--ros-args',
+                           '--params-file', str(PAPER), '--params-file', str(overrides)],
+                          capture_output=True, text=True, timeout=timeout, cwd=REPO)
+
+
+def test_port_missing_at_start_exits_nonzero_with_the_reason(tmp_path: Path) -> None:
+    missing = tmp_path / 'no-such-board'
+    proc = run_driver(tmp_path, str(missing))
+    assert proc.returncode != 0
+    assert f'serial port {missing} does not exist' in proc.stderr
+    assert 'Traceback' not in proc.stderr + proc.stdout
+
+
+def test_port_busy_silent_or_mismatched_exits_nonzero(tmp_path: Path) -> None:
+    import serial
+
+    # a pty nobody answers on: no HELLO_ACK after 5 tries
+    master, slave = os.openpty()
+    try:
+        silent = run_driver(tmp_path, os.ttyname(slave))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert silent.returncode != 0
+    assert 'no HELLO_ACK' in silent.stderr and 'after 5 HELLOs' in silent.stderr
+    with processes() as procs:
+        link = start_emulator(procs, tmp_path)
+        holder = serial.Serial(str(link), p.DEFAULT_BAUD, exclusive=True)
+        try:
+            busy = run_driver(tmp_path, str(link))
+        finally:
+            holder.close()
+    assert busy.returncode != 0 and f'serial port {link} is busy' in busy.stderr
+    other = tmp_path / 'v3'
+    other.mkdir()
+    with processes() as procs:
+        link = start_emulator(procs, other, '--protocol-version', '3')
+        wrong = run_driver(tmp_path, str(link))
+    assert wrong.returncode != 0 and 'version mismatch' in wrong.stderr
+    for proc in (silent, busy, wrong):
+        assert 'Traceback' not in proc.stderr + proc.stdout
+
+
+# --- whole graph on the emulator -----------------------------------------------------------
+
+
+def graph_overrides(tmp: Path, link: Path, **driver: Any) -> Path:
+    return write_overrides(tmp, {
+        'controller': {'stale_after': 0.5},          # this machine stalls processes
+        'driver': {'port': str(link), 'board_watchdog_ms': 500, **driver},
+    })
+
+
+def run_balancing(tmp: Path, *emulator_args: str, seconds: float = 5.0
+                  ) -> tuple[Observer, list[tuple[float, str, dict[str, str]]]]:
+    """Emulator + theta_filter, controller, friction_compensator + driver; balance a while.
+
+    Returns the observer (closed) and the controller's reports from the first
+    'balancing' on.
+    """
+    with processes() as procs, observer() as obs:
+        link = start_emulator(procs, tmp, '--initial-theta', '0.02', '--seed', '1',
+                              *emulator_args)
+        overrides = graph_overrides(tmp, link)
+        for name, module in GRAPH_MODULES.items():
+            ros_node(procs, tmp, name, module, overrides)
+        ros_node(procs, tmp, 'driver', 'furuta_hw.driver_node', overrides)
+
+        def balancing() -> bool:
+            return any(m == 'balancing' for _, m, _ in obs.of('/controller'))
+        obs.spin_until(balancing, 60.0, 'the controller to balance', procs)
+        started = time.monotonic()
+        obs.spin_for(seconds)
+        obs.spin_until(lambda: obs.of('/controller')[-1][0] > started + seconds
+                       and obs.of('/driver')[-1][0] > started + seconds, 5.0,
+                       'the last reports', procs)
+        for proc in procs:
+            assert proc.popen.poll() is None, f'{proc.name} died:\n{proc.output()[-3000:]}'
+        codes = {q.name: q.stop() for q in reversed(procs)}
+    assert all(c == 0 for c in codes.values()), codes
+    reports = [r for r in obs.of('/controller') if r[0] >= started - 1.0]
+    return obs, reports
+
+
+@pytest.mark.graph
+def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
+    obs, reports = run_balancing(tmp_path)
+    states = [m for _, m, _ in reports]
+    assert states[-1] == 'balancing', states
+    assert 'fault' not in [m for _, m, _ in obs.of('/controller')], reports
+    drv = obs.last('/driver')
+    print(f"\ndriver: samples={drv['samples']} rate={drv['rate_hz']} "
+          f"lost={drv['lost_samples']} late={drv['late_commands']} "
+          f"watchdog_zeroed={drv['watchdog_zeroed']} stamp_lag_max_us="
+          f"{drv['stamp_lag_max_us']} corrupted={drv['corrupted_frames']}")
+    assert drv['state'] == 'running' and drv['output_inhibited'] == ''
+    assert int(drv['samples']) > 4000
+    assert int(drv['rejected_non_finite']) == 0
+    text = (tmp_path / 'emulator.err').read_text()
+    assert 'operator lets go of the pendulum' in text
+
+
+@pytest.mark.graph
+def test_the_loop_balances_with_one_percent_corrupted_frames(tmp_path: Path) -> None:
+    obs, reports = run_balancing(tmp_path, '--corrupt', '0.01')
+    states = [m for _, m, _ in reports]
+    assert states[-1] == 'balancing', states
+    assert 'fault' not in [m for _, m, _ in obs.of('/controller')]
+    drv = obs.last('/driver')
+    corrupted = int(drv['corrupted_frames'])
+    samples = int(drv['samples'])
+    m = re.search(r'(\d+) samples sent, .* (\d+) corrupted',
+                  (tmp_path / 'emulator.err').read_text())
+    assert m is not None
+    sent, injected = int(m.group(1)), int(m.group(2))
+    print(f'\nemulator: {injected} of {sent} samples corrupted; driver: corrupted_frames='
+          f"{corrupted} of {samples} samples, lost={drv['lost_samples']}")
+    assert 0.005 < injected / sent < 0.02
+    # every corrupted frame is rejected and counted (a flip may split one into two
+    # pieces), so the driver counts about 1 % of what it received, as injected
+    assert 0.005 < corrupted / samples < 0.025
+    assert int(drv['lost_samples']) >= corrupted / 2
+
+
+#: The stand-in's command: 0.15 V is below the arm's stiction (0.25 V), so the arm and the
+#: upright pendulum stay put while the output is on.
+U_STILL = 0.15
+
+
+def amp_at(events: list[tuple[float, str]], t: float) -> bool:
+    """Whether the emulator's amplifier was on at board time ``t``."""
+    on = False
+    for when, text in events:
+        if when > t:
+            break
+        if text == 'amplifier enabled':
+            on = True
+        elif text.startswith('amplifier disabled'):
+            on = False
+    return on
+
+
+@pytest.mark.graph
+def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) -> None:
+    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
+        link = start_emulator(procs, tmp_path, '--disconnect-at', '3.0', '--disconnect-for',
+                              '1.5', '--initial-theta', '0.0')
+        overrides = write_overrides(tmp_path, {'driver': {
+            'port': str(link), 'retry_interval': 0.1, 'board_watchdog_ms': 100}})
+        ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
+        obs.spin_until(lambda: obs.samples > 200, 30.0, 'samples', procs)
+        obs.mode = 'balancing'          # the stand-in drives the arm with U_STILL
+        obs.auto_rearm = True
+        obs.spin_until(lambda: any(m == 'disconnected' for _, m, _ in obs.of('/driver')),
+                       20.0, 'the driver to report disconnected', procs)
+        obs.auto_rearm = False
+        obs.mode = 'balancing'
+        obs.spin_until(lambda: int(obs.last('/driver').get('reconnects', 0)) == 1
+                       and obs.of('/driver')[-1][1] == 'running', 20.0,
+                       'the driver to reconnect', procs)
+        # after the reconnect the output stays 0 while the controller says 'balancing'
+        n = obs.samples
+        obs.spin_until(lambda: obs.samples > n + 300, 10.0, 'samples after the reconnect',
+                       procs)
+        obs.spin_for(1.1)
+        after = obs.last('/driver')
+        assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0
+        assert 're-arm' in after['output_inhibited']
+        # the controller re-arms: waiting, then balancing again -> the output follows
+        obs.mode = 'waiting'
+        obs.spin_for(0.3)
+        obs.mode = 'balancing'
+        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
+                       'the output to follow the re-armed controller', procs)
+    events = emulator_events(tmp_path)
+    unplug = next(t for t, e in events if e.startswith('unplugged'))
+    assert amp_at(events, unplug), 'the output was not on when the board was unplugged'
+    trip = next((t, e) for t, e in events if t >= unplug and 'WATCHDOG_TRIPPED' in e)
+    last = float(re.search(r'last at t=([\d.]+)', trip[1]).group(1))  # type: ignore[union-attr]
+    print(f'\nunplugged at {unplug:.3f} s, last command at {last:.3f} s, output 0 at '
+          f'{trip[0]:.3f} s')
+    assert last <= unplug
+    # the board's output goes to 0 one watchdog time (100 ms) after the last command,
+    # so at most 100 ms after the unplug
+    assert trip[0] - last == pytest.approx(0.100, abs=0.0015)
+    assert trip[0] - unplug <= 0.1005
+    assert not amp_at(events, trip[0])
+    replug = next(t for t, e in events if e == 'plugged in again')
+    second = next(t for t, e in events if t > replug and e.startswith('session 2'))
+    assert any(t > second and e == 'amplifier enabled' for t, e in events), \
+        'the output never came back after the re-arm'
+
+
+@pytest.mark.graph
+def test_board_watchdog_trips_when_the_pc_stops_sending(tmp_path: Path) -> None:
+    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
+        link = tmp_path / 'board'
+        # the driver starts first and waits for the port (connect_timeout)
+        overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
+                                                          'connect_timeout': 30.0,
+                                                          'retry_interval': 0.1}})
+        driver = ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
+        time.sleep(1.0)
+        start_emulator(procs, tmp_path, '--initial-theta', '0.0')
+        procs.insert(0, procs.pop())      # stop the emulator last
+        obs.spin_until(lambda: obs.samples > 300, 30.0, 'samples', procs)
+        obs.mode = 'balancing'
+        obs.auto_rearm = True
+        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
+                       'the output to be on', procs)
+        obs.auto_rearm = False
+        obs.mode = 'balancing'
+        trips = int(obs.last('/driver')['board_watchdog_trips'])
+        driver.popen.send_signal(signal.SIGSTOP)    # the PC stops sending for 0.3 s
+        try:
+            time.sleep(0.3)
+        finally:
+            driver.popen.send_signal(signal.SIGCONT)
+        obs.spin_until(lambda: int(obs.last('/driver')['board_watchdog_trips']) > trips,
+                       10.0, 'the driver to report the trip', procs)
+        obs.spin_for(1.1)
+        drv = obs.last('/driver')
+        assert drv['amp_enabled'] == 'False'
+        assert 'board watchdog tripped' in drv['output_inhibited']
+    events = emulator_events(tmp_path)
+    t, text = [(t, e) for t, e in events
+               if e.startswith('WATCHDOG_TRIPPED: no valid command for 50 ms')][-1]
+    last = float(re.search(r'last at t=([\d.]+)', text).group(1))  # type: ignore[union-attr]
+    assert t - last == pytest.approx(0.050, abs=0.0015)
+    assert not amp_at(events, t)
+    out = driver.output()
+    assert 'retrying' in out and 'connected to' in out
+
+
+def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) -> None:
+    """Units and stamps of the published samples: the driver's view of the emulator."""
+    with processes() as procs, observer() as obs:
+        link = start_emulator(procs, tmp_path, '--initial-theta', '0.1', '--seed', '2')
+        overrides = write_overrides(tmp_path, {'driver': {'port': str(link)}})
+        ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
+        got: list[Any] = []
+        from sensor_msgs.msg import JointState
+
+        from furuta_control.node_support import CONTROL_QOS
+        obs.node.create_subscription(JointState, 'joint_states', got.append, CONTROL_QOS)
+        obs.spin_until(lambda: len(got) > 300, 30.0, 'samples', procs)
+    msg = got[-1]
+    assert list(msg.name) == ['arm', 'pendulum']
+    assert msg.position[1] == pytest.approx(0.1, abs=2e-3)      # held at 0.1 rad
+    assert msg.position[0] == 0.0
+    assert math.isnan(msg.velocity[1]) and abs(msg.velocity[0]) < 0.2
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
+    assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
+    assert abs(stamps[-1] - time.time_ns()) < 2e9
+
+
+def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> None:
+    """The driver node in this process against the emulator: what each command becomes."""
+    import rclpy
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from furuta_control.node_support import ns_to_stamp
+    from furuta_hw.driver_node import DriverNode
+
+    with processes() as procs:
+        link = start_emulator(procs, tmp_path, '--initial-theta', '0.05')
+        context = rclpy.Context()
+        rclpy.init(context=context, args=['test_driver'])
+        node = None
+        try:
+            node = DriverNode(context=context, parameter_overrides=[
+                Parameter('port', value=str(link)), Parameter('command_timeout', value=0.04)])
+            sent: list[tuple[int, p.Command]] = []
+            real_send = node.link.send
+
+            def spy(frame: p.Command) -> bool:
+                sent.append((threading.get_ident(), frame))
+                return real_send(frame)
+            node.link.send = spy  # type: ignore[method-assign]
+            deadline = time.monotonic() + 10.0
+            while node.samples < 150:
+                assert time.monotonic() < deadline, 'no samples'
+                time.sleep(0.01)
+
+            def command(u: float | None, state: str = 'balancing',
+                        stamp: int | None = None) -> list[p.Command]:
+                stamp = node._latest_stamp_ns if stamp is None else stamp
+                seq = node._idx_of_stamp.get(stamp, -1) % p.SEQ_MODULUS
+                msg = JointState()
+                msg.header.stamp = ns_to_stamp(stamp)
+                msg.header.frame_id = state
+                msg.effort = [] if u is None else [u]
+                n = len(sent)
+                node._on_command(msg)
+                me = threading.get_ident()   # not the PC watchdog's stops
+                return [c for who, c in sent[n:] if who == me and c.seq == seq]
+
+            def call(handler: Callable[..., Any]) -> Any:
+                return handler(Trigger.Request(), Trigger.Response())
+
+            # zero while the pendulum is held still at 0.05 rad: theta then reads 0
+            zeroed = call(node._on_zero)
+            assert zeroed.success, zeroed.message
+            offset = node.get_parameter('calibration.pot_offset').value
+            assert offset == pytest.approx(0.05, abs=1e-3)
+            assert node.get_parameter('calibration.encoder_zero').value == 0
+            assert node.config.calibration.theta(node._pot_codes[-1]) == pytest.approx(
+                0.0, abs=2e-3)
+            # the driver's own position limit: output 0 beyond it
+            node.set_parameters([Parameter('limits.theta_max', value=0.01)])
+            node.set_parameters([Parameter('calibration.pot_offset', value=0.0)])
+            time.sleep(0.05)
+            (c,) = command(1.0)
+            assert not c.enable and node.limit_zeroed == 1
+            node.set_parameters([Parameter('limits.theta_max', value=0.78)])
+            time.sleep(0.05)
+            # clamped to +-10 V, quantised by the 12-bit DAC
+            (c,) = command(3.0)
+            assert c.enable and c.dac == round(3.0 / p.DAC_LSB_V)
+            assert command(25.0)[0].dac == 2047 and command(-25.0)[0].dac == -2048
+            assert node.clamped == 2
+            # NaN, inf and a missing effort never reach the board
+            for bad in (math.nan, math.inf, -math.inf, None):
+                assert command(bad) == []
+            assert node.rejected == 4
+            # only 'balancing' drives the arm
+            (c,) = command(3.0, state='waiting')
+            assert not c.enable and c.dac == 0 and node.disabled_commands == 1
+            # a stamp that is no sample of this session
+            assert command(3.0, stamp=node._latest_stamp_ns + 12345) == []
+            assert node.unknown_stamp == 1
+            # zeroing is refused while the arm is driven
+            command(1.0)
+            refused = call(node._on_zero)
+            assert not refused.success and 'driven' in refused.message
+            # estop: 0 until reset, then 0 until the controller has re-armed
+            assert call(node._on_estop).success
+            assert not command(3.0)[0].enable
+            assert node._report()[1] == 'estopped'
+            reset = call(node._on_reset)
+            assert reset.success and 're-arms' in reset.message
+            assert not command(3.0)[0].enable
+            assert 're-arm' in node._report()[2]['output_inhibited']
+            assert not command(3.0, state='waiting')[0].enable
+            assert command(3.0)[0].enable
+            assert node._report()[0] == 0
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown(context=context)
+
+
+def call_trigger(obs: Observer, service: str, timeout: float = 10.0) -> Any:
+    """Call a std_srvs/Trigger service from the observer; the response."""
+    from std_srvs.srv import Trigger
+    client = obs.node.create_client(Trigger, service)
+    try:
+        obs.spin_until(client.service_is_ready, timeout, f'service {service}')
+        future = client.call_async(Trigger.Request())
+        obs.spin_until(future.done, timeout, f'the answer of {service}')
+        return future.result()
+    finally:
+        obs.node.destroy_client(client)
+
+
+def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) -> None:
+    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
+        link = start_emulator(procs, tmp_path, '--initial-theta', '0.0', '--drop', '0.02',
+                              '--stall-at', '1.0', '--stall-for', '0.3', '--fault-at', '2.5',
+                              '--fault-for', '0.5')
+        overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
+                                                          'board_watchdog_ms': 100}})
+        ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
+        obs.spin_until(lambda: obs.samples > 100, 30.0, 'samples', procs)
+        obs.mode = 'balancing'
+        obs.spin_until(lambda: obs.last('/driver').get('board_faults') == '1'
+                       and obs.of('/driver')[-1][1] == 'fault', 15.0, 'the board fault',
+                       procs)
+        drv = obs.last('/driver')
+        assert drv['amp_enabled'] == 'False' and 'BOARD_FAULT' in drv['output_inhibited']
+        # a reset is refused while the board still reports the fault, accepted after
+        deadline = time.monotonic() + 10.0
+        while not (answer := call_trigger(obs, '/driver/reset')).success:
+            assert 'still reports BOARD_FAULT' in answer.message
+            assert time.monotonic() < deadline, answer.message
+            obs.spin_for(0.2)
+        assert 're-arms' in answer.message
+        obs.spin_for(1.1)
+        drv = obs.last('/driver')
+    assert drv['state'] == 'running' and 're-arm' in drv['output_inhibited']
+    assert int(drv['lost_samples']) > 0.01 * int(drv['samples'])   # 2 % dropped + the stall
+    assert int(drv['tx_overruns']) >= 1                           # the stall, as flagged
+    text = next(q for q in procs if q.name == 'driver').output()
+    assert 'no sample from the board' in text and 'BOARD_FAULT' in text
+    assert 'Traceback' not in text
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_driver_and_emulator_exit_cleanly_on_signals(tmp_path: Path, sig: int) -> None:
+    with processes() as procs:
+        link = start_emulator(procs, tmp_path)
+        overrides = write_overrides(tmp_path, {'driver': {'port': str(link)}})
+        driver = ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
+        deadline = time.monotonic() + 30.0
+        while 'connected to' not in driver.output():
+            assert driver.popen.poll() is None, driver.output()
+            assert time.monotonic() < deadline, driver.output()
+            time.sleep(0.05)
+        time.sleep(0.3)
+        started = time.monotonic()
+        assert driver.stop(sig) == 0
+        assert time.monotonic() - started < 3.0
+        emulator = procs[0]
+        assert emulator.stop(sig) == 0
+    assert not link.exists() and not link.is_symlink()
+    for proc in procs:
+        assert 'Traceback' not in proc.output()

@@ -8,6 +8,7 @@ process it started (SIGINT, then SIGKILL after a grace period), also on error.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -228,6 +229,27 @@ class Monitor(Node):
         return missing
 
 
+def process_cpu_seconds(pid: int) -> float:
+    """User + system CPU time (s) of a process and its reaped children, from /proc."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return math.nan
+    ticks = os.sysconf('SC_CLK_TCK')
+    return sum(int(f) for f in fields[11:15]) / ticks
+
+
+def process_rss_mb(pid: int) -> float:
+    """Resident memory (MiB) of a process, from /proc."""
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmRSS:'):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return math.nan
+
+
 @dataclass
 class RunResult:
     """What a run produced: the reports, the loop signals, and what went wrong."""
@@ -239,6 +261,8 @@ class RunResult:
     problems: list[str]
     wall_time: float
     log_dir: Path
+    cpu_percent: dict[str, float] = field(default_factory=dict)   # of one core, while running
+    rss_mb: dict[str, float] = field(default_factory=dict)        # at the end of the run
 
     @property
     def ok(self) -> bool:
@@ -376,6 +400,8 @@ class GraphRun:
             raise BringupError('the simulator did not start')
         timeout = opts.timeout if opts.timeout is not None else max(60.0, 30.0 * opts.duration)
         run_deadline = time.monotonic() + timeout
+        cpu_start = {n: process_cpu_seconds(p.pid) for n, p in self.procs.items()}
+        wall_start = time.monotonic()
         finished = False
         last_report: NodeReport | None = None
         try:
@@ -393,6 +419,10 @@ class GraphRun:
         except KeyboardInterrupt:
             problems.append('interrupted (Ctrl-C)')
         dead = self.dead()
+        wall = max(time.monotonic() - wall_start, 1e-9)
+        cpu = {n: 100.0 * (process_cpu_seconds(p.pid) - cpu_start[n]) / wall
+               for n, p in self.procs.items() if n not in dead}
+        rss = {n: process_rss_mb(p.pid) for n, p in self.procs.items() if n not in dead}
         # a last round of diagnostics so the summary shows final counts
         final_wait = time.monotonic() + 1.2
         while not dead and time.monotonic() < final_wait:
@@ -408,7 +438,7 @@ class GraphRun:
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,
-                         log_dir=self.log_dir)
+                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss)
 
     def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
         names = [name] if name else self.dead()

@@ -66,6 +66,7 @@ class ControllerNode(Node):
         self.gain = config.gain
         self.supervisor = supervisor or Supervisor(config.supervisor)
         self.excitation = Prbs(config.excitation)
+        self._inject_delay = get_float(self._params.values, 'inject_delay')
         self.period_ns = period_ns(get_float(self._params.values, 'period'))
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
         self.counter = StampCounter(self.period_ns)
@@ -82,8 +83,9 @@ class ControllerNode(Node):
         self.create_timer(config.supervisor.stale_after, self._check_stale)
         self._diag = Diagnostics(self, self._report)
 
-    def _on_params(self, config: ControllerConfig, _values: Mapping[str, ParamValue]) -> None:
+    def _on_params(self, config: ControllerConfig, values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor
+        self._inject_delay = get_float(values, 'inject_delay')
         self.excitation = Prbs(config.excitation)
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
 
@@ -110,6 +112,8 @@ class ControllerNode(Node):
         out.header.stamp = msg.header.stamp
         out.header.frame_id = state.value
         out.effort = [u_bar]
+        if self._inject_delay:
+            time.sleep(self._inject_delay)   # deliberate: the instrumentation test's fault
         self._pub.publish(out)
         self._log_transition()
         elapsed = time.perf_counter() - started

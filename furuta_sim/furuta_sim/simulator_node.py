@@ -39,6 +39,7 @@ from furuta_control.node_support import (
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
+from furuta_core.timing import Histogram
 
 JOINTS = ['arm', 'pendulum']
 BALANCING = 'balancing'
@@ -71,6 +72,9 @@ class SimulatorNode(Node):
         self._published_wall = 0.0
         self._start_ns = 0
         self._answered = True
+        self.latency = Histogram()          # t_k (stamp) -> command for t_k applied
+        self.period = Histogram()           # realtime: time between samples
+        self._last_tick_ns = 0
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
@@ -209,6 +213,10 @@ class SimulatorNode(Node):
             return
         self._answered = True
         if self.lockstep:
+            self.latency.add((time.monotonic() - self._published_wall) * 1e6)
+        else:
+            self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
+        if self.lockstep:
             self._advance()
 
     def _on_watch(self) -> None:
@@ -224,6 +232,9 @@ class SimulatorNode(Node):
         if self.state != 'running':
             return
         now_ns = self.get_clock().now().nanoseconds
+        if self._last_tick_ns:
+            self.period.add((now_ns - self._last_tick_ns) * 1e-3)
+        self._last_tick_ns = now_ns
         due = (now_ns - self._start_ns) // self.period_ns - (
             (self._sample_ns - self._start_ns) // self.period_ns)
         if due <= 0:
@@ -260,6 +271,10 @@ class SimulatorNode(Node):
             'dropped_commands': self.commands.dropped, 'misses': self.misses,
             'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
             'rejected_non_finite': self.rejected, 'ignored_not_enabled': self.disabled_commands,
+            **self.latency.summary('latency'),
+            'period_p1_us': self.period.percentile(1.0),
+            'period_p50_us': self.period.percentile(50.0),
+            'period_p99_us': self.period.percentile(99.0),
         }
 
 

@@ -53,8 +53,8 @@ class ParamSpec:
         if self.low is None and self.high is None:
             text = 'any finite value' if self.kind in ('float', 'float_array') else 'any'
         else:
-            lo = '-inf' if self.low is None else f'{self.low:g}'
-            hi = 'inf' if self.high is None else f'{self.high:g}'
+            lo = '-inf' if self.low is None else _number_text(self.low, self.kind)
+            hi = 'inf' if self.high is None else _number_text(self.high, self.kind)
             text = f'[{lo}, {hi}]'
         if self.kind == 'float_array':
             n = f'{self.length} values' if self.length else 'values'
@@ -98,6 +98,10 @@ class ParamSpec:
         if (self.low is not None and v < self.low) or (self.high is not None and v > self.high):
             raise ParameterError(f'{where}={v:g} is outside the allowed range {self.range_text()}')
         return v
+
+
+def _number_text(value: float, kind: str) -> str:
+    return str(int(value)) if kind == 'int' else f'{value:g}'
 
 
 def _f(name: str, description: str, unit: str = '', low: float | None = None,
@@ -204,7 +208,9 @@ EXCITATION = (
 CONTROLLER = (PERIOD, *MODEL, *DESIGN,
               ParamSpec('gain', 'float_array', 'explicit L (empty: designed from design.*)',
                         '', -1e4, 1e4, read_only=True, length=4),
-              *SUPERVISOR, *EXCITATION)
+              *SUPERVISOR, *EXCITATION,
+              _f('inject_delay', 'fault injection for tests: sleep this long in every state '
+                 'callback (0: off)', 's', 0.0, 0.1))
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,
@@ -417,3 +423,20 @@ def get_floats(values: Mapping[str, ParamValue], name: str) -> list[float]:
     if not isinstance(value, (list, tuple)):
         raise ParameterError(f'parameter {name!r} must be a list of numbers, got {value!r}')
     return [float(v) for v in value]
+
+
+def params_markdown() -> str:
+    """The README's parameter tables, generated from the specs and paper.yaml's defaults."""
+    defaults = paper_defaults()
+    lines: list[str] = []
+    for node, specs in NODE_SPECS.items():
+        lines += [f'#### `{node}`', '',
+                  '| parameter | default | allowed | unit | runtime | description |',
+                  '|---|---|---|---|---|---|']
+        for s in specs:
+            default = defaults.get(node, {}).get(s.name, '')
+            shown = 'true' if default is True else 'false' if default is False else default
+            lines.append(f'| `{s.name}` | `{shown!s}` | {s.range_text()} | {s.unit} | '
+                         f'{"read-only" if s.read_only else "yes"} | {s.description} |')
+        lines.append('')
+    return '\n'.join(lines)

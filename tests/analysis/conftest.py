@@ -14,12 +14,13 @@ from furuta_bringup.bagio import write_trajectory_bag
 from furuta_core.closed_loop import STATE_CODES, Trajectory
 from furuta_core.supervisor import SupervisorState
 
-#: The synthetic run: 12 s at 1 kHz, waiting for 1 s, then balancing.
-N = 12_000
+#: The synthetic run: 6 s at 1 kHz, waiting for 1 s, then balancing; with the default
+#: 2 s settling the balancing window is 3..5.999 s.
+N = 6_000
 H = 1e-3
 BALANCE_FROM = 1_000
 AMPLITUDE = 0.1           # rad, phi = A sin(2 pi t / T)
-PERIOD = 1.5              # s; the default window 3..11.999 s holds 6 periods
+PERIOD = 1.0              # s; the default window holds 3 periods
 SIGMA_THETA = 0.01        # rad
 U_AMPLITUDE = 0.2         # V, u_bar = U cos(2 pi t / T)
 FC = 0.21                 # V, F_hat = FC sign(phi_dot): 2 switches per period
@@ -56,3 +57,17 @@ def make_bag(tmp_path: Path) -> Callable[..., Path]:
         return write_trajectory_bag(traj if traj is not None else synthetic_trajectory(),
                                     tmp_path / name, **options)
     return make
+
+
+def furuta(*argv: str) -> int:
+    """Run ``furuta <argv>`` through a parser wired like cli.py wires these commands."""
+    import argparse
+
+    from furuta_bringup import analyze, identify_cli
+
+    parser = argparse.ArgumentParser(prog='furuta')
+    sub = parser.add_subparsers(dest='command', required=True)
+    analyze.add_parser(sub)
+    identify_cli.add_parser(sub)
+    args = parser.parse_args(list(argv))
+    return int(args.func(args))

@@ -116,7 +116,7 @@ def test_missing_topics_are_named(make_bag: Callable[..., Path]) -> None:
 def test_second_reader_mcap_ros2_agrees_with_rosbags(make_bag: Callable[..., Path]) -> None:
     from mcap_ros2.reader import read_ros2_messages
 
-    traj = synthetic_trajectory(n=3000)
+    traj = synthetic_trajectory(n=2000)
     path = make_bag('independent', traj, namespace='/rig1')
     run = load_run(path)
     mcap_file = next(path.glob('*.mcap'))

@@ -425,6 +425,10 @@ def run_balancing(tmp: Path, *emulator_args: str, seconds: float = 5.0
         codes = {q.name: q.stop() for q in reversed(procs)}
     assert all(c == 0 for c in codes.values()), codes
     reports = [r for r in obs.of('/controller') if r[0] >= started - 1.0]
+    faults = [v.get('fault_reason', '') for _, m, v in obs.of('/controller') if m == 'fault']
+    assert not faults, (f'controller fault: {faults[0]}\n'
+                        + (tmp / 'emulator.err').read_text()[-3000:]
+                        + procs[-1].output()[-3000:])
     return obs, reports
 
 

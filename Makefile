@@ -36,7 +36,7 @@ PYTEST_RC_FILE ?=
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup test lint typecheck pytest demo colcon lock clean distclean
+.PHONY: load-test setup test lint typecheck pytest demo colcon lock clean distclean
 
 setup: $(STAMP)
 
@@ -92,3 +92,7 @@ clean:
 
 distclean: clean
 	rm -rf $(VENV) $(VENV).lock
+
+# The opt-in 10-minute realtime load test (not part of make test).
+load-test: setup
+	$(PY) -m pytest tests/load -m load -s $(PYTEST_ARGS)

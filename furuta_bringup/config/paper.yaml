@@ -50,6 +50,11 @@ simulator:
       tach_noise: 0.02             # rad/s: an analog tachometer on a brushed motor
       tach_gain: 1.0               # V per rad/s, read by a 12-bit ADC over +-10 V
       tach_offset: 0.0
+    realtime:                     # for a real rig; all off here (see furuta_core.realtime)
+      sched_priority: 0           # SCHED_FIFO 1..99; 0 = normal scheduler
+      cpu_affinity: ''            # e.g. '1' or '0,2-3'; '' = all CPUs
+      timer_slack_ns: 0           # ns; 0 = kernel default (50 us)
+      lock_memory: false          # mlockall (MCL_ONFAULT)
 
 theta_filter:
   ros__parameters:

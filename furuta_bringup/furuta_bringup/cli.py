@@ -143,6 +143,24 @@ def _num(v: float) -> str:
 
 # --- run (the node graph) -------------------------------------------------------------
 
+def choose_domain(domain_id: int | None) -> int:
+    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a fresh one.
+
+    Discovery is kept on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the
+    environment already says otherwise.
+    """
+    if domain_id is None:
+        env = os.environ.get('ROS_DOMAIN_ID', '')
+        domain_id = int(env) if env.isdigit() else 1 + os.getpid() % 100
+    if not 0 <= domain_id <= 232:
+        raise CliError(f'--domain-id {domain_id} is outside 0..232')
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f'ROS_DOMAIN_ID={domain_id}, discovery range '
+          f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', file=sys.stderr)
+    return domain_id
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Start the graph, run it, stop it, print the per-node summary."""
     from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
@@ -150,9 +168,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.driver == 'hw':
         raise CliError('--driver hw: the hardware driver is not available yet (issue 5); '
                        'use --driver sim')
-    if args.domain_id is not None:
-        os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    choose_domain(args.domain_id)
     sets = parse_sets(args.set or [])
     if args.excitation:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation

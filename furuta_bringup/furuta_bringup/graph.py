@@ -78,6 +78,7 @@ class RunOptions:
     storage: str = 'mcap'
     overwrite: bool = False
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
+    file_size_limits: Mapping[str, int] = field(default_factory=dict)  # process -> bytes
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
 
 
@@ -229,6 +230,15 @@ class Monitor(Node):
         return missing
 
 
+def _file_size_limit(limit: int) -> Callable[[], None]:
+    """preexec_fn: cap the files a process may write (a full disk, for fault tests)."""
+    def apply() -> None:
+        import resource
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)   # EFBIG from write(), not death
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return apply
+
+
 def process_cpu_seconds(pid: int) -> float:
     """User + system CPU time (s) of a process and its reaped children, from /proc."""
     try:
@@ -322,8 +332,10 @@ class GraphRun:
             self._logs.append(log)
             cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,
                    *extra.get(name, []), *ros_args]
-            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                                start_new_session=True)
+            limit = self.opts.file_size_limits.get(name)
+            self.procs[name] = subprocess.Popen(
+                cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                preexec_fn=None if limit is None else _file_size_limit(limit))
 
     def dead(self) -> list[str]:
         """Processes that have exited (while they should be running)."""
@@ -423,9 +435,10 @@ class GraphRun:
         cpu = {n: 100.0 * (process_cpu_seconds(p.pid) - cpu_start[n]) / wall
                for n, p in self.procs.items() if n not in dead}
         rss = {n: process_rss_mb(p.pid) for n, p in self.procs.items() if n not in dead}
-        # a last round of diagnostics so the summary shows final counts
-        final_wait = time.monotonic() + 1.2
-        while not dead and time.monotonic() < final_wait:
+        # a last round of diagnostics so the summary shows final counts, and how the
+        # surviving nodes reacted to a death
+        final_wait = time.monotonic() + 1.5
+        while time.monotonic() < final_wait:
             executor.spin_once(timeout_sec=0.05)
         codes = self.stop()
         if not finished and not dead and not problems:
@@ -433,6 +446,9 @@ class GraphRun:
         controller = monitor.reports.get('controller')
         if controller is not None and controller.message == 'fault':
             problems.append('controller fault: ' + controller.values.get('fault_reason', '?'))
+        recorder = monitor.reports.get('recorder')
+        if recorder is not None and recorder.message == 'failed':
+            problems.append('recorder: ' + recorder.values.get('failure', '?'))
         for name in dead:
             problems.append(self._death_text('during the run', name, codes.get(name)))
         return RunResult(reports=monitor.reports, samples=monitor.samples,

@@ -206,7 +206,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """The ``furuta paper`` command."""
+    from furuta_bringup.cli import choose_domain
+
     try:
+        choose_domain(None)
         params = [str(preset_path(args.preset)), *(args.params or [])]
         result = run_paper(Path(args.out), args.duration, args.deploy, params,
                            parse_sets(args.set or []), args.methods, args.settle)

@@ -115,9 +115,12 @@ class FrictionCompensatorNode(Node):
         started = time.perf_counter()
         enabled = supervisor_state == BALANCING
         try:
+            if not math.isfinite(u_bar):
+                raise InputError(f'u_bar is not finite: {u_bar}')
             f_hat = self.compensator.step(x, u_bar)
         except InputError:
             self.rejected += 1
+            self.get_logger().warn('non-finite input: command 0', throttle_duration_sec=1.0)
             f_hat, enabled = 0.0, False
         u = actuator_command(u_bar, f_hat, enabled)
         if enabled and u != u_bar + f_hat:

@@ -6,7 +6,8 @@ rad/s, V. The sensor models are ``furuta_core.sensors``:
 
 * arm: ``phi = direction * (count - encoder_zero) * 2 pi / counts_per_rev`` (the count
   difference wraps like the board's signed 32-bit counter);
-* arm velocity: ``phi_dot = (code * 10/2048 V - tach_offset) / tach_gain``;
+* arm velocity: ``phi_dot = (code * 10/2048 V - tach_offset) / tach_gain`` (a negative
+  gain is a tachometer wired the other way round);
 * pendulum: ``theta = pot_gain * (angle(code) - pot_offset)``, ``angle(code) = -pi/4 +
   code * (pi/2)/4096`` (code 2048 is 0 rad before calibration);
 * command: ``u`` (V, normalised) is clamped to +-u_max, scaled by ``dac_scale`` and
@@ -64,6 +65,7 @@ class Calibration:
     encoder: Encoder
     encoder_zero: int
     tach: Tachometer
+    tach_sign: int
     pot: Potentiometer
     dac: Dac
     dac_scale: float
@@ -83,6 +85,10 @@ class Calibration:
         if abs(pot_gain) < 1e-3:
             raise ParameterError(f'parameter calibration.pot_gain={pot_gain:g} is not allowed: '
                                  '1e-3 <= |gain| <= 100')
+        tach_gain = get_float(values, 'calibration.tach_gain')
+        if abs(tach_gain) < 1e-3:
+            raise ParameterError(f'parameter calibration.tach_gain={tach_gain:g} is not '
+                                 'allowed: 1e-3 <= |gain| <= 100')
         scale = get_float(values, 'calibration.dac_scale')
         if abs(scale) < 1e-3:
             raise ParameterError(f'parameter calibration.dac_scale={scale:g} is not allowed: '
@@ -96,8 +102,9 @@ class Calibration:
             encoder=Encoder(pulses_per_rev=get_int(values, 'calibration.counts_per_rev'),
                             quadrature=1, direction=direction),
             encoder_zero=zero,
-            tach=Tachometer(gain=get_float(values, 'calibration.tach_gain'),
+            tach=Tachometer(gain=abs(tach_gain),
                             offset=get_float(values, 'calibration.tach_offset')),
+            tach_sign=1 if tach_gain > 0 else -1,
             pot=Potentiometer(offset=get_float(values, 'calibration.pot_offset'), gain=pot_gain),
             dac=Dac(), dac_scale=scale, u_max=u_max)
 
@@ -114,7 +121,7 @@ class Calibration:
 
     def phi_dot(self, tach_code: int) -> float:
         """Arm velocity (rad/s) of tachometer ADC ``tach_code`` (-2048..2047)."""
-        return self.tach.to_si(tach_code)
+        return self.tach_sign * self.tach.to_si(tach_code)
 
     def theta(self, pot_code: int) -> float:
         """Pendulum angle (rad) of potentiometer ADC ``pot_code`` (0..4095)."""
@@ -129,7 +136,7 @@ class Calibration:
     def to_raw(self, phi: float, phi_dot: float, theta: float) -> tuple[int, int, int]:
         """(encoder, tach, pot) codes a board calibrated like this reports for the SI values."""
         return (wrap_i32(self.encoder.to_raw(phi) + self.encoder_zero),
-                self.tach.to_raw(phi_dot), self.pot.to_raw(theta))
+                self.tach.to_raw(self.tach_sign * phi_dot), self.pot.to_raw(theta))
 
     def pot_angle(self, pot_code: int) -> float:
         """Uncalibrated angle (rad) ``pot_code`` stands for (offset 0, gain 1)."""

@@ -32,12 +32,12 @@ from furuta_control.node_support import (
     Diagnostics,
     ParameterBinding,
     StampCounter,
-    ns_to_stamp,
     run_nodes,
     stamp_to_ns,
 )
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
+from furuta_core.realtime import RealtimeSettings, apply_realtime
 from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram
 
@@ -58,6 +58,12 @@ class SimulatorNode(Node):
         self.period_ns = period_ns(get_float(values, 'period'))
         self.duration_ns = round(get_float(values, 'duration') * 1e9)
         self._apply_runtime(values)
+        self._realtime = apply_realtime(RealtimeSettings.from_params(values))
+        for warning in self._realtime.warnings:
+            self.get_logger().warn(f'realtime: {warning}')
+        if self._realtime.applied:
+            self.get_logger().info('realtime: ' + ', '.join(
+                f'{k}={v}' for k, v in self._realtime.applied.items()))
 
         self.commands = StampCounter(self.period_ns)
         self.misses = 0
@@ -72,6 +78,7 @@ class SimulatorNode(Node):
         self._published_wall = 0.0
         self._start_ns = 0
         self._answered = True
+        self._stepped = False          # realtime: the plant already ran over this sample
         self.latency = Histogram()          # t_k (stamp) -> command for t_k applied
         self.period = Histogram()           # realtime: time between samples
         self._last_tick_ns = 0
@@ -83,8 +90,12 @@ class SimulatorNode(Node):
         self.create_subscription(JointState, 'command', self._on_command, CONTROL_QOS)
         self.create_subscription(JointState, 'disturbance', self._on_disturbance, 10)
         self.create_service(Trigger, '~/start', self._on_start)
-        self._joint_msg = JointState(name=list(JOINTS))
-        self._truth_msg = JointState(name=list(JOINTS))
+        # reused every sample and filled in place (no per-sample message/array allocation)
+        self._joint_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
+                                     velocity=[0.0, math.nan])
+        self._truth_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
+                                     velocity=[0.0, 0.0], effort=[0.0, 0.0])
+        self._clock_msg = ClockMsg()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._tick_timer = self.create_timer(self.period_ns * 1e-9, self._on_tick, clock=steady,
                                              autostart=False)
@@ -147,19 +158,25 @@ class SimulatorNode(Node):
     def _publish_sample(self, stamp_ns: int) -> None:
         m = self.rig.measure()
         truth = self.rig.truth
-        stamp = ns_to_stamp(stamp_ns)
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
         if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=stamp))
+            clock = self._clock_msg.clock
+            clock.sec, clock.nanosec = sec, nanosec
+            self._clock_pub.publish(self._clock_msg)
         msg = self._joint_msg
-        msg.header.stamp = stamp
-        msg.position = [m.phi, m.theta]
-        msg.velocity = [m.phi_dot, math.nan]   # the pendulum velocity is not measured
+        stamp = msg.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
+        position, velocity = msg.position, msg.velocity
+        position[0], position[1] = m.phi, m.theta
+        velocity[0] = m.phi_dot                # [1] stays NaN: theta_dot is not measured
         self._joint_pub.publish(msg)
         t = self._truth_msg
-        t.header.stamp = stamp
-        t.position = [truth.phi, truth.theta]
-        t.velocity = [truth.phi_dot, truth.theta_dot]
-        t.effort = [self.rig.plant.friction_force, self.rig.applied_u]
+        stamp = t.header.stamp
+        stamp.sec, stamp.nanosec = sec, nanosec
+        position, velocity, effort = t.position, t.velocity, t.effort
+        position[0], position[1] = truth.phi, truth.theta
+        velocity[0], velocity[1] = truth.phi_dot, truth.theta_dot
+        effort[0], effort[1] = self.rig.plant.friction_force, self.rig.applied_u
         self._truth_pub.publish(t)
         self._sample_ns = stamp_ns
         self._published_wall = time.monotonic()
@@ -174,9 +191,16 @@ class SimulatorNode(Node):
             return 0.0
         return self._held_u
 
+    def _step(self) -> None:
+        """Run the plant over the current sample with the held command (unless done)."""
+        if self._stepped:
+            self._stepped = False
+            return
+        self.rig.advance(self._command_for(self._sample_ns))
+
     def _advance(self) -> None:
         """Apply the held command over one period and publish the next sample."""
-        self.rig.advance(self._command_for(self._sample_ns))
+        self._step()
         next_ns = self._sample_ns + self.period_ns
         if self.duration_ns and next_ns - self._start_ns >= self.duration_ns:
             self._finish()
@@ -209,15 +233,21 @@ class SimulatorNode(Node):
             u = 0.0
         if self._held_stamp_ns is None or stamp_ns >= self._held_stamp_ns:
             self._held_stamp_ns, self._held_u = stamp_ns, u
+            if not self.lockstep and self.state == 'running':
+                # every applied command, also a late one: late ones are the tail that matters
+                self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
         if self.state != 'running' or stamp_ns != self._sample_ns or self._answered:
             return
         self._answered = True
         if self.lockstep:
             self.latency.add((time.monotonic() - self._published_wall) * 1e6)
-        else:
-            self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
-        if self.lockstep:
             self._advance()
+        else:
+            # No newer command can arrive before the next tick (sample k + 1 is not out yet),
+            # so run the plant over [t_k, t_k + h] now, in the idle time, not at the tick:
+            # the tick then only measures and publishes. Same inputs, same numbers.
+            self.rig.advance(self._command_for(self._sample_ns))
+            self._stepped = True
 
     def _on_watch(self) -> None:
         if (self.state == 'running' and not self._answered
@@ -244,7 +274,7 @@ class SimulatorNode(Node):
         if due > 1:
             self.overruns += due - 1
         for _ in range(due - 1):    # samples the timer slept through: plant runs, no publish
-            self.rig.advance(self._command_for(self._sample_ns))
+            self._step()
             self._sample_ns += self.period_ns
             self.rig.measure()
         self._advance()
@@ -275,6 +305,9 @@ class SimulatorNode(Node):
             'period_p1_us': self.period.percentile(1.0),
             'period_p50_us': self.period.percentile(50.0),
             'period_p99_us': self.period.percentile(99.0),
+            **{f'realtime_{k}': v for k, v in self._realtime.applied.items()},
+            **({'realtime_warnings': '; '.join(self._realtime.warnings)}
+               if self._realtime.warnings else {}),
         }
 
 

@@ -48,7 +48,8 @@ from sample to sample (the plain least-squares formula would understate them ~10
 estimated from both equations and combined with inverse-variance weights (delta method).
 Fs (for the stiction compensator) is the upper quartile of the largest holding torque of
 each stuck stretch (see :func:`_holding_level`); when fewer than ``min_breakaways``
-stretches are seen or the level is within 10 % of Fc, Fs = Fc is written and a note says so.
+stretches are seen or the level is within 15 % of Fc (the detection puts slow sliding
+in with sticking and reads ~5-10 % high), Fs = Fc is written and a note says so.
 
 Excitation: the controller's PRBS on u_bar (``excitation.*`` parameters,
 furuta_core.excitation), e.g. 0.5 V with 0.1 s bits (:func:`excitation_overrides`); 30 s of
@@ -437,7 +438,7 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
         notes.append(f'{holds} stuck stretches (< {min_breakaways}): Fs not identified, '
                      'Fs = Fc written')
         fs = fc
-    elif not fs > 1.1 * fc:
+    elif not fs > 1.15 * fc:
         notes.append(f'largest holding torque seen {fs:.3g} V is not above Fc: no stiction '
                      'seen, Fs = Fc written')
         fs = fc

@@ -129,6 +129,22 @@ DESIGN = (
 
 PERIOD = _f('period', 'sampling period h', 's', 1e-4, 0.1, True)
 
+#: Real-time settings of the process that samples the rig (furuta_core.realtime); all off
+#: by default, applied to every thread of the process, skipped with a warning if refused.
+REALTIME = (
+    ParamSpec('realtime.sched_priority', 'int', 'SCHED_FIFO priority of the process (0: off, '
+              'the normal scheduler; needs CAP_SYS_NICE or an rtprio limit)', low=0, high=99,
+              read_only=True),
+    ParamSpec('realtime.cpu_affinity', 'str', "CPUs the process may run on, e.g. '1' or "
+              "'0,2-3' ('': off, all CPUs)", read_only=True),
+    ParamSpec('realtime.timer_slack_ns', 'int', 'timer slack of its threads (0: off, the '
+              'kernel default of 50 us; 1: the tightest wake-ups)', 'ns', low=0,
+              high=1_000_000_000, read_only=True),
+    ParamSpec('realtime.lock_memory', 'bool', 'mlockall(MCL_CURRENT|MCL_FUTURE|MCL_ONFAULT): '
+              'its pages are never swapped out (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK)',
+              read_only=True),
+)
+
 # --- per node -----------------------------------------------------------------------
 
 SIMULATOR = (
@@ -178,6 +194,7 @@ SIMULATOR = (
     _f('sensors.tach_noise', 'tachometer noise std', 'rad/s', 0.0, 10.0, True),
     _f('sensors.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0, True),
     _f('sensors.tach_offset', 'tachometer offset', 'V', -1.0, 1.0, True),
+    *REALTIME,
 )
 
 THETA_FILTER = (
@@ -270,7 +287,8 @@ DRIVER = (
               low=-1, high=1, read_only=True),
     ParamSpec('calibration.encoder_zero', 'int', 'encoder count that reads phi = 0 (~/zero '
               'sets it)', 'counts', low=-2**31, high=2**31 - 1),
-    _f('calibration.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0),
+    _f('calibration.tach_gain', 'tachometer gain (negative: leads reversed); |gain| >= 1e-3',
+       'V/(rad/s)', -100.0, 100.0),
     _f('calibration.tach_offset', 'tachometer voltage at rest', 'V', -1.0, 1.0),
     _f('calibration.pot_offset', 'potentiometer angle that reads theta = 0 (~/zero sets it)',
        'rad', -1.5, 1.5),

@@ -20,7 +20,7 @@ N = 6_000
 H = 1e-3
 BALANCE_FROM = 1_000
 AMPLITUDE = 0.1           # rad, phi = A sin(2 pi t / T)
-PERIOD = 1.0              # s; the default window holds 3 periods
+PERIOD = 0.75             # s; the default window holds 4 periods
 SIGMA_THETA = 0.01        # rad
 U_AMPLITUDE = 0.2         # V, u_bar = U cos(2 pi t / T)
 FC = 0.21                 # V, F_hat = FC sign(phi_dot): 2 switches per period
@@ -47,15 +47,34 @@ def synthetic_trajectory(n: int = N, balance_from: int = BALANCE_FROM,
                       meta={'compensator': 'coulomb', 'theta_raw': theta + 1e-4})
 
 
-@pytest.fixture
-def make_bag(tmp_path: Path) -> Callable[..., Path]:
-    """make_bag(name, traj=None, **write_trajectory_bag options) -> bag path."""
+_DEFAULT_TRAJECTORY: list[Trajectory] = []
+
+
+def default_trajectory() -> Trajectory:
+    """synthetic_trajectory(), computed once."""
+    if not _DEFAULT_TRAJECTORY:
+        _DEFAULT_TRAJECTORY.append(synthetic_trajectory())
+    return _DEFAULT_TRAJECTORY[0]
+
+
+@pytest.fixture(scope='session')
+def make_bag(tmp_path_factory: pytest.TempPathFactory) -> Callable[..., Path]:
+    """make_bag(name, traj=None, **write_trajectory_bag options) -> bag path.
+
+    Bags are written once per session and name (tests must not modify them); the
+    default trajectory is :func:`synthetic_trajectory`.
+    """
+    root = tmp_path_factory.mktemp('bags')
+
     def make(name: str = 'run', traj: Trajectory | None = None, **options: Any) -> Path:
+        path = root / name
+        if path.exists():
+            return path
         options.setdefault('wall_start_ns', 1_700_000_000_000_000_000)
         options.setdefault('parameters', {'simulator': {'period': H},
                                           'friction_compensator': {'method': 'coulomb'}})
-        return write_trajectory_bag(traj if traj is not None else synthetic_trajectory(),
-                                    tmp_path / name, **options)
+        return write_trajectory_bag(traj if traj is not None else default_trajectory(),
+                                    path, **options)
     return make
 
 

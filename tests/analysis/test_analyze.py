@@ -14,7 +14,15 @@ from furuta_bringup.analyze import analyze_run, parse_window
 from furuta_bringup.bagio import load_run
 from furuta_core.errors import InputError
 
-from .conftest import AMPLITUDE, FC, PERIOD, U_AMPLITUDE, furuta, synthetic_trajectory
+from .conftest import (
+    AMPLITUDE,
+    FC,
+    PERIOD,
+    U_AMPLITUDE,
+    default_trajectory,
+    furuta,
+    synthetic_trajectory,
+)
 
 KEYS = {'compensator', 'samples', 'dropped', 'sigma_phi', 'sigma_theta', 'sigma_u_bar',
         'limit_cycle_amplitude', 'limit_cycle_period', 'latency_p99_us'}
@@ -30,15 +38,15 @@ def _json(capsys: pytest.CaptureFixture[str], *argv: str) -> list[dict[str, obje
 
 def test_known_statistics(make_bag: Callable[..., Path],
                           capsys: pytest.CaptureFixture[str]) -> None:
-    traj = synthetic_trajectory()
-    [row] = _json(capsys, str(make_bag('known', traj)))
+    traj = default_trajectory()
+    [row] = _json(capsys, str(make_bag('known')))
     assert KEYS <= row.keys()
     assert row['compensator'] == 'coulomb' and row['mode'] == 'lockstep'
     assert row['samples'] == 6000 and row['dropped'] == 0
     # window: 2 s after balancing starts (1 s) to the end
     assert row['window_start'] == pytest.approx(3.0)
     assert row['window_end'] == pytest.approx(5.999)
-    sel = (traj.t >= 3.0) & (traj.t <= 5.999)
+    sel = (traj.t >= 3.0 - 1e-9) & (traj.t <= 5.999 + 1e-9)
     assert row['window_samples'] == int(sel.sum())
     assert row['sigma_phi'] == pytest.approx(float(np.std(traj.x[sel, 0])), rel=1e-12)
     assert row['sigma_phi'] == pytest.approx(AMPLITUDE / math.sqrt(2), rel=1e-3)
@@ -58,11 +66,11 @@ def test_known_statistics(make_bag: Callable[..., Path],
 
 def test_explicit_window_and_settle(make_bag: Callable[..., Path],
                                     capsys: pytest.CaptureFixture[str]) -> None:
-    traj = synthetic_trajectory()
-    path = str(make_bag('window', traj))
+    traj = default_trajectory()
+    path = str(make_bag('known'))
     [row] = _json(capsys, path, '--window', '2:4')
     assert (row['window_start'], row['window_end'], row['window_explicit']) == (2.0, 4.0, True)
-    sel = (traj.t >= 2.0) & (traj.t <= 4.0)
+    sel = (traj.t >= 2.0 - 1e-9) & (traj.t <= 4.0 + 1e-9)
     assert row['sigma_phi'] == pytest.approx(float(np.std(traj.x[sel, 0])))
     [row] = _json(capsys, path, '--window', '0.5:')          # includes 'waiting' samples
     assert row['window_end'] == pytest.approx(5.999)
@@ -73,18 +81,16 @@ def test_explicit_window_and_settle(make_bag: Callable[..., Path],
 
 def test_mcap_and_sqlite3_give_the_same_row(make_bag: Callable[..., Path],
                                            capsys: pytest.CaptureFixture[str]) -> None:
-    traj = synthetic_trajectory()
-    a, b = _json(capsys, str(make_bag('m', traj, storage='mcap')),
-                 str(make_bag('s', traj, storage='sqlite3')))
+    a, b = _json(capsys, str(make_bag('known')),
+                 str(make_bag('sqlite3', storage='sqlite3')))
     assert (a['storage'], b['storage']) == ('mcap', 'sqlite3')
     for key in KEYS | {'f_hat_total_variation_per_s', 'window_samples'}:
         assert a[key] == b[key], key
 
 
 def test_realtime_latency_and_drops(make_bag: Callable[..., Path]) -> None:
-    traj = synthetic_trajectory()
     lat = 200_000 + (np.arange(6000) % 100) * 1_000        # 200..299 us
-    run = load_run(make_bag('rt', traj, mode='realtime', latency_ns=lat,
+    run = load_run(make_bag('rt', mode='realtime', latency_ns=lat,
                             drop={'friction_estimate': [4000, 4001]}))
     row = analyze_run(run)
     assert row['mode'] == 'realtime'
@@ -108,7 +114,7 @@ def test_faults_and_reasons(make_bag: Callable[..., Path]) -> None:
 
 def test_bag_without_run_info_still_analyses(make_bag: Callable[..., Path],
                                             capsys: pytest.CaptureFixture[str]) -> None:
-    [row] = _json(capsys, str(make_bag('plain', run_info=None, namespace='/rig1')))
+    [row] = _json(capsys, str(make_bag('ns_plain', namespace='/rig1', run_info=None)))
     assert row['compensator'] is None and row['paper'] is None
     assert row['run_info'] is False and row['namespace'] == '/rig1'
     assert row['sigma_phi'] == pytest.approx(AMPLITUDE / math.sqrt(2), rel=1e-3)
@@ -116,10 +122,10 @@ def test_bag_without_run_info_still_analyses(make_bag: Callable[..., Path],
 
 
 def test_text_output(make_bag: Callable[..., Path], capsys: pytest.CaptureFixture[str]) -> None:
-    path = make_bag('text')
+    path = make_bag('known')
     assert furuta('analyze', str(path), str(path)) == 0
     out = capsys.readouterr().out
-    assert 'sigma_phi 0.07' in out and 'limit cycle of phi: amplitude 0.1' in out
+    assert 'sigma_phi 0.07071 rad' in out and 'limit cycle of phi: amplitude 0.1 rad' in out
     assert 'paper 0.086 0.02 0.11' in out and 'supervisor faults: 0' in out
     assert 'sigma_theta' in out.splitlines()[-3]             # the summary table
 
@@ -133,13 +139,13 @@ def test_bad_input_is_a_clear_error(tmp_path: Path, make_bag: Callable[..., Path
         (tmp_path / 'junk').mkdir()
         args, expect = [str(tmp_path / 'junk')], 'is not a rosbag2 bag'
     elif case == 'missing_topic':
-        args = [str(make_bag('nostate', omit_topics=('state',)))]
+        args = [str(make_bag('nostate', synthetic_trajectory(n=500), omit_topics=('state',)))]
         expect = 'lacks the needed topics /state, /linear_control'
     elif case == 'empty_window':
-        args = [str(make_bag('w')), '--window', '50:60']
+        args = [str(make_bag('known')), '--window', '50:60']
         expect = 'holds 0 samples'
     else:
-        args = [str(make_bag('nb', synthetic_trajectory(balance_from=6000)))]
+        args = [str(make_bag('nb', synthetic_trajectory(n=1500, balance_from=1500)))]
         expect = 'never balanced'
     assert furuta('analyze', *args) == 2
     err = capsys.readouterr().err
@@ -148,10 +154,10 @@ def test_bad_input_is_a_clear_error(tmp_path: Path, make_bag: Callable[..., Path
 
 def test_one_bad_bag_does_not_hide_the_others(make_bag: Callable[..., Path], tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    good = make_bag('good')
+    good = make_bag('known')
     assert furuta('analyze', str(good), str(tmp_path / 'nope'), '--json') == 2
     captured = capsys.readouterr()
-    assert [r['label'] for r in json.loads(captured.out)] == ['good']
+    assert [r['label'] for r in json.loads(captured.out)] == ['known']
     assert 'no such file' in captured.err
 
 
@@ -167,20 +173,20 @@ def test_window_syntax() -> None:
 
 
 def test_window_outside_the_run_names_the_span(make_bag: Callable[..., Path]) -> None:
-    run = load_run(make_bag('span'))
+    run = load_run(make_bag('known'))
     with pytest.raises(InputError, match=r'span 0\.\.5\.999 s'):
         analyze_run(run, window=(10.0, None))
 
 
 def test_plots(make_bag: Callable[..., Path], tmp_path: Path,
                capsys: pytest.CaptureFixture[str]) -> None:
-    bags = [make_bag('coulomb_run'), make_bag('plain_run', run_info=None)]
+    bags = [make_bag('known'), make_bag('ns_plain', namespace='/rig1', run_info=None)]
     plots = tmp_path / 'plots'
     rows = _json(capsys, *map(str, bags), '--plots', str(plots))
     files = sorted(p.name for p in plots.iterdir())
-    assert files == ['compare.png', 'coulomb_run.png', 'plain_run.png']
+    assert files == ['compare.png', 'known.png', 'ns_plain.png']
     for f in plots.iterdir():
         data = f.read_bytes()
         assert data[:8] == PNG and len(data) > 20_000, f
-    assert rows[0]['plots'] == {'figure': str(plots / 'coulomb_run.png'),
+    assert rows[0]['plots'] == {'figure': str(plots / 'known.png'),
                                 'compare': str(plots / 'compare.png')}

@@ -3,6 +3,7 @@ second, independent reader (the mcap package's ROS 2 decoder) agrees with rosbag
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 
@@ -12,12 +13,13 @@ import pytest
 from furuta_bringup.bagio import BagError, load_run
 from furuta_core.errors import FurutaError
 
-from .conftest import BALANCE_FROM, N, synthetic_trajectory
+from .conftest import BALANCE_FROM, N, default_trajectory, synthetic_trajectory
 
 
 def test_mcap_and_sqlite3_read_the_same_run(make_bag: Callable[..., Path]) -> None:
-    traj = synthetic_trajectory()
-    runs = {s: load_run(make_bag(s, traj, storage=s)) for s in ('mcap', 'sqlite3')}
+    traj = default_trajectory()
+    runs = {s: load_run(make_bag({'mcap': 'known'}.get(s, s), storage=s))
+            for s in ('mcap', 'sqlite3')}
     for storage, run in runs.items():
         assert run.storage == storage
         assert run.samples == N
@@ -41,17 +43,17 @@ def test_mcap_and_sqlite3_read_the_same_run(make_bag: Callable[..., Path]) -> No
 
 
 def test_namespace_is_detected(make_bag: Callable[..., Path]) -> None:
-    run = load_run(make_bag('ns', namespace='/rig1'))
+    run = load_run(make_bag('ns_plain', namespace='/rig1', run_info=None))
     assert run.namespace == '/rig1'
     assert '/rig1/state' in run.topics and '/diagnostics' in run.topics
-    assert run.run_info is not None and run.samples == N
+    assert run.samples == N
     with pytest.raises(BagError, match='/rig2/state'):
         load_run(run.path, namespace='rig2')
 
 
 def test_no_run_info_still_loads_and_says_what_is_unknown(
         make_bag: Callable[..., Path]) -> None:
-    run = load_run(make_bag('plain', run_info=None))
+    run = load_run(make_bag('ns_plain', namespace='/rig1', run_info=None))
     assert run.run_info is None and run.compensator is None
     text = ' '.join(run.unknowns)
     assert 'no run_info' in text and 'compensator' in text
@@ -60,18 +62,19 @@ def test_no_run_info_still_loads_and_says_what_is_unknown(
 
 
 def test_drops_are_counted_from_the_stamps(make_bag: Callable[..., Path]) -> None:
-    run = load_run(make_bag('drops', drop={'command': [5000, 5001, 7000], 'state': [6000]}))
+    run = load_run(make_bag('drops', drop={'command': [2000, 2001, 4000], 'state': [3000]}))
     assert run.samples == N - 1                       # a sample needs /state
     assert run.drops['/command'].dropped == 3
     assert run.drops['/state'].dropped == 1
     assert run.drops['/linear_control'].dropped == 0
     assert run.dropped == 4
-    assert np.isnan(run.u[5000]) and np.isfinite(run.u[4999])
+    assert np.isnan(run.u[2000]) and np.isfinite(run.u[1999])
 
 
 def test_a_bag_without_metadata_yaml_is_read_from_its_storage_file(
-        make_bag: Callable[..., Path]) -> None:
-    path = make_bag('killed')
+        make_bag: Callable[..., Path], tmp_path: Path) -> None:
+    path = tmp_path / 'killed'
+    shutil.copytree(make_bag('known'), path)
     (path / 'metadata.yaml').unlink()          # what SIGKILL leaves before repair
     run = load_run(path)
     assert run.samples == N and run.compensator == 'coulomb'   # run_info from the topic
@@ -114,23 +117,27 @@ def test_missing_topics_are_named(make_bag: Callable[..., Path]) -> None:
 
 
 def test_second_reader_mcap_ros2_agrees_with_rosbags(make_bag: Callable[..., Path]) -> None:
-    from mcap_ros2.reader import read_ros2_messages
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
 
     traj = synthetic_trajectory(n=2000)
     path = make_bag('independent', traj, namespace='/rig1')
     run = load_run(path)
     mcap_file = next(path.glob('*.mcap'))
     seen: dict[str, list[tuple[int, list[float], str]]] = {}
-    for m in read_ros2_messages(str(mcap_file)):
-        msg = m.ros_msg
-        if m.channel.topic == '/furuta/run_info' or m.channel.topic.endswith('run_info'):
-            seen.setdefault('run_info', []).append((0, [], msg.data))
-            continue
-        if not hasattr(msg, 'header') or m.channel.topic == '/diagnostics':
-            continue
-        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        values = list(msg.position) + list(msg.velocity) + list(msg.effort)
-        seen.setdefault(m.channel.topic, []).append((stamp, values, msg.header.frame_id))
+    with mcap_file.open('rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == 'ros2'
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            topic = channel.topic
+            if topic.endswith('/furuta/run_info'):
+                seen.setdefault('run_info', []).append((0, [], msg.data))
+                continue
+            if topic in ('/diagnostics', '/clock'):
+                continue
+            stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            values = list(msg.position) + list(msg.velocity) + list(msg.effort)
+            seen.setdefault(topic, []).append((stamp, values, msg.header.frame_id))
     state = seen['/rig1/state']
     assert [s for s, _, _ in state] == run.stamps_ns.tolist()
     np.testing.assert_array_equal([v[0] for _, v, _ in state], run.phi)
@@ -142,3 +149,43 @@ def test_second_reader_mcap_ros2_agrees_with_rosbags(make_bag: Callable[..., Pat
     np.testing.assert_array_equal([v[0] for _, v, _ in command], run.u)
     assert len(seen['/rig1/joint_states']) == run.samples
     assert seen['run_info'][0][2].startswith('{')
+
+
+@pytest.mark.parametrize('names,pos,vel,eff,frame', [
+    (['arm', 'pendulum'], [0.1, -0.2], [0.3, float('nan')], [], ''),
+    (['arm'], [], [], [1.5], 'balancing'),
+    ([], [], [], [], 'x' * 13),
+    (['a', 'bb', 'ccc'], [1.0], [], [2.0, 3.0, 4.0], 'waiting'),
+])
+def test_fast_joint_state_decoder_matches_rosbags(names: list[str], pos: list[float],
+                                                  vel: list[float], eff: list[float],
+                                                  frame: str) -> None:
+    from rosbags.typesys import Stores, get_typestore
+
+    from furuta_bringup.bagio import decode_joint_state
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    m = ts.types
+    msg = m['sensor_msgs/msg/JointState'](
+        header=m['std_msgs/msg/Header'](stamp=m['builtin_interfaces/msg/Time'](
+            sec=12, nanosec=345), frame_id=frame), name=names,
+        position=np.array(pos, dtype=np.float64), velocity=np.array(vel, dtype=np.float64),
+        effort=np.array(eff, dtype=np.float64))
+    raw = bytes(ts.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+    decoded = decode_joint_state(raw)
+    assert decoded is not None
+    stamp, f, n, p, v, e = decoded
+    assert (stamp, f, n) == (12_000_000_345, frame, names)
+    np.testing.assert_array_equal(p, pos)
+    np.testing.assert_array_equal(v, vel)
+    np.testing.assert_array_equal(e, eff)
+    assert decode_joint_state(raw[:-9]) is None                      # truncated
+    assert decode_joint_state(b'\x00\x00' + raw[2:]) is None         # big endian: fallback
+
+
+def test_fast_and_generic_decoding_agree(make_bag: Callable[..., Path]) -> None:
+    path = make_bag('small', synthetic_trajectory(n=1500), namespace='/rig1')
+    fast, generic = load_run(path), load_run(path, fast_cdr=False)
+    for name in ('phi', 'phi_dot', 'theta', 'theta_dot', 'theta_raw', 'u_bar', 'f_hat', 'u'):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(generic, name))
+    assert fast.supervisor.tolist() == generic.supervisor.tolist()

@@ -78,16 +78,14 @@ def test_counts_per_rev_sets_the_resolution() -> None:
 
 @pytest.mark.parametrize('gain', [1.0, -1.0, 2.5])
 def test_tachometer_gain_offset_and_both_directions(gain: float) -> None:
-    if gain < 0:
-        with pytest.raises(ParameterError, match='calibration.tach_gain'):
-            cal(tach_gain=gain)
-        return
     k = cal(tach_gain=gain, tach_offset=0.1)
     assert k.phi_dot(0) == pytest.approx(-0.1 / gain)
     assert k.phi_dot(round(0.1 / LSB)) == pytest.approx((round(0.1 / LSB) * LSB - 0.1) / gain)
+    # a negative gain (leads reversed) turns the same voltage into the opposite velocity
+    assert math.copysign(1, k.phi_dot(500)) == math.copysign(1, gain)
     for v in (-3.0, -0.01, 0.0, 0.01, 3.0):
         code = k.to_raw(0.0, v, 0.0)[1]
-        assert k.phi_dot(code) == pytest.approx(v, abs=LSB / gain / 2 + 1e-12)
+        assert k.phi_dot(code) == pytest.approx(v, abs=LSB / abs(gain) / 2 + 1e-12)
     for code in range(-2048, 2048, 7):
         assert k.to_raw(0.0, k.phi_dot(code), 0.0)[1] == code
 
@@ -193,7 +191,8 @@ def test_zero_offsets_make_the_current_position_read_zero() -> None:
     ('calibration.encoder_direction', 0, 'encoder_direction=0 is not allowed: 1 or -1'),
     ('calibration.pot_gain', 0.0, 'pot_gain=0 is not allowed'),
     ('calibration.dac_scale', 0.0, 'dac_scale=0 is not allowed'),
-    ('calibration.tach_gain', 0.0, 'outside the allowed range'),
+    ('calibration.tach_gain', 0.0, 'tach_gain=0 is not allowed'),
+    ('calibration.tach_gain', 101.0, 'outside the allowed range'),
     ('calibration.counts_per_rev', 2, 'outside the allowed range'),
     ('limits.u_max', 11.0, 'outside the allowed range'),
     ('period', 0.0010005, 'whole number of us'),

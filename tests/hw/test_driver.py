@@ -145,6 +145,8 @@ class Observer:
         self.u = u
         self.auto_rearm = False
         self._back_at = 0.0
+        self.phi_max = 0.0        # largest abs(phi), abs(theta) seen on joint_states (rad)
+        self.theta_max = 0.0
         self._js = JointState
         self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         self.node.create_subscription(JointState, 'joint_states', self._on_joint_states,
@@ -163,6 +165,8 @@ class Observer:
 
     def _on_joint_states(self, msg: Any) -> None:
         self.samples += 1
+        self.phi_max = max(self.phi_max, abs(msg.position[0]))
+        self.theta_max = max(self.theta_max, abs(msg.position[1]))
         if self._back_at and time.monotonic() > self._back_at:
             self.mode, self._back_at = 'balancing', 0.0
         if self._pub is not None:
@@ -393,6 +397,9 @@ def test_port_busy_silent_or_mismatched_exits_nonzero(tmp_path: Path) -> None:
 def graph_overrides(tmp: Path, link: Path, **driver: Any) -> Path:
     return write_overrides(tmp, {
         'controller': {'stale_after': 0.5},          # this machine stalls processes
+        # LuGre compensation keeps the arm near 0 (Table 1); with none it wanders
+        # (sigma_phi 0.26 rad) and the stalls push it past phi_limit now and then
+        'friction_compensator': {'method': 'lugre'},
         'driver': {'port': str(link), 'board_watchdog_ms': 500, **driver},
     })
 
@@ -439,7 +446,8 @@ def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
     assert states[-1] == 'balancing', states
     assert 'fault' not in [m for _, m, _ in obs.of('/controller')], reports
     drv = obs.last('/driver')
-    print(f"\ndriver: samples={drv['samples']} rate={drv['rate_hz']} "
+    print(f'\nmax abs(phi) {obs.phi_max:.3f} rad, max abs(theta) {obs.theta_max:.3f} rad')
+    print(f"driver: samples={drv['samples']} rate={drv['rate_hz']} "
           f"lost={drv['lost_samples']} late={drv['late_commands']} "
           f"watchdog_zeroed={drv['watchdog_zeroed']} stamp_lag_max_us="
           f"{drv['stamp_lag_max_us']} corrupted={drv['corrupted_frames']}")

@@ -1,0 +1,255 @@
+"""Fault injection on the whole graph: dead nodes, a falling pendulum, a full disk.
+
+Realtime runs use a lenient ``stale_after`` (50 ms) except where staleness is the
+subject, so that scheduling hiccups of this shared machine do not fault them early.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from rosbags.highlevel import AnyReader
+
+from furuta_bringup.graph import GraphRun, RunOptions, RunResult
+
+pytestmark = pytest.mark.graph
+
+LENIENT = {'controller': {'stale_after': 0.05}}
+COMMAND_TIMEOUT_NS = 5_000_000      # simulator.command_timeout in paper.yaml
+PERIOD_NS = 1_000_000
+
+
+def read(bag: Path, topic: str) -> list[tuple[int, Any]]:
+    """(header stamp ns, message) of a topic, in bag order."""
+    out = []
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            out.append((msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg))
+    return out
+
+
+def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
+                 duration: float = 6.0, sets: dict | None = None,
+                 after_bytes: int = 3 * 2**20 // 2, **extra: Any) -> tuple[RunResult, Path]:
+    """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run)."""
+    bag = tmp_path / 'bag'
+    opts = RunOptions(compensator='coulomb', mode=mode, duration=duration, bag=str(bag),
+                      sets={**LENIENT, **(sets or {})}, timeout=90.0, **extra)
+    run = GraphRun(opts)
+    if victim is not None:
+        def killer() -> None:
+            deadline = time.monotonic() + 60.0
+            while time.monotonic() < deadline:
+                size = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
+                if size > after_bytes and victim in run.procs:
+                    run.procs[victim].send_signal(signal.SIGKILL)
+                    return
+                time.sleep(0.02)
+        threading.Thread(target=killer, daemon=True).start()
+    with run:
+        return run.run(), bag
+
+
+def no_nan_reached_the_actuator(bag: Path) -> None:
+    for topic in ('/command', '/linear_control', '/friction_estimate'):
+        for _stamp, msg in read(bag, topic):
+            assert all(math.isfinite(v) for v in msg.effort), f'NaN on {topic}'
+    applied = [msg.effort[1] for _s, msg in read(bag, '/ground_truth')]
+    assert all(math.isfinite(u) and abs(u) <= 10.0 for u in applied)
+
+
+@pytest.mark.parametrize('victim', ['controller', 'theta_filter', 'friction_compensator'])
+def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> None:
+    result, bag = run_and_kill(tmp_path, victim)
+    assert victim in result.dead
+    assert any(victim in p for p in result.problems), result.problems
+    commands = read(bag, '/command')
+    last_command = max(s for s, _ in commands)
+    truth = read(bag, '/ground_truth')
+    # the simulator went on sampling after the death...
+    after = [(s, m.effort[1]) for s, m in truth if s > last_command]
+    assert len(after) > 200, 'the simulator did not run on after the death'
+    # ...and its watchdog zeroed the held command within command_timeout (+1 sample)
+    late = [(s, u) for s, u in after if s > last_command + COMMAND_TIMEOUT_NS + PERIOD_NS]
+    assert late and all(u == 0.0 for _s, u in late), late[:5]
+    sim = result.reports['simulator'].values
+    assert int(sim['watchdog_zeroed']) > 0
+    # the bag holds the run up to the death: every sample the simulator published before
+    # it went through the filter to the bag (realtime may skip samples when the timer
+    # overruns, so the reference is what the simulator published, not the clock)
+    states = {s for s, _ in read(bag, '/state')}
+    published = [s for s, _ in truth if s <= last_command - 5 * PERIOD_NS]
+    if victim != 'theta_filter':
+        # best effort under a loaded CI machine loses some; exact no-loss recording is
+        # tested in lockstep (test_recorder.py) and measured in realtime by furuta bench
+        missing = [s for s in published if s not in states]
+        assert len(missing) <= 0.1 * len(published), (len(missing), len(published), sim)
+    assert max(states) >= last_command - 5 * PERIOD_NS
+    no_nan_reached_the_actuator(bag)
+
+
+def test_a_dead_simulator_faults_the_controller(tmp_path: Path) -> None:
+    result, bag = run_and_kill(tmp_path, 'simulator',
+                               sets={'controller': {'stale_after': 0.005}})
+    assert 'simulator' in result.dead
+    controller = result.reports['controller']
+    assert controller.message == 'fault'
+    assert 'stale' in controller.values['fault_reason']
+    diag_states = [st.message for _s, m in read(bag, '/diagnostics') for st in m.status
+                   if st.name.endswith('/controller')]
+    assert diag_states[-1] == 'fault'
+    no_nan_reached_the_actuator(bag)
+
+
+def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
+    """A push far beyond the catch region: fault, output 0, latched; ~/arm re-arms."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    bag = tmp_path / 'bag'
+    opts = RunOptions(compensator='lugre', mode='lockstep', duration=8.0, bag=str(bag),
+                      timeout=90.0)
+    events: dict[str, Any] = {}
+
+    def operator() -> None:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx)
+        node = Node('operator', context=ctx)
+        try:
+            push = node.create_publisher(JointState, 'disturbance', 10)
+            arm = node.create_client(Trigger, 'controller/arm')
+            deadline = time.monotonic() + 60
+            while push.get_subscription_count() == 0 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            while not (bag.exists() and sum(f.stat().st_size for f in bag.glob('*.mcap'))
+                       > 2**20) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            push.publish(JointState(name=['pendulum'], velocity=[6.0]))
+            events['pushed'] = True
+            time.sleep(1.0)
+            arm.wait_for_service(timeout_sec=10.0)
+            future = arm.call_async(Trigger.Request())
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            executor.spin_until_future_complete(future, timeout_sec=10.0)
+            executor.shutdown()
+            events['arm'] = future.result()
+        finally:
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+
+    thread = threading.Thread(target=operator, daemon=True)
+    thread.start()
+    with GraphRun(opts) as run:
+        result = run.run()
+    thread.join(timeout=30)
+    assert events.get('pushed')
+    controls = read(bag, '/linear_control')
+    frames = [m.header.frame_id for _s, m in controls]
+    assert 'fault' in frames
+    first_fault = frames.index('fault')
+    # latched: no balancing after the fault, and every command 0 from then on
+    assert 'balancing' not in frames[first_fault:]
+    commands = {s: m for s, m in read(bag, '/command')}
+    fault_stamp = controls[first_fault][0]
+    assert all(m.effort[0] == 0.0 for s, m in commands.items() if s >= fault_stamp)
+    # re-armed: back to waiting (the fallen pendulum is not caught again by itself)
+    response = events.get('arm')
+    assert response is not None and response.success and response.message == 'waiting'
+    assert frames[-1] == 'waiting'
+    assert any('theta' in p for p in result.problems) or result.reports['controller'].message \
+        == 'waiting'
+
+
+def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
+    limit = 3 * 2**20
+    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=8.0,
+                               file_size_limits={'recorder': limit})
+    recorder = result.reports['recorder']
+    assert recorder.message == 'failed'
+    assert 'recording stopped' in recorder.values['failure']
+    assert any('recorder' in p for p in result.problems)
+    sim = result.reports['simulator'].values
+    assert sim['state'] == 'finished' and int(sim['samples']) == 8000
+    assert result.reports['controller'].message == 'balancing'
+    assert 'recorder' not in result.dead
+
+
+def test_commands_without_supervisor_authority_are_ignored() -> None:
+    """A command that does not say 'balancing' never drives the arm."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from furuta_core.params import resolve
+    from furuta_core.rig import RigSimulation
+    from furuta_sim.simulator_node import SimulatorNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    rig = RigSimulation(resolve('simulator'))
+    node = SimulatorNode(context=ctx, make_rig=lambda _v: rig,
+                         parameter_overrides=[Parameter('autostart', value=False)])
+    try:
+        from sensor_msgs.msg import JointState
+        node.start()
+        for frame in ('waiting', 'fault', '', 'BALANCING', 'balancing '):
+            msg = JointState(name=['arm'], effort=[5.0])
+            msg.header.stamp = node._joint_msg.header.stamp
+            msg.header.frame_id = frame
+            node._on_command(msg)
+            assert rig.applied_u == 0.0, frame
+        assert node.disabled_commands == 5
+        msg = JointState(name=['arm'], effort=[5.0])
+        msg.header.stamp = node._joint_msg.header.stamp
+        msg.header.frame_id = 'balancing'
+        node._on_command(msg)
+        assert rig.applied_u == pytest.approx(5.0, abs=0.005)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_nan_and_out_of_range_commands_never_reach_the_plant() -> None:
+    import rclpy
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from furuta_core.params import resolve
+    from furuta_core.rig import RigSimulation
+    from furuta_sim.simulator_node import SimulatorNode
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    rig = RigSimulation(resolve('simulator'))
+    node = SimulatorNode(context=ctx, make_rig=lambda _v: rig,
+                         parameter_overrides=[Parameter('autostart', value=False)])
+    try:
+        node.start()
+        for u in (math.nan, math.inf, -math.inf):
+            msg = JointState(name=['arm'], effort=[u])
+            msg.header.stamp = node._joint_msg.header.stamp
+            msg.header.frame_id = 'balancing'
+            node._on_command(msg)
+            assert math.isfinite(rig.applied_u) and rig.applied_u == 0.0
+        assert node.rejected == 3
+        msg = JointState(name=['arm'], effort=[250.0])
+        msg.header.stamp = node._joint_msg.header.stamp
+        msg.header.frame_id = 'balancing'
+        node._on_command(msg)
+        assert 9.99 <= rig.applied_u <= 10.0
+        assert np.isfinite(rig.truth.as_array()).all()
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

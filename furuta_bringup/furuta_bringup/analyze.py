@@ -26,8 +26,11 @@ bag, like ``furuta simulate --json``); NaN values are null. ``--plots DIR`` writ
 ``<bag>.png`` per bag in the paper's Figure 6-9 layout (phi upper left, phi_dot upper
 right, theta lower left, F_hat lower right, against time, the window shaded) and
 ``compare.png`` (phi of every bag over its window, and the three sigmas of every bag
-beside the paper's Table 1). A bag that cannot be analysed is reported on stderr and the
-others are still analysed; the exit code is then 2.
+beside the paper's Table 1). A bag that cannot be read is reported on stderr and left out;
+a bag without a usable window (it never balanced, or ``--window`` holds no samples) is
+reported on stderr and still listed, with the window statistics null and the reason
+under ``error`` (drops, latency and faults are still counted). The others are analysed
+either way; the exit code is then 2.
 """
 
 from __future__ import annotations
@@ -100,11 +103,13 @@ def _num(v: Any) -> Any:
 
 
 def _value(text: str) -> Any:
+    """A diagnostics value as int or float when it is a finite number, else the string."""
     for cast in (int, float):
         try:
-            return cast(text)
+            value = cast(text)
         except ValueError:
             continue
+        return value if math.isfinite(value) else text
     return text
 
 
@@ -125,17 +130,31 @@ def _window(run: RunData, window: tuple[float | None, float | None] | None,
 
 
 def analyze_run(run: RunData, window: tuple[float | None, float | None] | None = None,
-                settle: float = DEFAULT_SETTLE) -> dict[str, Any]:
-    """One bag's row (JSON-ready dict; see the module docstring for the keys)."""
+                settle: float = DEFAULT_SETTLE, partial: bool = False) -> dict[str, Any]:
+    """One bag's row (JSON-ready dict; see the module docstring for the keys).
+
+    An empty or missing window (the run never balanced, or ``window`` holds no samples)
+    raises InputError; with ``partial`` the row is returned anyway, with the window
+    statistics null and the reason under 'error' (latency, drops, faults still count).
+    """
     notes = list(run.unknowns)
-    start, end, explicit = _window(run, window, settle)
-    stats = run_stats(run.t, run.phi, run.theta, run.u_bar, run.f_hat, run.balancing,
-                      settle=settle, window=(start, end))
-    sel = (run.t >= start) & (run.t <= end)
-    if explicit and not run.balancing[sel].all():
-        notes.append('the window holds samples in which the supervisor was not balancing')
-    if not np.isfinite(run.f_hat[sel]).all():
-        notes.append('F_hat is missing for some samples of the window')
+    error = None
+    stats = None
+    explicit = window is not None
+    try:
+        start, end, explicit = _window(run, window, settle)
+        stats = run_stats(run.t, run.phi, run.theta, run.u_bar, run.f_hat, run.balancing,
+                          settle=settle, window=(start, end))
+    except InputError as exc:
+        if not partial:
+            raise
+        error = str(exc)
+    if stats is not None:
+        sel = (run.t >= stats.window_start) & (run.t <= stats.window_end)
+        if explicit and not run.balancing[sel].all():
+            notes.append('the window holds samples in which the supervisor was not balancing')
+        if not np.isfinite(run.f_hat[sel]).all():
+            notes.append('F_hat is missing for some samples of the window')
 
     latency, latency_by_topic = _latency(run, notes)
     faults = fault_entries(run.supervisor)
@@ -155,24 +174,28 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
         notes.append('no simulator/driver diagnostics: timing health (misses, overruns) '
                      'unknown')
     paper = PAPER_TABLE1.get(run.compensator or '')
-    measured = (stats.sigma_phi, stats.sigma_theta, stats.sigma_u_bar)
+    nan = math.nan
+    measured = ((stats.sigma_phi, stats.sigma_theta, stats.sigma_u_bar) if stats is not None
+                else (nan, nan, nan))
     row: dict[str, Any] = {
         'bag': str(run.path), 'label': run.label, 'storage': run.storage,
         'namespace': run.namespace or '/', 'compensator': run.compensator, 'mode': run.mode,
         'samples': run.samples, 'duration': _num(run.t[-1]) if run.samples else 0.0,
         'period_ms': run.period_ns * 1e-6,
-        'window_start': stats.window_start, 'window_end': stats.window_end,
-        'window_samples': stats.samples, 'window_explicit': explicit,
+        'window_start': None if stats is None else stats.window_start,
+        'window_end': None if stats is None else stats.window_end,
+        'window_samples': 0 if stats is None else stats.samples, 'window_explicit': explicit,
         'dropped': run.dropped,
         'dropped_by_topic': {k: v.dropped for k, v in run.drops.items()},
-        'sigma_phi': _num(stats.sigma_phi), 'sigma_theta': _num(stats.sigma_theta),
-        'sigma_u_bar': _num(stats.sigma_u_bar),
+        'sigma_phi': _num(measured[0]), 'sigma_theta': _num(measured[1]),
+        'sigma_u_bar': _num(measured[2]),
         'paper': None if paper is None else dict(zip(SIGMAS, paper, strict=True)),
         'ratio_to_paper': None if paper is None else {
             k: _num(m / p) for k, m, p in zip(SIGMAS, measured, paper, strict=True)},
-        'limit_cycle_amplitude': _num(stats.limit_cycle_amplitude),
-        'limit_cycle_period': _num(stats.limit_cycle_period),
-        'f_hat_total_variation_per_s': _num(stats.f_hat_total_variation_per_s),
+        'limit_cycle_amplitude': None if stats is None else _num(stats.limit_cycle_amplitude),
+        'limit_cycle_period': None if stats is None else _num(stats.limit_cycle_period),
+        'f_hat_total_variation_per_s':
+            None if stats is None else _num(stats.f_hat_total_variation_per_s),
         'latency_p50_us': None if latency is None else _num(latency.p50_us),
         'latency_p99_us': None if latency is None else _num(latency.p99_us),
         'latency_max_us': None if latency is None else _num(latency.max_us),
@@ -180,7 +203,9 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
         'faults': faults, 'fault_reasons': reasons,
         'timing': timing, 'diagnostics': last,
         'run_info': run.run_info is not None,
+        'recorder_summary': run.recorder_summary,
         'unknowns': notes,
+        'error': error,
     }
     return row
 
@@ -225,9 +250,12 @@ def print_row(row: Mapping[str, Any], out: Any = None) -> None:
     print(f'  compensator {row["compensator"] or "unknown"}, mode {row["mode"] or "unknown"}, '
           f'{row["samples"]} samples ({_fmt(row["duration"], ".3f")} s), '
           f'dropped {row["dropped"]}', file=out)
-    print(f'  window {row["window_start"]:.3f}..{row["window_end"]:.3f} s '
-          f'({row["window_samples"]} samples'
-          f'{", explicit" if row["window_explicit"] else ", balancing"})', file=out)
+    if row['error']:
+        print(f'  window: none ({row["error"]})', file=out)
+    else:
+        print(f'  window {row["window_start"]:.3f}..{row["window_end"]:.3f} s '
+              f'({row["window_samples"]} samples'
+              f'{", explicit" if row["window_explicit"] else ", balancing"})', file=out)
     ref = '' if p is None else (
         f'   paper {p["sigma_phi"]:.3g} {p["sigma_theta"]:.3g} {p["sigma_u_bar"]:.3g}, ratio '
         + ' '.join(_fmt(row['ratio_to_paper'][k], '.2f') for k in SIGMAS))
@@ -292,7 +320,8 @@ def plot_run(run: RunData, row: Mapping[str, Any], path: Path) -> Path:
               (axes[1, 1], run.f_hat, 'friction estimate $\\hat F$ [V]'))
     for ax, y, label in panels:
         ax.plot(run.t, y, lw=0.6, color='tab:blue')
-        ax.axvspan(row['window_start'], row['window_end'], color='0.92', zorder=0)
+        if row['window_start'] is not None:
+            ax.axvspan(row['window_start'], row['window_end'], color='0.92', zorder=0)
         ax.set_ylabel(label)
         ax.grid(True, lw=0.3)
     for ax in axes[1]:
@@ -317,12 +346,15 @@ def plot_overlay(runs: Sequence[RunData], rows: Sequence[Mapping[str, Any]],
     ax = fig.add_subplot(grid[0, :])
     names = [f'{r["label"]} ({r["compensator"] or "?"})' for r in rows]
     for run, row, name in zip(runs, rows, names, strict=True):
+        if row['window_start'] is None:
+            continue
         sel = (run.t >= row['window_start']) & (run.t <= row['window_end'])
         ax.plot(run.t[sel] - row['window_start'], run.phi[sel], lw=0.7, label=name)
     ax.set_xlabel('time in the analysis window [s]')
     ax.set_ylabel('arm position $\\phi$ [rad]')
     ax.grid(True, lw=0.3)
-    ax.legend(fontsize=8, loc='upper right')
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc='upper right')
     x = np.arange(len(rows))
     comps = [r['compensator'] or '?' for r in rows]
     ticks = comps if len(set(comps)) == len(comps) else [
@@ -380,11 +412,14 @@ def run(args: argparse.Namespace) -> int:
     for bag in args.bags:
         try:
             data = load_run(bag, namespace=getattr(args, 'namespace', None))
-            row = analyze_run(data, args.window, args.settle)
+            row = analyze_run(data, args.window, args.settle, partial=True)
         except FurutaError as exc:
             failed += 1
             print(f'furuta analyze: {bag}: {exc}', file=sys.stderr)
             continue
+        if row['error']:
+            failed += 1
+            print(f'furuta analyze: {bag}: {row["error"]}', file=sys.stderr)
         runs.append(data)
         rows.append(row)
     if args.plots and rows:
@@ -401,7 +436,7 @@ def run(args: argparse.Namespace) -> int:
         for row in rows:
             row['plots']['compare'] = compare
     if args.json:
-        print(json.dumps(rows, indent=2))
+        print(json.dumps(rows, indent=2, allow_nan=False))
     else:
         for row in rows:
             print_row(row)

@@ -35,7 +35,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -56,10 +56,11 @@ CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 STRING_TYPE = 'std_msgs/msg/String'
 RUN_INFO_TOPIC = 'furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
+SUMMARY_KEY = 'furuta.recorder_summary'
 #: What ``load_run`` needs by default: the Table 1 signals.
 REQUIRED = ('state', 'linear_control')
 STORAGES = ('mcap', 'sqlite3')
-BAG_VERSION = 9
+BAG_VERSION: Literal[9] = 9
 DEFAULT_PERIOD_NS = 1_000_000
 JOINTS = ('arm', 'pendulum')
 
@@ -121,6 +122,7 @@ class RunData:
     mode: str | None                    # 'lockstep' | 'realtime' | None (unknown)
     compensator: str | None
     unknowns: list[str] = field(default_factory=list)
+    recorder_summary: dict[str, Any] | None = None     # the recorder's own tally, if any
 
     @property
     def samples(self) -> int:
@@ -182,7 +184,7 @@ def _storage_target(path: Path) -> tuple[Path, str, Path | None]:
                    f'({", ".join(p.name for p in files)}); give one of them')
 
 
-def _custom_run_info(meta: Path | None) -> str | None:
+def _custom_data(meta: Path | None, key: str) -> str | None:
     if meta is None:
         return None
     try:
@@ -190,7 +192,7 @@ def _custom_run_info(meta: Path | None) -> str | None:
         custom = doc['rosbag2_bagfile_information'].get('custom_data') or {}
     except (OSError, yaml.YAMLError, KeyError, TypeError, AttributeError):
         return None
-    value = custom.get(RUN_INFO_KEY) if isinstance(custom, Mapping) else None
+    value = custom.get(key) if isinstance(custom, Mapping) else None
     return value if isinstance(value, str) else None
 
 
@@ -291,7 +293,7 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
     data = {name: _Topic() for name in LOOP_TOPICS}
     diagnostics: list[DiagStatus] = []
     clock_count = 0
-    run_info_text = _custom_run_info(meta)
+    run_info_text = _custom_data(meta, RUN_INFO_KEY)
     run_info_topic_text: str | None = None
     conns = [c for c in reader.connections if c.topic in wanted]
     try:
@@ -428,7 +430,17 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
         topic_receive={n: a[1] for n, a in arrays.items()},
         topics={t: (typ, counts.get(t, 0)) for t, typ in sorted(topics.items())},
         period_ns=period_ns, drops=drops, dropped=dropped, diagnostics=diagnostics,
-        run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns)
+        run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns,
+        recorder_summary=_summary(meta))
+
+
+def _summary(meta: Path | None) -> dict[str, Any] | None:
+    text = _custom_data(meta, SUMMARY_KEY)
+    try:
+        value = json.loads(text) if text else None
+    except ValueError:
+        return None
+    return value if isinstance(value, dict) else None
 
 
 _U32 = struct.Struct('<I')
@@ -727,7 +739,7 @@ def _write_diagnostics(writer: Any, conn: Any, ts: Any, header: Any, receive: in
     m = ts.types
     kv = m['diagnostic_msgs/msg/KeyValue']
     status = m['diagnostic_msgs/msg/DiagnosticStatus']
-    reports = {
+    reports: dict[str, tuple[int, str, dict[str, Any]]] = {
         'simulator': (0, 'running', {'state': 'running', 'mode': mode, 'samples': samples,
                                      'commands': samples, 'dropped_commands': 0, 'misses': 0,
                                      'overruns': 0, 'watchdog_zeroed': 0,

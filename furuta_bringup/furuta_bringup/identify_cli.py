@@ -165,7 +165,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({'bag': str(args.bag), **ident.as_dict(),
                           'parameters': ident.parameters(),
-                          'out': None if out is None else str(out)}, indent=2))
+                          'out': None if out is None else str(out)}, indent=2,
+                         allow_nan=False))
         return 0
     print_report(ident)
     if out is not None:

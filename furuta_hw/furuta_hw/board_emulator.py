@@ -390,36 +390,45 @@ class BoardEmulator:
     def _skip(self, ticks: int) -> None:
         """The host stalled this process for ``ticks`` periods: skip them, pause the plant.
 
-        The board time and ``seq`` jump (the samples are missing, TX_OVERRUN), so stamps
-        stay on the wall clock; the watchdog does not count the stall, since the PC could
-        not be heard during it.
+        The board time and ``seq`` go on (the samples are missing, TX_OVERRUN), so stamps
+        stay on the wall clock, and the fault schedule runs. While the link is up, the
+        watchdog does not count the skipped ticks (the PC could not be heard); while it is
+        unplugged or stalled it does, at the right tick.
         """
-        self.tick += ticks
         self.skipped_ticks += ticks
-        s = self.session
-        if s is not None:
-            s.seq = (s.seq + ticks) % SEQ_MODULUS
-            s.last_cmd_tick += ticks
+        for _ in range(ticks):
+            self.tick += 1
+            self._faults()
+            s = self.session
+            if s is None:
+                continue
+            if self.pty is not None and not self.stalled:
+                s.last_cmd_tick += 1
+            self._watchdog(s)
+            s.seq = (s.seq + 1) % SEQ_MODULUS
             s.tx_missed = True
-            self.samples_unsent += ticks
+            self.samples_unsent += 1
         now = time.monotonic_ns()
         if now - self._late_logged > 1_000_000_000:
             self._late_logged = now
             self.event(f'the host stalled the emulator for {ticks} ms: samples skipped '
                        '(TX_OVERRUN), plant paused')
 
-    def _tick(self) -> None:
-        self.tick += 1
-        self._faults()
-        s = self.session
-        if s is not None and not s.tripped \
-                and self.tick - s.last_cmd_tick >= s.watchdog_ticks:
+    def _watchdog(self, s: Session) -> None:
+        if not s.tripped and self.tick - s.last_cmd_tick >= s.watchdog_ticks:
             s.tripped = True
             self.watchdog_trips += 1
             last = (s.last_cmd_tick - (self.t0_tick or 0)) * self.period_ns * 1e-9
             self._set_output(False, 0)
             self.event(f'WATCHDOG_TRIPPED: no valid command for {s.watchdog_ticks} ms '
                        f'(last at t={last:.3f} s); output 0, amplifier disabled')
+
+    def _tick(self) -> None:
+        self.tick += 1
+        self._faults()
+        s = self.session
+        if s is not None:
+            self._watchdog(s)
         u = s.dac * DAC_LSB_V if s is not None and s.amp else 0.0
         if not self.held:
             self.rig.advance(u)

@@ -26,6 +26,7 @@ command callback writes its frame without blocking.
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import threading
 import time
@@ -668,8 +669,19 @@ class DriverNode(Node):
         super().destroy_node()
 
 
+def _quiet_signal(_signum: int, _frame: object) -> None:
+    """SIGINT/SIGTERM: rclpy's own handler shuts the context down and the spin loop ends.
+
+    Without this, Python's SIGINT handler raises KeyboardInterrupt wherever the main
+    thread is, often inside the 1 kHz command callback, where the executor logs it as a
+    FATAL callback error with a stack.
+    """
+
+
 def main(args: Sequence[str] | None = None) -> int:
     """Run the driver node; 2 with one line on stderr when it cannot (or can no longer) run."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _quiet_signal)   # before rclpy.init, which chains to it
     nodes: list[DriverNode] = []
 
     def factory() -> list[DriverNode]:

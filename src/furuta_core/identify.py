@@ -116,6 +116,7 @@ class RecordingClosedLoop(ClosedLoop):
 
     def __init__(self, params: Mapping[str, Mapping[str, ParamValue]]) -> None:
         super().__init__(params)
+        # a fresh rig of the same parameters (same seed): nothing has sampled the first one
         self.rig: _RecordingRig = _RecordingRig(params['simulator'])
 
     def run(self, duration: float) -> Trajectory:
@@ -127,9 +128,14 @@ class RecordingClosedLoop(ClosedLoop):
         return traj
 
 
-def excitation_overrides(amplitude: float, bit_period: float = 0.01, seed: int = 1
+def excitation_overrides(amplitude: float = 0.5, bit_period: float = 0.1, seed: int = 1
                          ) -> dict[str, dict[str, Any]]:
-    """Controller overrides that switch the PRBS excitation on (V, s)."""
+    """Controller overrides that switch the PRBS excitation on: amplitude V, bit period s.
+
+    0.5 V with 0.1 s bits excites the band where theta and u are not collinear in closed
+    loop (a23 is the hardest coefficient); faster bits (e.g. the 0.05 s default of the
+    parameter) leave a23 at +-4 % after 30 s, 0.7 V with 0.1 s bits faults the supervisor.
+    """
     return {'controller': {'excitation.amplitude': amplitude,
                            'excitation.bit_period': bit_period, 'excitation.seed': seed}}
 
@@ -144,7 +150,10 @@ def simulate_recorded(duration: float,
 
 @dataclass(frozen=True)
 class EquationFit:
-    """One regression: coefficients of [theta, u, -sign(phi'), -1, theta phi'^2]."""
+    """One regression (see the module docstring for the columns; s: sliding, k: stuck).
+
+    phi'': [theta s, u s, -sign s, -s, -phi' s]; theta'': the same and [k].
+    """
 
     coefficients: tuple[float, ...]
     half_widths_95: tuple[float, ...]
@@ -439,8 +448,8 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
                      'Fs = Fc written')
         fs = fc
     elif not fs > 1.15 * fc:
-        notes.append(f'largest holding torque seen {fs:.3g} V is not above Fc: no stiction '
-                     'seen, Fs = Fc written')
+        notes.append(f'breakaway level {fs:.3g} V is within 15 % of Fc: no stiction seen, '
+                     'Fs = Fc written')
         fs = fc
     if fit_phi.r2 < 0.9 or fit_theta.r2 < 0.9:
         notes.append('R^2 below 0.9: the excitation may be too small for the noise')

@@ -152,6 +152,23 @@ def test_bad_input_is_a_clear_error(tmp_path: Path, make_bag: Callable[..., Path
     assert err.startswith('furuta analyze: ') and expect in err, err
 
 
+def test_a_run_that_never_balanced_still_reports_faults_and_drops(
+        make_bag: Callable[..., Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    traj = synthetic_trajectory(n=1500, balance_from=1500, fault_at=700)
+    bag = make_bag('faulted', traj, fault_reason='state stale', drop={'command': [100]})
+    assert furuta('analyze', str(bag), '--json', '--plots', str(tmp_path)) == 2
+    captured = capsys.readouterr()
+    [row] = json.loads(captured.out)
+    assert row['error'] == 'the run never balanced: no balancing window'
+    assert row['sigma_phi'] is None and row['window_start'] is None
+    assert (row['faults'], row['fault_reasons'], row['dropped']) == (1, ['state stale'], 1)
+    assert 'never balanced' in captured.err
+    assert (tmp_path / 'faulted.png').stat().st_size > 10_000
+    with pytest.raises(InputError, match='never balanced'):
+        analyze_run(load_run(bag))                 # the library call raises
+
+
 def test_one_bad_bag_does_not_hide_the_others(make_bag: Callable[..., Path], tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
     good = make_bag('known')

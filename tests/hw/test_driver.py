@@ -5,7 +5,7 @@ then SIGKILL of its process group), also when the test fails. The whole-graph te
 marked ``graph``. This machine (2 shared cores) stalls whole processes for tens of ms now
 and then, so the balancing runs relax the two timeouts such a stall trips at once: the
 controller's stale-state fault and the board watchdog (their own behaviour is tested below
-with the defaults).
+with the defaults), and the PC watchdog holds a command for 0.1 s instead of 5 ms.
 """
 
 from __future__ import annotations
@@ -400,7 +400,9 @@ def graph_overrides(tmp: Path, link: Path, **driver: Any) -> Path:
         # LuGre compensation keeps the arm near 0 (Table 1); with none it wanders
         # (sigma_phi 0.26 rad) and the stalls push it past phi_limit now and then
         'friction_compensator': {'method': 'lugre'},
-        'driver': {'port': str(link), 'board_watchdog_ms': 500, **driver},
+        # hold a command through a stall of the graph instead of toggling the amplifier
+        'driver': {'port': str(link), 'board_watchdog_ms': 500, 'command_timeout': 0.1,
+                   'sample_timeout': 1.0, **driver},
     })
 
 

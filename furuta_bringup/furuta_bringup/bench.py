@@ -1,0 +1,570 @@
+"""``furuta bench``: the 1 kHz loop measured in realtime, side by side, against a floor.
+
+For each configuration (deployment x executor), one after another in one run, the graph
+runs in realtime mode on the simulator (with the recorder, into a temporary bag, unless
+``--no-record``) and reports:
+
+* loop latency p50/p99/p99.9/max (us): sample stamp t_k -> the simulator applies the
+  command for t_k, every applied command counted, late ones too (the simulator's
+  /diagnostics histogram, 10 us bins);
+* deadline misses: samples whose command was not applied before sample k + 1, as a
+  fraction of the samples; skipped samples (the timer slept through a whole period: the
+  plant runs, nothing is published) are counted apart as overruns;
+* drops per topic and node, from every node's stamp-gap counters and the recorder's gaps
+  (they include the skipped samples, which no node can tell from a loss; ``drops_net``
+  subtracts them);
+* the sampling period p1/p50/p99 (us) of the simulator's timer;
+* CPU per node process and in total, % of one core, between the start and the end of
+  sampling (and the benchmark's own monitor process apart); RSS per process (MiB);
+* the floor: the wake-up lateness (us) of a bare Python 1 kHz loop (absolute deadlines,
+  ``time.sleep``) in a subprocess for ``--floor-seconds``, right before each
+  configuration (``--floor before``, default) or while it runs (``--floor concurrent``);
+  every latency figure is also given as a ratio to that floor's p99;
+* lockstep speed: the whole graph with the recorder in lockstep, sample time / wall time
+  between the simulator's 'sampling started' and 'finished' log lines, per deployment.
+
+The controller's stale-state fault limit is raised to 100 ms (a scheduling hiccup on a
+loaded machine would latch the fault and change what the loop computes); pass
+``--set controller.stale_after=0.005`` to keep the rig's limit. Budgets are checked and
+printed; they are benchmark results, the exit code is 0 when every run completed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+DEPLOYS = ('composed', 'processes')
+EXECUTORS = ('events', 'single')
+DEFAULT_EXECUTOR = 'events'          # furuta_control.node_support.DEFAULT_EXECUTOR
+PERIOD_S = 1e-3
+STALE_AFTER = 0.1                    # s, controller.stale_after for the benchmark
+
+#: (deploy, executor or None = the default, key, limit, what): key <= limit is met
+BUDGETS = (
+    ('composed', None, 'latency_p99_us', 500.0, 'composed, default executor: latency p99'),
+    ('composed', None, 'miss_fraction', 0.001, 'composed, default executor: misses'),
+    ('composed', None, 'cpu_total_percent', 60.0,
+     'composed, default executor: whole graph with recorder, % of one core'),
+    ('processes', None, 'latency_p99_us', 900.0, 'one process per node: latency p99'),
+    ('processes', None, 'miss_fraction', 0.01, 'one process per node: misses'),
+)
+LOCKSTEP_BUDGET = 3.0                # x real time, whole graph with recording
+
+#: (node, diagnostics key, topic) of the stamp-gap counters
+DROP_COUNTERS = (
+    ('theta_filter', 'dropped', 'joint_states'),
+    ('controller', 'dropped', 'state'),
+    ('friction_compensator', 'dropped_states', 'state'),
+    ('friction_compensator', 'dropped_controls', 'linear_control'),
+    ('simulator', 'dropped_commands', 'command'),
+)
+
+_LOG_LINE = re.compile(r'\[(\d+\.\d+)\] \[[\w./]*simulator\]: (sampling started|finished after)')
+
+
+# --- the floor ------------------------------------------------------------------------
+
+def floor_loop(seconds: float, period: float = PERIOD_S) -> dict[str, float]:
+    """Wake-up lateness (us) of a bare periodic loop: absolute deadlines and time.sleep.
+
+    Like an rcl timer, a wake-up more than one period late skips the deadlines it slept
+    through (counted in ``skipped``) instead of firing a burst of catch-up wake-ups.
+    """
+    period_ns = round(period * 1e9)
+    n = max(1, round(seconds / period))
+    late: list[float] = []
+    skipped = 0
+    clock = time.monotonic_ns
+    deadline = clock() + period_ns
+    for _ in range(n):
+        delay = deadline - clock()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+        now = clock()
+        late.append((now - deadline) * 1e-3)
+        deadline += period_ns
+        if now > deadline:
+            missed = (now - deadline) // period_ns + 1
+            skipped += missed
+            deadline += missed * period_ns
+    late.sort()
+    return {'floor_p50_us': _rank(late, 50.0), 'floor_p99_us': _rank(late, 99.0),
+            'floor_p999_us': _rank(late, 99.9), 'floor_max_us': late[-1],
+            'floor_wakeups': len(late), 'floor_skipped': skipped}
+
+
+def _rank(ordered: Sequence[float], p: float) -> float:
+    """Nearest-rank percentile of sorted values."""
+    return ordered[max(0, math.ceil(p / 100.0 * len(ordered)) - 1)]
+
+
+def _floor_main() -> None:
+    """Entry of the floor subprocess: ``python -c ... SECONDS`` prints one JSON object."""
+    print(json.dumps(floor_loop(float(sys.argv[1]))), flush=True)
+
+
+class Floor:
+    """The floor loop in its own process (own interpreter, no ROS, nothing else to do)."""
+
+    def __init__(self, seconds: float) -> None:
+        self.seconds = seconds
+        self.proc = subprocess.Popen(
+            [sys.executable, '-c', 'from furuta_bringup.bench import _floor_main; _floor_main()',
+             f'{seconds:g}'], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def result(self) -> dict[str, float]:
+        """Wait for it and return its figures (NaN if it failed)."""
+        try:
+            out, err = self.proc.communicate(timeout=self.seconds + 60.0)
+            return dict(json.loads(out))
+        except (subprocess.TimeoutExpired, json.JSONDecodeError, ValueError):
+            self.stop()
+            return {'floor_p50_us': math.nan, 'floor_p99_us': math.nan,
+                    'floor_p999_us': math.nan, 'floor_max_us': math.nan}
+
+    def stop(self) -> None:
+        """Kill it if it still runs."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+# --- memory trace ---------------------------------------------------------------------
+
+class RssSampler:
+    """Samples the RSS of every process of a GraphRun (and of this one) every ``every`` s."""
+
+    def __init__(self, procs: Callable[[], Mapping[str, Any]], every: float) -> None:
+        self._procs = procs
+        self.every = every
+        self.trace: dict[str, list[tuple[float, float]]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name='rss-sampler', daemon=True)
+        self._t0 = time.monotonic()
+
+    def start(self) -> None:
+        """Start sampling (the first sample at once)."""
+        self._t0 = time.monotonic()
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Stop and wait for the sampling thread."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=self.every + 5.0)
+
+    def _loop(self) -> None:
+        from furuta_bringup.graph import process_rss_mb
+
+        while True:
+            t = time.monotonic() - self._t0
+            for name, proc in list(self._procs().items()):
+                if proc.poll() is None:
+                    mb = process_rss_mb(proc.pid)
+                    if math.isfinite(mb):
+                        self.trace.setdefault(name, []).append((t, mb))
+            self.trace.setdefault('bench (monitor)', []).append((t, process_rss_mb(os.getpid())))
+            if self._stop.wait(self.every):
+                return
+
+    def summary(self, warmup_fraction: float = 0.2) -> dict[str, dict[str, float]]:
+        """Per process: first/min/max/last MiB and the slope (MiB/min) after the warm-up.
+
+        The slope is a least-squares fit over the samples after the first
+        ``warmup_fraction`` of the trace (imports, discovery, buffers filling).
+        """
+        out: dict[str, dict[str, float]] = {}
+        for name, points in self.trace.items():
+            if not points:
+                continue
+            t_end = points[-1][0]
+            later = [p for p in points if p[0] >= warmup_fraction * t_end] or points
+            values = [mb for _, mb in later]
+            out[name] = {'samples': len(points), 'first_mb': points[0][1],
+                         'min_mb': min(values), 'max_mb': max(values), 'last_mb': points[-1][1],
+                         'span_s': t_end, 'slope_mb_per_min': _slope(later) * 60.0}
+        return out
+
+
+def _slope(points: Sequence[tuple[float, float]]) -> float:
+    """Least-squares slope (units per s) of (t, value) points; 0 for fewer than two."""
+    n = len(points)
+    if n < 2:
+        return 0.0
+    mt = sum(t for t, _ in points) / n
+    mv = sum(v for _, v in points) / n
+    stt = sum((t - mt) ** 2 for t, _ in points)
+    return 0.0 if stt == 0.0 else sum((t - mt) * (v - mv) for t, v in points) / stt
+
+
+# --- one configuration ----------------------------------------------------------------
+
+def _num(text: str | None) -> float:
+    try:
+        return float(text) if text not in (None, '') else math.nan
+    except ValueError:
+        return math.nan
+
+
+def _ratio(value: float, floor: float) -> float:
+    return value / floor if floor > 0.0 and math.isfinite(floor) else math.nan
+
+
+def _sets(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    from furuta_bringup.graph import parse_sets
+
+    sets = parse_sets(args.set or [])
+    sets.setdefault('controller', {}).setdefault('stale_after', STALE_AFTER)
+    return sets
+
+
+def drops_from(reports: Mapping[str, Any]) -> dict[str, int]:
+    """'topic@node' -> samples missing from that node's input (stamp gaps), recorder too."""
+    drops: dict[str, int] = {}
+    for node, key, topic in DROP_COUNTERS:
+        report = reports.get(node)
+        if report is not None and key in report.values:
+            drops[f'{topic}@{node}'] = int(_num(report.values[key]))
+    recorder = reports.get('recorder')
+    if recorder is not None:
+        for key, value in recorder.values.items():
+            if key.endswith('.gaps'):
+                drops[f'{key[:-5].rsplit("/", 1)[-1]}@recorder'] = int(_num(value))
+    return drops
+
+
+def summarise(deploy: str, executor: str, record: bool, result: Any,
+              floor: Mapping[str, float], monitor_cpu: float) -> dict[str, Any]:
+    """One configuration's figures from a RunResult and its floor."""
+    sim = result.reports.get('simulator')
+    values = sim.values if sim is not None else {}
+    samples = _num(values.get('samples'))
+    misses = _num(values.get('misses'))
+    overruns = _num(values.get('overruns'))
+    row: dict[str, Any] = {'deploy': deploy, 'executor': executor, 'driver': 'sim',
+                           'record': record, 'samples': samples,
+                           'latency_count': _num(values.get('latency_count'))}
+    for p in ('p50', 'p99', 'p999', 'max'):
+        row[f'latency_{p}_us'] = _num(values.get(f'latency_{p}_us'))
+    row['misses'] = misses
+    row['miss_fraction'] = misses / samples if samples > 0 else math.nan
+    row['overruns'] = overruns
+    row['overrun_fraction'] = overruns / samples if samples > 0 else math.nan
+    for p in ('p1', 'p50', 'p99'):
+        row[f'period_{p}_us'] = _num(values.get(f'period_{p}_us'))
+    drops = drops_from(result.reports)
+    skipped = int(overruns) if math.isfinite(overruns) else 0
+    row['drops'] = drops
+    row['drops_total'] = sum(drops.values())
+    row['skipped_samples'] = skipped
+    row['drops_net'] = {k: max(0, v - skipped) for k, v in drops.items()}
+    row['cpu_percent'] = dict(result.cpu_percent)
+    row['cpu_total_percent'] = sum(result.cpu_percent.values()) if result.cpu_percent else math.nan
+    row['monitor_cpu_percent'] = monitor_cpu
+    row['rss_mb'] = dict(result.rss_mb)
+    row.update({k: floor.get(k, math.nan) for k in
+                ('floor_p50_us', 'floor_p99_us', 'floor_p999_us', 'floor_max_us')})
+    for p in ('p50', 'p99', 'p999', 'max'):
+        row[f'latency_{p}_ratio'] = _ratio(row[f'latency_{p}_us'], row['floor_p99_us'])
+    controller = result.reports.get('controller')
+    row['controller_state'] = controller.message if controller is not None else None
+    row['realtime'] = {k[len('realtime_'):]: v for k, v in values.items()
+                       if k.startswith('realtime_')}
+    row['problems'] = [p for p in result.problems if not p.startswith('controller fault')]
+    if controller is not None and controller.message == 'fault':
+        row['fault_reason'] = controller.values.get('fault_reason', '')
+    return row
+
+
+def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Path
+                 ) -> dict[str, Any]:
+    """Run one configuration in realtime and return its figures."""
+    from furuta_bringup.graph import GraphRun, RunOptions
+
+    name = f'{deploy}-{executor}'
+    record = not args.no_record
+    floor_before = Floor(args.floor_seconds).result() if args.floor == 'before' else {}
+    concurrent: list[Floor] = []
+
+    def progress(_sim_time: float) -> None:
+        if args.floor == 'concurrent' and not concurrent:
+            concurrent.append(Floor(max(1.0, min(args.floor_seconds, args.duration - 2.0))))
+
+    opts = RunOptions(compensator=args.compensator, mode='realtime', deploy=deploy,
+                      executor=executor, duration=args.duration, params=args.params or (),
+                      sets=_sets(args), timeout=args.duration + 120.0,
+                      log_dir=str(work / name), watch_loop=False, progress=progress,
+                      bag=str(work / f'{name}.bag') if record else None)
+    run = GraphRun(opts)
+    sampler = RssSampler(lambda: run.procs, args.memory_trace) if args.memory_trace else None
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    try:
+        with run:
+            if sampler is not None:
+                sampler.start()
+            result = run.run()
+    finally:
+        if sampler is not None:
+            sampler.stop()
+        floor = concurrent[0].result() if concurrent else floor_before
+        for f in concurrent:
+            f.stop()
+    monitor_cpu = 100.0 * (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
+    row = summarise(deploy, executor, record, result, floor, monitor_cpu)
+    row['floor_mode'] = args.floor
+    row['compensator'] = args.compensator
+    row['duration_s'] = args.duration
+    bag = work / f'{name}.bag'
+    if bag.exists():
+        row['bag_mb'] = sum(f.stat().st_size for f in bag.rglob('*') if f.is_file()) / 2**20
+        shutil.rmtree(bag, ignore_errors=True)
+    if sampler is not None:
+        row['memory_trace'] = sampler.summary()
+        row['memory_trace_every_s'] = args.memory_trace
+    return row
+
+
+def lockstep_times(log: Path) -> tuple[float, float] | None:
+    """Wall times (s, system clock) of 'sampling started' and 'finished' in a log."""
+    if not log.exists():
+        return None
+    start = end = math.nan
+    for m in _LOG_LINE.finditer(log.read_text(errors='replace')):
+        if m.group(2) == 'sampling started':
+            start = float(m.group(1))
+        else:
+            end = float(m.group(1))
+    return (start, end) if math.isfinite(start) and math.isfinite(end) else None
+
+
+def bench_lockstep(deploy: str, executor: str, args: argparse.Namespace, work: Path
+                   ) -> dict[str, Any]:
+    """The whole graph with recording in lockstep: sample time / wall time."""
+    from furuta_bringup.graph import GraphRun, RunOptions
+
+    name = f'lockstep-{deploy}-{executor}'
+    record = not args.no_record
+    opts = RunOptions(compensator=args.compensator, mode='lockstep', deploy=deploy,
+                      executor=executor, duration=args.lockstep_duration,
+                      params=args.params or (), sets=_sets(args),
+                      timeout=60.0 + 30.0 * args.lockstep_duration, log_dir=str(work / name),
+                      watch_loop=False, bag=str(work / f'{name}.bag') if record else None)
+    with GraphRun(opts) as run:
+        result = run.run()
+        log = work / name / ('composed.log' if deploy == 'composed' else 'simulator.log')
+        times = lockstep_times(log)
+    sim = result.reports.get('simulator')
+    samples = _num(sim.values.get('samples')) if sim is not None else math.nan
+    wall = times[1] - times[0] if times else math.nan
+    sample_time = samples * PERIOD_S
+    shutil.rmtree(work / f'{name}.bag', ignore_errors=True)
+    cpu_total = sum(result.cpu_percent.values()) if result.cpu_percent else math.nan
+    return {'deploy': deploy, 'executor': executor, 'record': record, 'samples': samples,
+            'sample_time_s': sample_time, 'wall_time_s': wall,
+            'speed': sample_time / wall if wall > 0 else math.nan,
+            'misses': _num(sim.values.get('misses')) if sim is not None else math.nan,
+            'cpu_percent': dict(result.cpu_percent), 'cpu_total_percent': cpu_total,
+            # CPU time the whole graph spends per sample (us): what bounds the speed
+            'cpu_us_per_sample': (cpu_total / 100.0 * wall / samples * 1e6
+                                  if samples > 0 else math.nan),
+            'problems': list(result.problems)}
+
+
+# --- budgets and output ---------------------------------------------------------------
+
+def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[str, Any]]
+                  ) -> list[dict[str, Any]]:
+    """Each budget with its measured value and whether it is met (None: not measured)."""
+    out: list[dict[str, Any]] = []
+    for deploy, executor, key, limit, what in BUDGETS:
+        ex = executor or DEFAULT_EXECUTOR
+        row = next((r for r in rows if r['deploy'] == deploy and r['executor'] == ex), None)
+        value = math.nan if row is None else float(row[key])
+        if key == 'cpu_total_percent' and row is not None and not row['record']:
+            value = math.nan            # the budget is for the graph *with* the recorder
+        out.append({'budget': what, 'deploy': deploy, 'executor': ex, 'key': key,
+                    'limit': limit, 'value': value,
+                    'met': None if not math.isfinite(value) else value <= limit})
+    for row in lockstep:
+        value = float(row['speed'])
+        out.append({'budget': f'lockstep, {row["deploy"]}, with recording: x real time',
+                    'deploy': row['deploy'], 'executor': row['executor'], 'key': 'speed',
+                    'limit': LOCKSTEP_BUDGET, 'value': value,
+                    'met': None if not math.isfinite(value) or not row['record']
+                    else value >= LOCKSTEP_BUDGET})
+    return out
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def _f(value: Any, fmt: str = '.0f') -> str:
+    if isinstance(value, (int, float)) and math.isfinite(value):
+        return format(value, fmt)
+    return '-'
+
+
+def report_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The human-readable report."""
+    rows = doc['configurations']
+    lines = [f'furuta bench: {doc["duration_s"]:g} s realtime per configuration, '
+             f'compensator {doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
+             f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs', '',
+             f'{"deploy":<10} {"executor":<8} {"latency p50/p99/p99.9/max us":>29} '
+             f'{"x floor p99":>17} {"miss %":>7} {"ovr %":>6} {"period p1/p50/p99":>18} '
+             f'{"drops":>6} {"CPU %":>6} {"floor p50/p99":>14}']
+    for r in rows:
+        lat = '/'.join(_f(r[f'latency_{p}_us']) for p in ('p50', 'p99', 'p999', 'max'))
+        ratio = '/'.join(_f(r[f'latency_{p}_ratio'], '.2g') for p in ('p50', 'p99', 'max'))
+        period = '/'.join(_f(r[f'period_{p}_us']) for p in ('p1', 'p50', 'p99'))
+        floor = f'{_f(r["floor_p50_us"])}/{_f(r["floor_p99_us"])}'
+        lines.append(f'{r["deploy"]:<10} {r["executor"]:<8} {lat:>29} {ratio:>17} '
+                     f'{_f(100 * r["miss_fraction"], ".2f"):>7} '
+                     f'{_f(100 * r["overrun_fraction"], ".1f"):>6} {period:>18} '
+                     f'{r["drops_total"]:>6} {_f(r["cpu_total_percent"]):>6} {floor:>14}')
+    lines.append('')
+    for r in rows:
+        procs = ', '.join(f'{n} {_f(c)} % / {_f(r["rss_mb"].get(n), ".0f")} MiB'
+                          for n, c in r['cpu_percent'].items())
+        lines.append(f'{r["deploy"]}/{r["executor"]}: CPU/RSS {procs}; monitor '
+                     f'{_f(r["monitor_cpu_percent"])} %')
+        lost = {k: v for k, v in r['drops'].items() if v}
+        lines.append(f'  drops {lost or "none"} (skipped samples {r["skipped_samples"]}); '
+                     f'controller {r["controller_state"]}'
+                     + (f' ({r["fault_reason"]})' if r.get('fault_reason') else '')
+                     + (f'; realtime {r["realtime"]}' if r['realtime'] else ''))
+        for problem in r['problems']:
+            lines.append(f'  problem: {problem.splitlines()[0]}')
+        for name, m in r.get('memory_trace', {}).items():
+            lines.append(f'  RSS {name:<22} first {m["first_mb"]:.1f}  min {m["min_mb"]:.1f}  '
+                         f'max {m["max_mb"]:.1f}  last {m["last_mb"]:.1f} MiB  slope '
+                         f'{m["slope_mb_per_min"]:+.3f} MiB/min ({m["samples"]} samples over '
+                         f'{m["span_s"]:.0f} s)')
+    if doc['lockstep']:
+        lines.append('')
+        for r in doc['lockstep']:
+            lines.append(f'lockstep {r["deploy"]}/{r["executor"]}: {r["sample_time_s"]:g} s of '
+                         f'samples in {_f(r["wall_time_s"], ".2f")} s wall = '
+                         f'{_f(r["speed"], ".2f")} x real time, CPU {_f(r["cpu_total_percent"])} '
+                         f'% ({_f(r["cpu_us_per_sample"])} us per sample), '
+                         f'misses {_f(r["misses"])}')
+    lines.append('')
+    for b in doc['budgets']:
+        state = {True: 'MET', False: 'MISSED', None: 'not measured'}[b['met']]
+        fmt = '.2%' if b['key'] == 'miss_fraction' else '.2f' if b['key'] == 'speed' else '.0f'
+        op = '>=' if b['key'] == 'speed' else '<='
+        lines.append(f'budget {b["budget"]}: {_f(b["value"], fmt)} {op} '
+                     f'{format(b["limit"], fmt)}: {state}')
+    return lines
+
+
+# --- the command ----------------------------------------------------------------------
+
+def _choices(value: str, all_values: Iterable[str]) -> list[str]:
+    return list(all_values) if value == 'both' else [value]
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``bench`` to the ``furuta`` subcommands."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        'bench', help='measure the 1 kHz loop in realtime: latency, misses, drops, CPU, memory',
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--json', action='store_true', help='print the result as JSON')
+    p.add_argument('--deploy', choices=(*DEPLOYS, 'both'), default='both',
+                   help='node deployment(s) (default: %(default)s)')
+    p.add_argument('--executor', choices=(*EXECUTORS, 'both'), default=DEFAULT_EXECUTOR,
+                   help='rclpy executor(s) (default: %(default)s)')
+    p.add_argument('--duration', type=float, default=10.0, metavar='S',
+                   help='s of realtime sampling per configuration (default: %(default)s)')
+    p.add_argument('--driver', choices=('sim', 'hw'), default='sim')
+    p.add_argument('--no-record', action='store_true', help='run without the recorder')
+    p.add_argument('--compensator', default='lugre',
+                   choices=('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'),
+                   help='friction compensator (default: %(default)s)')
+    p.add_argument('--floor', choices=('before', 'concurrent'), default='before',
+                   help='run the floor loop right before each configuration or while it '
+                   'runs (default: %(default)s)')
+    p.add_argument('--floor-seconds', type=float, default=3.0, metavar='S',
+                   help='length of the floor measurement (default: %(default)s)')
+    p.add_argument('--lockstep-duration', type=float, default=10.0, metavar='S',
+                   help='s of samples of the lockstep speed runs, 0 to skip them '
+                   '(default: %(default)s)')
+    p.add_argument('--memory-trace', type=float, metavar='N',
+                   help='sample the RSS of every process every N s; print min/max/slope')
+    p.add_argument('--params', action='append', metavar='FILE',
+                   help='ROS 2 parameter file(s) applied over paper.yaml, in order')
+    p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
+                   help='one parameter, e.g. simulator.realtime.sched_priority=50')
+    p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID for the runs')
+    p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """The ``furuta bench`` command."""
+    from furuta_bringup.cli import choose_domain
+    from furuta_bringup.graph import BringupError
+    from furuta_core.errors import FurutaError
+
+    if args.driver == 'hw':
+        print('furuta bench: --driver hw is not available yet (the hardware driver and board '
+              'emulator benchmark is not wired); use --driver sim', file=sys.stderr)
+        return 2
+    if args.duration < 3.0:
+        print('furuta bench: --duration must be at least 3 s', file=sys.stderr)
+        return 2
+    choose_domain(args.domain_id)
+    deploys = _choices(args.deploy, DEPLOYS)
+    executors = _choices(args.executor, EXECUTORS)
+    with tempfile.TemporaryDirectory(prefix='furuta-bench-') as tmp:
+        work = Path(args.log_dir) if args.log_dir else Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        rows: list[dict[str, Any]] = []
+        lockstep: list[dict[str, Any]] = []
+        try:
+            for deploy in deploys:
+                for executor in executors:
+                    print(f'furuta bench: {deploy}/{executor}, {args.duration:g} s realtime ...',
+                          file=sys.stderr, flush=True)
+                    rows.append(bench_config(deploy, executor, args, work))
+            if args.lockstep_duration > 0:
+                for deploy in deploys:
+                    print(f'furuta bench: lockstep {deploy}, {args.lockstep_duration:g} s of '
+                          'samples ...', file=sys.stderr, flush=True)
+                    lockstep.append(bench_lockstep(deploy, DEFAULT_EXECUTOR
+                                                   if DEFAULT_EXECUTOR in executors
+                                                   else executors[0], args, work))
+        except (BringupError, FurutaError, OSError) as exc:
+            print(f'furuta bench: {exc}', file=sys.stderr)
+            return 1
+    doc = {'duration_s': args.duration, 'compensator': args.compensator,
+           'record': not args.no_record, 'floor': args.floor,
+           'floor_seconds': args.floor_seconds, 'cpus': os.cpu_count(),
+           'configurations': rows, 'lockstep': lockstep,
+           'budgets': check_budgets(rows, lockstep)}
+    if args.json:
+        print(json.dumps(_jsonable(doc), indent=2))
+    else:
+        print('\n'.join(report_lines(doc)))
+    return 0

@@ -74,7 +74,7 @@ controller:
     inject_delay: 0.0             # fault injection for tests only
     excitation:                   # PRBS on u_bar for furuta identify; 0 V = off
       amplitude: 0.0
-      bit_period: 0.05
+      bit_period: 0.1               # 0.5 V with 0.1 s bits identifies a23 to ~1 %
       seed: 1
 
 friction_compensator:

@@ -16,7 +16,8 @@ def test_percentiles_match_numpy_to_one_bin() -> None:
     for v in values:
         h.add(float(v))
     for p in (50.0, 99.0, 99.9):
-        assert abs(h.percentile(p) - np.percentile(values, p)) <= BIN_US
+        exact = np.percentile(values, p, method='inverted_cdf')   # nearest rank
+        assert 0.0 <= h.percentile(p) - exact <= BIN_US
     assert h.max_us == values.max()
     assert h.count == len(values)
 

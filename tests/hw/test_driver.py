@@ -524,8 +524,9 @@ def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) ->
                        procs)
         obs.spin_for(1.1)
         after = obs.last('/driver')
-        assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0
-        assert 're-arm' in after['output_inhibited']
+        why = f'{after}\n{procs[-1].output()[-3000:]}'
+        assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0, why
+        assert 're-arm' in after['output_inhibited'], why
         # the controller re-arms: waiting, then balancing again -> the output follows
         obs.mode = 'waiting'
         obs.spin_for(0.3)

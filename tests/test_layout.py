@@ -42,7 +42,7 @@ EXECUTABLES = {
     'furuta_control': ['theta_filter', 'controller'],
     'furuta_sim': ['simulator'],
     'furuta_friction': ['friction_compensator'],
-    'furuta_hw': ['driver'],
+    'furuta_hw': ['driver', 'board_emulator'],
     'furuta_bringup': ['furuta', 'recorder', 'composed'],
 }
 

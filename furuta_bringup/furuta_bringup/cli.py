@@ -163,11 +163,17 @@ def choose_domain(domain_id: int | None) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """Start the graph, run it, stop it, print the per-node summary."""
+    args.mode_given = args.mode is not None
+    args.mode = args.mode or 'lockstep'
     from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
 
     if args.driver == 'hw':
-        raise CliError('--driver hw: the hardware driver is not available yet (issue 5); '
-                       'use --driver sim')
+        if not args.port:
+            raise CliError('--driver hw needs --port PATH (the board, or a board emulator '
+                           'link: furuta board-emulator --link PATH)')
+        if args.mode == 'lockstep' and args.mode_given:
+            raise CliError('--driver hw runs in realtime only (a real rig has no lockstep)')
+        args.mode = 'realtime'
     choose_domain(args.domain_id)
     sets = parse_sets(args.set or [])
     if args.excitation:
@@ -176,7 +182,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       executor=args.executor, duration=args.duration, params=args.params or (),
                       sets=sets, namespace=args.namespace or '',
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
-                      storage=args.storage, overwrite=args.overwrite)
+                      storage=args.storage, overwrite=args.overwrite, driver=args.driver,
+                      port=args.port or '')
     try:
         with GraphRun(opts) as run:
             result = run.run()
@@ -225,6 +232,8 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
     """Per-node table from the last diagnostics, then the loop statistics."""
     keys = {
         'simulator': ('samples', 'commands', 'dropped_commands', 'misses', 'watchdog_zeroed'),
+        'driver': ('state', 'samples', 'lost_samples', 'corrupted_frames', 'commands',
+                   'watchdog_zeroed', 'board_watchdog_trips', 'reconnects'),
         'theta_filter': ('received', 'dropped', 'rejected_non_finite'),
         'controller': ('received', 'dropped', 'state', 'fault_reason'),
         'friction_compensator': ('states', 'dropped_states', 'dropped_controls', 'unpaired'),
@@ -233,7 +242,8 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
     for node, fields in keys.items():
         report = result.reports.get(node)
         if report is None:
-            print(f'  {node:<21} no diagnostics received')
+            if node not in ('simulator', 'driver'):
+                print(f'  {node:<21} no diagnostics received')
             continue
         text = ', '.join(f'{f}={report.values.get(f, "?")}' for f in fields
                          if report.values.get(f, '') != '')
@@ -280,7 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('run', help='run the node graph (launch-free bringup)')
     p.add_argument('--driver', choices=('sim', 'hw'), default='sim')
     p.add_argument('--compensator', choices=METHODS, default='none')
-    p.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    p.add_argument('--port', metavar='PATH', help='--driver hw: the serial port of the board')
+    p.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
+                   help='time mode (default: lockstep; realtime with --driver hw)')
     p.add_argument('--deploy', choices=('processes', 'composed'), default='processes')
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--duration', type=float, default=10.0, help='s of sample time')
@@ -302,6 +314,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser('board-emulator', add_help=False,
+                       help='a simulated board on a pseudo-terminal (try the driver without '
+                            'a rig); --help for its options')
+    p.set_defaults(func=None)   # main() hands everything after it to the emulator
+
     from furuta_bringup import analyze, identify_cli, paper
     analyze.add_parser(sub)
     paper.add_parser(sub)
@@ -311,6 +328,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``furuta``."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ['board-emulator']:   # every option after it is the emulator's
+        from furuta_hw.board_emulator import main as emulator_main
+        return int(emulator_main(argv[1:]))
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))

@@ -24,13 +24,19 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
     nodes: list[Node] = []
     if options.record:
         nodes.append(RecorderNode())
-    return nodes + [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode(),
-                    SimulatorNode()]
+    if options.driver == 'hw':
+        from furuta_hw.driver_node import DriverNode
+        source: Node = DriverNode()
+    else:
+        source = SimulatorNode()
+    return nodes + [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode(), source]
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--record', action='store_true',
                         help='also run the recorder node (parameters: recorder.*)')
+    parser.add_argument('--driver', choices=('sim', 'hw'), default='sim',
+                        help='the simulator node, or the hardware driver node (driver.*)')
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -25,15 +25,15 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import make_executor, stamp_to_ns
+from furuta_control.node_support import JointSample, joint_state_subscription, make_executor
 from furuta_core.params import paper_yaml_path
 
 #: node name -> python module of its executable
 NODE_MODULES = {
     'simulator': 'furuta_sim.simulator_node',
+    'driver': 'furuta_hw.driver_node',
     'theta_filter': 'furuta_control.theta_filter_node',
     'controller': 'furuta_control.controller_node',
     'friction_compensator': 'furuta_friction.compensator_node',
@@ -80,6 +80,8 @@ class RunOptions:
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
     file_size_limits: Mapping[str, int] = field(default_factory=dict)  # process -> bytes
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
+    driver: str = 'sim'         # 'sim' (simulator node) or 'hw' (driver node on ``port``)
+    port: str = ''
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -112,10 +114,12 @@ def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
 def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """The per-node parameter values this run sets on top of the parameter files."""
     lockstep = opts.mode == 'lockstep'
-    nodes: dict[str, dict[str, Any]] = {
-        'simulator': {'mode': opts.mode, 'duration': float(opts.duration), 'autostart': False},
-        'friction_compensator': {'method': opts.compensator},
-    }
+    nodes: dict[str, dict[str, Any]] = {'friction_compensator': {'method': opts.compensator}}
+    if opts.driver == 'hw':
+        nodes['driver'] = {'port': opts.port}
+    else:
+        nodes['simulator'] = {'mode': opts.mode, 'duration': float(opts.duration),
+                              'autostart': False}
     for node in SIM_TIME_NODES:
         nodes.setdefault(node, {})['use_sim_time'] = lockstep
     if opts.bag:
@@ -137,9 +141,10 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
             for target in targets:
                 merged.setdefault(target, {}).update(values)
     base = {'simulator': {'mode': opts.mode, 'duration': float(opts.duration)},
+            'driver': {'port': opts.port},
             'friction_compensator': {'method': opts.compensator}}
     out = {}
-    for node in NODE_MODULES:
+    for node in (*SIM_TIME_NODES, source_node(opts)):
         names = {s.name for s in NODE_SPECS[node]}
         values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
         out[node] = resolve(node, {k: v for k, v in values.items() if k in names})
@@ -155,11 +160,16 @@ def run_info(opts: RunOptions) -> str:
 
     return json.dumps({
         'compensator': opts.compensator, 'mode': opts.mode, 'deploy': opts.deploy,
-        'executor': opts.executor, 'duration': opts.duration, 'driver': 'sim',
+        'executor': opts.executor, 'duration': opts.duration, 'driver': opts.driver,
         'project_version': __version__,
         'start_time': datetime.datetime.now(datetime.UTC).isoformat(),
         'parameters': resolved_parameters(opts),
     })
+
+
+def source_node(opts: RunOptions) -> str:
+    """The node that stands for the rig in this run: 'simulator' or 'driver'."""
+    return 'driver' if opts.driver == 'hw' else 'simulator'
 
 
 def write_params_file(path: Path, overrides: Mapping[str, Mapping[str, Any]]) -> None:
@@ -190,7 +200,9 @@ class Monitor(Node):
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         for topic in self.samples if watch_loop else ():
-            self.create_subscription(JointState, topic, self._recorder(topic), MONITOR_QOS)
+            # raw + decoded (no Python JointState per message): the monitor keeps up with
+            # a fast lockstep graph on a loaded machine
+            joint_state_subscription(self, topic, self._recorder(topic), MONITOR_QOS)
         self._watching = watch_loop
         self.start_client = self.create_client(Trigger, 'simulator/start')
 
@@ -204,18 +216,19 @@ class Monitor(Node):
     def _recorder(self, topic: str) -> Any:
         store = self.samples[topic]
 
-        def on_msg(msg: JointState) -> None:
-            values = list(msg.position) + list(msg.velocity) + list(msg.effort)
-            store.append((stamp_to_ns(msg.header.stamp), values))
+        def on_msg(msg: JointSample) -> None:
+            stamp_ns = msg.stamp_ns
+            store.append((stamp_ns, [*msg.position, *msg.velocity, *msg.effort]))
             if topic == 'linear_control':
-                self.supervisor_states.append((stamp_to_ns(msg.header.stamp),
-                                               msg.header.frame_id))
+                self.supervisor_states.append((stamp_ns, msg.frame_id))
         return on_msg
 
-    def unmatched(self, lockstep: bool, recording: bool) -> list[str]:
+    def unmatched(self, lockstep: bool, recording: bool, hardware: bool = False) -> list[str]:
         """Loop topics that do not yet have their publishers and subscribers."""
         missing = []
         for topic, (pubs, subs) in LOOP_TOPICS.items():
+            if hardware and topic == 'ground_truth':
+                continue
             subs += 1 if recording else 0
             name = self.resolve_topic_name(topic)
             have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
@@ -318,10 +331,12 @@ class GraphRun:
         extra: dict[str, list[str]] = {}
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
+            extra['composed'] = ['--driver', self.opts.driver]
             if self.opts.bag:
-                extra['composed'] = ['--record']
+                extra['composed'].append('--record')
         else:
-            targets = dict(NODE_MODULES)
+            unused = 'simulator' if self.opts.driver == 'hw' else 'driver'
+            targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
             if self.opts.bag:
                 targets['recorder'] = 'furuta_bringup.recorder_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
@@ -392,12 +407,13 @@ class GraphRun:
         problems: list[str] = []
         deadline = time.monotonic() + 30.0
         matched_at: float | None = None
+        hardware = opts.driver == 'hw'
         while True:
             executor.spin_once(timeout_sec=0.05)
             if self.dead():
                 raise BringupError(self._death_text('before the loop started'))
-            missing = monitor.unmatched(lockstep, bool(opts.bag))
-            if not missing and monitor.start_client.service_is_ready():
+            missing = monitor.unmatched(lockstep, bool(opts.bag), hardware)
+            if not missing and (hardware or monitor.start_client.service_is_ready()):
                 matched_at = matched_at or time.monotonic()
                 if time.monotonic() - matched_at > 1.0:
                     break
@@ -406,11 +422,14 @@ class GraphRun:
             if time.monotonic() > deadline:
                 raise BringupError('discovery did not complete in 30 s: ' + '; '.join(
                     missing or ['simulator/start service not available']))
-        future = monitor.start_client.call_async(Trigger.Request())
-        executor.spin_until_future_complete(future, timeout_sec=5.0)
-        if not future.done() or not future.result().success:
-            raise BringupError('the simulator did not start')
+        if not hardware:
+            future = monitor.start_client.call_async(Trigger.Request())
+            executor.spin_until_future_complete(future, timeout_sec=5.0)
+            if not future.done() or not future.result().success:
+                raise BringupError('the simulator did not start')
         timeout = opts.timeout if opts.timeout is not None else max(60.0, 30.0 * opts.duration)
+        if hardware:   # the rig streams on its own: the duration is wall time
+            timeout = opts.duration
         run_deadline = time.monotonic() + timeout
         cpu_start = {n: process_cpu_seconds(p.pid) for n, p in self.procs.items()}
         wall_start = time.monotonic()
@@ -441,8 +460,12 @@ class GraphRun:
         while time.monotonic() < final_wait:
             executor.spin_once(timeout_sec=0.05)
         codes = self.stop()
-        if not finished and not dead and not problems:
+        if not finished and not dead and not problems and not hardware:
             problems.append(f'the run did not finish within {timeout:g} s')
+        driver = monitor.reports.get('driver')
+        if hardware and driver is not None and driver.message in ('disconnected', 'fault'):
+            problems.append(f'driver ended {driver.message}: '
+                            + driver.values.get('output_inhibited', ''))
         controller = monitor.reports.get('controller')
         if controller is not None and controller.message == 'fault':
             problems.append('controller fault: ' + controller.values.get('fault_reason', '?'))

@@ -17,7 +17,10 @@ import shutil
 import struct
 import sys
 import time
+from collections import defaultdict
 from collections.abc import Sequence
+from io import BytesIO
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -97,7 +100,68 @@ def open_writer(path: Path, storage: str, overwrite: bool) -> Writer:
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = Writer(path, version=9, storage_plugin=STORAGES[storage])
     writer.open()
+    install_fast_chunk_close(writer)
     return writer
+
+
+#: rosbags versions whose McapWriter.close_chunk _close_chunk reproduces byte for byte
+#: (tests/graph/test_recorder_chunks.py checks it against the installed version)
+_FAST_CLOSE_VERSIONS = ('0.11.',)
+
+
+def install_fast_chunk_close(writer: Writer) -> bool:
+    """Give an MCAP writer a chunk close that packs the message index in bulk.
+
+    rosbags writes the index of a closing 1 MiB chunk (~7000 loop messages) with two
+    small writes per message: 10-20 ms in which the recorder's callbacks wait, every
+    ~1.2 s; in the composed deployment the whole loop waits, and misses its deadlines.
+    The replacement writes the same bytes in ~1 ms. Only for the rosbags versions it was
+    checked against; otherwise the writer is left as it is. True if installed.
+    """
+    from importlib.metadata import version
+
+    storage = getattr(writer, 'storage', None)
+    if (type(storage).__name__ != 'McapWriter'
+            or not version('rosbags').startswith(_FAST_CLOSE_VERSIONS)
+            or not all(hasattr(storage, a) for a in ('chunk', 'chunks', 'bio', 'compressor',
+                                                      'compression', 'close_chunk'))):
+        return False
+    storage.close_chunk = lambda: _close_chunk(storage)
+    return True
+
+
+def _close_chunk(storage: Any) -> None:
+    """rosbags 0.11 McapWriter.close_chunk, same records, index packed with struct."""
+    chunk = storage.chunk
+    bio = storage.bio
+    size = chunk.bio.tell()
+    compressed = storage.compressor(chunk.bio.getvalue())
+    compression = storage.compression.encode()
+    head = (struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time, size, 0)
+            + struct.pack('<I', len(compression)) + compression
+            + struct.pack('<Q', len(compressed)))
+    chunk_start = bio.tell()
+    bio.write(struct.pack('<BQ', 0x06, len(head) + len(compressed)))   # Chunk record
+    bio.write(head)
+    bio.write(compressed)
+    chunk_end = bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():                                # MessageIndex
+        offsets.append((cid, bio.tell()))
+        body = (struct.pack('<HI', cid, len(msgs) * 16)
+                + struct.pack(f'<{2 * len(msgs)}Q', *chain.from_iterable(msgs)))
+        bio.write(struct.pack('<BQ', 0x07, len(body)))
+        bio.write(body)
+    index = BytesIO()                                                   # ChunkIndex, kept
+    index.write(struct.pack('<QQQQI', chunk.message_start_time, chunk.message_end_time,
+                            chunk_start, chunk_end - chunk_start, len(offsets) * 10))
+    for cid, offset in offsets:
+        index.write(struct.pack('<HQ', cid, offset))
+    index.write(struct.pack('<Q', bio.tell() - chunk_end))
+    index.write(struct.pack('<I', len(compression)) + compression)
+    index.write(struct.pack('<QQ', len(compressed), size))
+    storage.chunks.append(index)
+    storage.chunk = type(chunk)(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 class RecorderNode(Node):

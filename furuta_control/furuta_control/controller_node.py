@@ -32,10 +32,11 @@ from .node_support import (
     OK,
     WARN,
     Diagnostics,
+    JointSample,
     ParameterBinding,
     StampCounter,
+    joint_state_subscription,
     run_nodes,
-    stamp_to_ns,
 )
 
 
@@ -75,9 +76,9 @@ class ControllerNode(Node):
         self.latency_max_us = 0.0
         self._last_state_ns: int | None = None
         self._last_reason = ''
-        self._out = JointState(name=['arm'])
+        self._out = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
         self._pub = self.create_publisher(JointState, 'linear_control', CONTROL_QOS)
-        self.create_subscription(JointState, 'state', self._on_state, CONTROL_QOS)
+        joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
         self.create_service(Trigger, '~/arm', self._on_arm)
         self.create_service(Trigger, '~/disarm', self._on_disarm)
         self.create_timer(config.supervisor.stale_after, self._check_stale)
@@ -89,9 +90,9 @@ class ControllerNode(Node):
         self.excitation = Prbs(config.excitation)
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
 
-    def _on_state(self, msg: JointState) -> None:
+    def _on_state(self, msg: JointSample) -> None:
         started = time.perf_counter()
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+        stamp_ns = msg.stamp_ns
         try:
             x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
         except IndexError:
@@ -109,9 +110,10 @@ class ControllerNode(Node):
         u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
                  if state is SupervisorState.BALANCING else 0.0)
         out = self._out
-        out.header.stamp = msg.header.stamp
+        stamp = out.header.stamp
+        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
         out.header.frame_id = state.value
-        out.effort = [u_bar]
+        out.effort[0] = u_bar
         if self._inject_delay:
             time.sleep(self._inject_delay)   # deliberate: the instrumentation test's fault
         self._pub.publish(out)

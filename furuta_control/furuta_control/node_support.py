@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import struct
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
@@ -30,7 +31,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rclpy.utilities import remove_ros_args
+from sensor_msgs.msg import JointState
 
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
@@ -168,6 +171,109 @@ class StampCounter:
         rate = self._window_count / max(now - self._window_start, 1e-9)
         self._window_start, self._window_count = now, 0
         return rate
+
+
+# --- JointState from its CDR bytes ---------------------------------------------------
+
+class JointSample:
+    """What the loop nodes read from a sensor_msgs/JointState: stamp, frame_id, arrays.
+
+    position, velocity and effort are tuples of float (rad, rad/s, V); ``name`` is not
+    decoded (no loop node reads it).
+    """
+
+    __slots__ = ('sec', 'nanosec', 'frame_id', 'position', 'velocity', 'effort')
+
+    def __init__(self, sec: int, nanosec: int, frame_id: str, position: Sequence[float],
+                 velocity: Sequence[float], effort: Sequence[float]) -> None:
+        self.sec = sec
+        self.nanosec = nanosec
+        self.frame_id = frame_id
+        self.position = position
+        self.velocity = velocity
+        self.effort = effort
+
+    @property
+    def stamp_ns(self) -> int:
+        """header.stamp as integer ns."""
+        return self.sec * 1_000_000_000 + self.nanosec
+
+    @classmethod
+    def from_msg(cls, msg: JointState) -> JointSample:
+        """From a deserialized message."""
+        return cls(msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+                   tuple(msg.position), tuple(msg.velocity), tuple(msg.effort))
+
+
+def as_sample(msg: JointSample | JointState) -> JointSample:
+    """A JointSample from either a JointSample (as is) or a deserialized JointState."""
+    return msg if isinstance(msg, JointSample) else JointSample.from_msg(msg)
+
+
+_CDR_LE = b'\x00\x01'                      # XCDR1 little endian, what Fast DDS sends
+_HEAD = struct.Struct('<iII')               # stamp.sec, stamp.nanosec, len(frame_id)
+_U32 = struct.Struct('<I')
+_DOUBLES = [struct.Struct(f'<{n}d') for n in range(9)]
+
+
+def decode_joint_state(data: bytes) -> JointSample:
+    """A JointState's fields from its serialized bytes (XCDR1 little endian).
+
+    Reads exactly what rclpy's deserializer would (doubles bit for bit) at a tenth of the
+    cost of building the Python message. ValueError for another encoding or bad data.
+    """
+    if data[:2] != _CDR_LE:
+        raise ValueError('not little-endian XCDR1')
+    end = len(data)
+    sec, nanosec, n = _HEAD.unpack_from(data, 4)
+    off = 16 + n
+    if off > end:
+        raise ValueError('truncated frame_id')
+    frame_id = data[16:off - 1].decode() if n else ''
+    off = (off + 3) & ~3                    # body offsets are relative to byte 4: 4-aligned
+    (count,) = _U32.unpack_from(data, off)  # name: sequence<string>, skipped
+    off += 4
+    for _ in range(count):
+        off = (off + 3) & ~3
+        (n,) = _U32.unpack_from(data, off)
+        off += 4 + n
+    arrays: list[tuple[float, ...]] = []
+    for _ in range(3):                      # position, velocity, effort: sequence<double>
+        off = (off + 3) & ~3
+        (count,) = _U32.unpack_from(data, off)
+        off += 4
+        if count:
+            off = 4 + ((off - 4 + 7) & ~7)  # doubles are 8-aligned (relative to the body)
+            fmt = _DOUBLES[count] if count < len(_DOUBLES) else struct.Struct(f'<{count}d')
+            arrays.append(fmt.unpack_from(data, off))
+            off += 8 * count
+        else:
+            arrays.append(())
+    if off > end:
+        raise ValueError('truncated JointState')
+    return JointSample(sec, nanosec, frame_id, arrays[0], arrays[1], arrays[2])
+
+
+def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSample], None],
+                             qos: QoSProfile) -> Any:
+    """Subscribe to a JointState topic; ``callback`` gets a JointSample per message.
+
+    The subscription is raw: the CDR bytes are decoded by :func:`decode_joint_state`
+    instead of being turned into a Python JointState (the costliest step of a
+    subscription callback in rclpy). Another encoding falls back to rclpy's deserializer.
+    """
+    def on_raw(data: bytes) -> None:
+        try:
+            sample = decode_joint_state(data)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            try:
+                sample = JointSample.from_msg(deserialize_message(data, JointState))
+            except Exception:  # noqa: BLE001 - undecodable: dropped, like rmw would
+                node.get_logger().warn(f'undecodable message on {topic} dropped',
+                                       throttle_duration_sec=1.0)
+                return
+        callback(sample)
+    return node.create_subscription(JointState, topic, on_raw, qos, raw=True)
 
 
 # --- diagnostics --------------------------------------------------------------------

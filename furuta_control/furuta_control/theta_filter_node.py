@@ -17,10 +17,11 @@ from .node_support import (
     ERROR,
     OK,
     Diagnostics,
+    JointSample,
     ParameterBinding,
     StampCounter,
+    joint_state_subscription,
     run_nodes,
-    stamp_to_ns,
 )
 
 JOINTS = ['arm', 'pendulum']
@@ -36,13 +37,13 @@ class ThetaFilterNode(Node):
         self.filter: ThetaFilter = self._params.config
         self.counter = StampCounter(period_ns(get_float(self._params.values, 'period')))
         self.rejected = 0
-        self._out = JointState(name=list(JOINTS))
+        # reused every sample, arrays filled in place
+        self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._pub = self.create_publisher(JointState, 'state', CONTROL_QOS)
-        self.create_subscription(JointState, 'joint_states', self._on_joint_states,
-                                 CONTROL_QOS)
+        joint_state_subscription(self, 'joint_states', self._on_joint_states, CONTROL_QOS)
         self._diag = Diagnostics(self, self._report)
 
-    def _on_joint_states(self, msg: JointState) -> None:
+    def _on_joint_states(self, msg: JointSample) -> None:
         try:
             phi, theta = msg.position[0], msg.position[1]
             phi_dot = msg.velocity[0]
@@ -53,12 +54,14 @@ class ThetaFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
             return
-        self.counter.add(stamp_to_ns(msg.header.stamp))
+        self.counter.add(msg.stamp_ns)
         theta_f, theta_f_dot = self.filter.step(theta)
         out = self._out
-        out.header.stamp = msg.header.stamp
-        out.position = [phi, theta_f]
-        out.velocity = [phi_dot, theta_f_dot]
+        stamp = out.header.stamp
+        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
+        position, velocity = out.position, out.velocity
+        position[0], position[1] = phi, theta_f
+        velocity[0], velocity[1] = phi_dot, theta_f_dot
         self._pub.publish(out)
 
     def _report(self) -> tuple[int, str, dict[str, object]]:

@@ -25,10 +25,11 @@ from furuta_control.node_support import (
     OK,
     WARN,
     Diagnostics,
+    JointSample,
     ParameterBinding,
     StampCounter,
+    joint_state_subscription,
     run_nodes,
-    stamp_to_ns,
 )
 from furuta_core.compensators import Compensator, compensator_from_params
 from furuta_core.design import gain_from_params
@@ -63,20 +64,20 @@ class FrictionCompensatorNode(Node):
         self.overruns = 0
         self._states: dict[int, list[float]] = {}
         self._controls: dict[int, tuple[float, str]] = {}
-        self._cmd = JointState(name=['arm'])
-        self._est = JointState(name=['arm'])
+        self._cmd = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
+        self._est = JointState(name=['arm'], effort=[0.0])
         self._cmd_pub = self.create_publisher(JointState, 'command', CONTROL_QOS)
         self._est_pub = self.create_publisher(JointState, 'friction_estimate', CONTROL_QOS)
-        self.create_subscription(JointState, 'state', self._on_state, CONTROL_QOS)
-        self.create_subscription(JointState, 'linear_control', self._on_control, CONTROL_QOS)
+        joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
+        joint_state_subscription(self, 'linear_control', self._on_control, CONTROL_QOS)
         self._diag = Diagnostics(self, self._report)
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator
         self.get_logger().info(f'compensator now {compensator.name!r} (observer reset)')
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+    def _on_state(self, msg: JointSample) -> None:
+        stamp_ns = msg.stamp_ns
         try:
             x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
         except IndexError:
@@ -90,8 +91,8 @@ class FrictionCompensatorNode(Node):
         self._states[stamp_ns] = x
         self._trim(self._states)
 
-    def _on_control(self, msg: JointState) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+    def _on_control(self, msg: JointSample) -> None:
+        stamp_ns = msg.stamp_ns
         try:
             u_bar = msg.effort[0]
         except IndexError:
@@ -100,17 +101,17 @@ class FrictionCompensatorNode(Node):
         self.controls.add(stamp_ns)
         x = self._states.pop(stamp_ns, None)
         if x is None:
-            self._controls[stamp_ns] = (u_bar, msg.header.frame_id)
+            self._controls[stamp_ns] = (u_bar, msg.frame_id)
             self._trim(self._controls)
             return
-        self._compute(stamp_ns, msg, x, u_bar, msg.header.frame_id)
+        self._compute(stamp_ns, msg, x, u_bar, msg.frame_id)
 
     def _trim(self, pending: dict[int, object]) -> None:
         while len(pending) > _PAIRING_DEPTH:
             del pending[min(pending)]
             self.unpaired += 1
 
-    def _compute(self, stamp_ns: int, msg: JointState, x: list[float], u_bar: float,
+    def _compute(self, stamp_ns: int, msg: JointSample, x: list[float], u_bar: float,
                  supervisor_state: str) -> None:
         started = time.perf_counter()
         enabled = supervisor_state == BALANCING
@@ -129,15 +130,18 @@ class FrictionCompensatorNode(Node):
         if time.perf_counter() - started > self.period_ns * 1e-9:
             self.overruns += 1
 
-    def _publish(self, msg: JointState, supervisor_state: str, u: float, f_hat: float) -> None:
+    def _publish(self, msg: JointSample, supervisor_state: str, u: float, f_hat: float
+                 ) -> None:
         cmd = self._cmd
-        cmd.header.stamp = msg.header.stamp
+        stamp = cmd.header.stamp
+        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
         cmd.header.frame_id = supervisor_state
-        cmd.effort = [u]
+        cmd.effort[0] = u
         self._cmd_pub.publish(cmd)
         est = self._est
-        est.header.stamp = msg.header.stamp
-        est.effort = [f_hat if math.isfinite(f_hat) else 0.0]
+        stamp = est.header.stamp
+        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
+        est.effort[0] = f_hat if math.isfinite(f_hat) else 0.0
         self._est_pub.publish(est)
 
     def _report(self) -> tuple[int, str, dict[str, object]]:

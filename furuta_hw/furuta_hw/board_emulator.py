@@ -13,8 +13,9 @@ Timing: the board timer runs on CLOCK_MONOTONIC with absolute deadlines (sleepin
 ``select`` until the next tick, reading commands meanwhile). If the process falls behind,
 what the PC sent meanwhile is read first and the missed ticks are run at once (their
 samples go out as a burst, as from a late USB read). More than 20 ticks behind means the
-host stalled the emulator: those ticks are skipped (seq jumps, TX_OVERRUN, the plant
-pauses, the watchdog does not count them), so the board's time stays on the wall clock.
+host stalled the emulator: those ticks are skipped (their samples are missing, a seq gap
+with TX_OVERRUN; the plant pauses; the watchdog does not count them while the link is up),
+so the board's time stays on the wall clock.
 The plant integrates each period with the DAC output in force at its end, like the
 simulator node in realtime mode.
 
@@ -26,7 +27,8 @@ Fault injection (times in s of board time since the first HELLO_ACK): ``--corrup
 stops both ways, the board's timer and watchdog keep running), ``--disconnect-at/
 --disconnect-for`` (the pty is closed and the link removed, then a new pty appears at the
 same link: an unplug and re-plug of a self-powered board), ``--fault-at/--fault-for``
-(BOARD_FAULT, latched). Events go to stderr, one line each, with the board time.
+(BOARD_FAULT, latched); SIGUSR1 unplugs at once (for ``--disconnect-for``). Events go to
+stderr, one line each, with the board time.
 """
 
 from __future__ import annotations
@@ -173,6 +175,7 @@ class BoardEmulator:
         self.stalled = False
         self._stall_done = False
         self._disconnect_state = 0    # 0 before, 1 unplugged, 2 re-plugged
+        self._unplug_requested = False
         self._fault_state = 0         # 0 before, 1 cause present, 2 cause gone
         self.fault_latched = False
         # counters (printed at exit)
@@ -209,6 +212,10 @@ class BoardEmulator:
     def stop(self, *_: Any) -> None:
         """Ask the loop to end (signal handler)."""
         self._stop = True
+
+    def unplug_now(self, *_: Any) -> None:
+        """Unplug at the next tick for ``disconnect_for`` s (SIGUSR1 handler)."""
+        self._unplug_requested = True
 
     def run(self) -> int:
         """Run until stop(); returns the exit code (0)."""
@@ -481,6 +488,10 @@ class BoardEmulator:
         if t is None:
             return
         p = self.plan
+        if self._unplug_requested and self._disconnect_state != 1:
+            self._unplug_requested = False
+            p.disconnect_at = t            # SIGUSR1: unplug now
+            self._disconnect_state = 0
         if p.stall_at is not None and not self._stall_done:
             if not self.stalled and t >= p.stall_at:
                 self.stalled = True
@@ -548,8 +559,9 @@ def build_parser() -> argparse.ArgumentParser:
                '  furuta board-emulator --link /tmp/furuta-board --initial-theta 0.02 &\n'
                '  python -m furuta_hw.driver_node --ros-args -p port:=/tmp/furuta-board\n'
                '\nFault times are seconds of board time since the first HELLO_ACK (the\n'
-               'driver connecting). The pendulum is held at its initial state until the\n'
-               'first command that enables the amplifier, unless --no-hold.')
+               'driver connecting); `kill -USR1 PID` unplugs at once. The pendulum is\n'
+               'held at its initial state until the first command that enables the\n'
+               'amplifier, unless --no-hold.')
     parser.add_argument('--link', type=Path, metavar='PATH',
                         help='keep PATH a symlink to the pty (replaced atomically, removed '
                              'at exit)')
@@ -591,7 +603,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help='unplug at S: close the pty and remove the link')
     faults.add_argument('--disconnect-for', type=_seconds, default=1.0, metavar='S',
                         help='then a new pty appears at the same link after S s (default: '
-                             '%(default)s)')
+                             '%(default)s); SIGUSR1 unplugs at once for as long')
     faults.add_argument('--fault-at', type=_seconds, metavar='S',
                         help='raise BOARD_FAULT (latched) at S')
     faults.add_argument('--fault-for', type=_seconds, default=0.5, metavar='S',
@@ -663,6 +675,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              log=None if opts.quiet else sys.stderr)
     signal.signal(signal.SIGINT, emulator.stop)
     signal.signal(signal.SIGTERM, emulator.stop)
+    signal.signal(signal.SIGUSR1, emulator.unplug_now)
     try:
         return emulator.run()
     except OSError as exc:

@@ -8,8 +8,16 @@ every command) is applied as 0: only the controller's supervisor can enable the 
 
 ``mode=lockstep``: publishes /clock, waits for the command stamped t_k before it
 advances (or ``lockstep_timeout`` of wall time, counted as a miss). ``mode=realtime``:
-samples on a 1 kHz wall-clock timer; a command that arrives after sample k + 1 was taken
-is a deadline miss.
+samples on a 1 kHz wall-clock timer; a command for t_k applied after t_k + h (sample
+k + 1 was due), or not at all before sample k + 1 was taken, is a deadline miss. The
+plant runs over [t_k, t_k + h] as soon as the command for t_k is applied, so a tick only
+measures and publishes; a tick that sleeps through whole periods runs the plant over the
+skipped samples without publishing them (counted as overruns).
+
+Diagnostics carry the timing health: latency p50/p99/p99.9/max (us, stamp t_k -> the
+command for t_k applied; every applied command in realtime, late ones too), misses,
+overruns, the period p1/p50/p99 of the sampling timer, and the ``realtime.*`` settings
+when any is on (SCHED_FIFO, affinity, timer slack, mlockall; see furuta_core.realtime).
 """
 
 from __future__ import annotations
@@ -30,10 +38,12 @@ from furuta_control.node_support import (
     OK,
     WARN,
     Diagnostics,
+    JointSample,
     ParameterBinding,
     StampCounter,
+    as_sample,
+    joint_state_subscription,
     run_nodes,
-    stamp_to_ns,
 )
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
@@ -87,7 +97,7 @@ class SimulatorNode(Node):
         self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
                            if self.lockstep else None)
-        self.create_subscription(JointState, 'command', self._on_command, CONTROL_QOS)
+        joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
         self.create_subscription(JointState, 'disturbance', self._on_disturbance, 10)
         self.create_service(Trigger, '~/start', self._on_start)
         # reused every sample and filled in place (no per-sample message/array allocation)
@@ -215,8 +225,9 @@ class SimulatorNode(Node):
         self.get_logger().info(f'finished after {self.rig.k} samples')
         self._diag.publish()
 
-    def _on_command(self, msg: JointState) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+    def _on_command(self, msg: JointSample | JointState) -> None:
+        msg = as_sample(msg)          # the subscription delivers JointSample; tests call it too
+        stamp_ns = msg.stamp_ns
         try:
             u = msg.effort[0]
         except IndexError:
@@ -227,27 +238,33 @@ class SimulatorNode(Node):
             self.get_logger().warn('non-finite command ignored', throttle_duration_sec=1.0)
             return
         self.commands.add(stamp_ns)
-        if msg.header.frame_id != BALANCING:
+        if msg.frame_id != BALANCING:
             if u != 0.0:
                 self.disabled_commands += 1
             u = 0.0
+        late_ns = 0
         if self._held_stamp_ns is None or stamp_ns >= self._held_stamp_ns:
             self._held_stamp_ns, self._held_u = stamp_ns, u
             if not self.lockstep and self.state == 'running':
                 # every applied command, also a late one: late ones are the tail that matters
-                self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
+                late_ns = self.get_clock().now().nanoseconds - stamp_ns
+                self.latency.add(late_ns * 1e-3)
         if self.state != 'running' or stamp_ns != self._sample_ns or self._answered:
             return
         self._answered = True
         if self.lockstep:
             self.latency.add((time.monotonic() - self._published_wall) * 1e6)
             self._advance()
-        else:
-            # No newer command can arrive before the next tick (sample k + 1 is not out yet),
-            # so run the plant over [t_k, t_k + h] now, in the idle time, not at the tick:
-            # the tick then only measures and publishes. Same inputs, same numbers.
-            self.rig.advance(self._command_for(self._sample_ns))
-            self._stepped = True
+            return
+        if late_ns > self.period_ns:
+            # applied after t_k + h, when sample k + 1 was due: a miss, also when the tick
+            # itself was held up (composed: the executor was busy) and has not run yet
+            self.misses += 1
+        # No newer command can arrive before the next tick (sample k + 1 is not out yet),
+        # so run the plant over [t_k, t_k + h] now, in the idle time, not at the tick:
+        # the tick then only measures and publishes. Same inputs, same numbers.
+        self.rig.advance(self._command_for(self._sample_ns))
+        self._stepped = True
 
     def _on_watch(self) -> None:
         if (self.state == 'running' and not self._answered

@@ -4,8 +4,9 @@ Every process a test starts is stopped by that test (``Proc`` context managers, 
 then SIGKILL of its process group), also when the test fails. The whole-graph tests are
 marked ``graph``. This machine (2 shared cores) stalls whole processes for tens of ms now
 and then, so the balancing runs relax the two timeouts such a stall trips at once: the
-controller's stale-state fault and the board watchdog (their own behaviour is tested below
-with the defaults), and the PC watchdog holds a command for 0.1 s instead of 5 ms.
+controller's stale-state fault and the board watchdog (the watchdogs themselves are tested
+below with 50 and 100 ms); the PC watchdog holds a command for 0.1 s instead of 5 ms and the
+driver sends a new HELLO only after 2 s without samples.
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ class Observer:
     The stand-in answers every joint_states sample with ``u`` V and ``frame_id = mode``,
     as the compensator does. With ``auto_rearm`` it re-arms (0.1 s of 'waiting') when the
     driver reports that it waits for a re-arm, as an operator would after a stall on this
-    noisy machine tripped a watchdog.
+    noisy machine tripped a watchdog, until the driver reports ``disconnected``.
     """
 
     def __init__(self, fake_controller: bool = False, u: float = 0.0) -> None:
@@ -145,6 +146,7 @@ class Observer:
         self.u = u
         self.auto_rearm = False
         self._back_at = 0.0
+        self.modes: list[tuple[float, str]] = []   # (time, mode) when the stand-in's changed
         self.phi_max = 0.0        # largest abs(phi), abs(theta) seen on joint_states (rad)
         self.theta_max = 0.0
         self._js = JointState
@@ -158,6 +160,8 @@ class Observer:
         for s in msg.status:
             values = {kv.key: kv.value for kv in s.values}
             self.diags.append((time.monotonic(), s.name, s.message, values))
+            if s.name == '/driver' and s.message == 'disconnected':
+                self.auto_rearm = False     # from here on the test watches the re-arm rule
             if self.auto_rearm and s.name == '/driver' and self.mode == 'balancing' \
                     and 're-arm' in values.get('output_inhibited', ''):
                 self.mode = 'waiting'
@@ -173,6 +177,8 @@ class Observer:
             out = self._js()
             out.header.stamp = msg.header.stamp
             out.header.frame_id = self.mode
+            if not self.modes or self.modes[-1][1] != self.mode:
+                self.modes.append((time.monotonic(), self.mode))
             out.name = ['arm']
             out.effort = [self.u if self.mode == 'balancing' else 0.0]
             self._pub.publish(out)
@@ -265,8 +271,8 @@ def test_emulator_speaks_the_protocol_and_its_watchdog_trips(tmp_path: Path) -> 
         link = BoardLink(str(link_path), p.DEFAULT_BAUD)
         link.open()
         try:
-            ack = link.handshake(p.Hello(1000, 100), counts_per_rev=1000)
-            assert ack.watchdog_ms == 100 and ack.firmware.startswith('furuta-emu')
+            ack = link.handshake(p.Hello(1000, 250), counts_per_rev=1000)
+            assert ack.watchdog_ms == 250 and ack.firmware.startswith('furuta-emu')
             seen: list[p.Sample] = []
             deadline = time.monotonic() + 10.0
             phase = 'drive'
@@ -301,17 +307,19 @@ def test_emulator_speaks_the_protocol_and_its_watchdog_trips(tmp_path: Path) -> 
         finally:
             link.close()
     assert seen[0].seq == 0 or seen[0].tx_overrun   # (the host may stall the emulator)
-    driven = [s for s in seen if 10 <= s.seq <= 45]
-    assert all(s.amp_enabled and s.dac_out == 200 for s in driven)
-    # the trip comes 100 board ticks after the last valid command, whatever the load
-    assert 100 <= trip.seq - last_cmd <= 105 or trip.tx_overrun, (trip, last_cmd)
+    # from the first applied command on, the output is held at the commanded code
+    first = next(s.seq for s in seen if s.amp_enabled)
+    assert first <= 45
+    assert all(s.amp_enabled and s.dac_out == 200 for s in seen if first <= s.seq <= 45)
+    # the trip never comes early; its board time is exact (below)
+    assert trip.seq - last_cmd >= 250, (trip, last_cmd)
     assert trip.dac_out == 0 and not trip.amp_enabled
     text = (tmp_path / 'emulator.err').read_text()
     assert 'operator lets go of the pendulum' in text
     t, event = next((t, e) for t, e in emulator_events(tmp_path)
-                    if e.startswith('WATCHDOG_TRIPPED: no valid command for 100 ms'))
+                    if e.startswith('WATCHDOG_TRIPPED: no valid command for 250 ms'))
     last = float(re.search(r'last at t=([\d.]+)', event).group(1))  # type: ignore[union-attr]
-    assert t - last == pytest.approx(0.100, abs=1e-6)
+    assert t - last == pytest.approx(0.250, abs=1e-6)
 
 
 def test_emulator_as_a_mismatched_board_is_refused(tmp_path: Path) -> None:
@@ -400,7 +408,8 @@ def graph_overrides(tmp: Path, link: Path, **driver: Any) -> Path:
         # LuGre compensation keeps the arm near 0 (Table 1); with none it wanders
         # (sigma_phi 0.26 rad) and the stalls push it past phi_limit now and then
         'friction_compensator': {'method': 'lugre'},
-        # hold a command through a stall of the graph instead of toggling the amplifier
+        # ride out process stalls: board watchdog 0.5 s, hold a command for 0.1 s instead of
+        # toggling the amplifier, a new HELLO only after 2 s without samples
         'driver': {'port': str(link), 'board_watchdog_ms': 500, 'command_timeout': 0.1,
                    'sample_timeout': 1.0, **driver},
     })
@@ -410,8 +419,8 @@ def run_balancing(tmp: Path, *emulator_args: str, seconds: float = 5.0
                   ) -> tuple[Observer, list[tuple[float, str, dict[str, str]]]]:
     """Emulator + theta_filter, controller, friction_compensator + driver; balance a while.
 
-    Returns the observer (closed) and the controller's reports from the first
-    'balancing' on.
+    Returns the observer (closed) and the controller's reports of the balancing period
+    (from 1 s before it); fails with the reason if the controller faulted at any time.
     """
     with processes() as procs, observer() as obs:
         link = start_emulator(procs, tmp, '--initial-theta', '0.02', '--seed', '1',
@@ -503,14 +512,21 @@ def amp_at(events: list[tuple[float, str]], t: float) -> bool:
 @pytest.mark.graph
 def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) -> None:
     with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
-        link = start_emulator(procs, tmp_path, '--disconnect-at', '3.0', '--disconnect-for',
-                              '1.5', '--initial-theta', '0.0')
+        link = start_emulator(procs, tmp_path, '--disconnect-for', '1.5', '--initial-theta',
+                              '0.0')
+        emulator = procs[-1]
+        # a 50 ms PC watchdog: the stand-in in this process is often more than 5 ms late
         overrides = write_overrides(tmp_path, {'driver': {
-            'port': str(link), 'retry_interval': 0.1, 'board_watchdog_ms': 100}})
+            'port': str(link), 'retry_interval': 0.1, 'board_watchdog_ms': 100,
+            'command_timeout': 0.05}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         obs.spin_until(lambda: obs.samples > 200, 30.0, 'samples', procs)
         obs.mode = 'balancing'          # the stand-in drives the arm with U_STILL
         obs.auto_rearm = True
+        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
+                       'the output to be on', procs)
+        obs.spin_for(0.3)
+        emulator.popen.send_signal(signal.SIGUSR1)  # unplug now, for 1.5 s
         obs.spin_until(lambda: any(m == 'disconnected' for _, m, _ in obs.of('/driver')),
                        20.0, 'the driver to report disconnected', procs)
         obs.auto_rearm = False
@@ -524,7 +540,9 @@ def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) ->
                        procs)
         obs.spin_for(1.1)
         after = obs.last('/driver')
-        why = f'{after}\n{procs[-1].output()[-3000:]}'
+        why = (f'{after}\n{procs[-1].output()[-3000:]}\nmodes {obs.modes}\n'
+               + '\n'.join(f'{t:.3f} {m} {v.get("output_inhibited")}'
+                           for t, m, v in obs.of('/driver')))
         assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0, why
         assert 're-arm' in after['output_inhibited'], why
         # the controller re-arms: waiting, then balancing again -> the output follows
@@ -632,7 +650,8 @@ def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> 
         node = None
         try:
             node = DriverNode(context=context, parameter_overrides=[
-                Parameter('port', value=str(link)), Parameter('command_timeout', value=0.04)])
+                Parameter('port', value=str(link)), Parameter('command_timeout', value=0.5),
+                Parameter('board_watchdog_ms', value=1000)])   # no trip from a host stall
             sent: list[tuple[int, p.Command]] = []
             real_send = node.link.send
 

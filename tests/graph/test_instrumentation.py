@@ -1,0 +1,64 @@
+"""The timing instrumentation itself: a controller that is 2 ms late must show as misses.
+
+Realtime, composed (one process: the delayed callback also holds up the simulator's tick,
+the case where a miss is easy to overlook), once with ``controller.inject_delay`` = 2 ms
+and once without. Only counts and relations are asserted, never absolute times.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from furuta_bringup.graph import GraphRun, RunOptions
+
+pytestmark = pytest.mark.graph
+
+DELAY = 0.002       # s, twice the sampling period
+
+
+def realtime_run(delay: float) -> dict[str, dict[str, float]]:
+    """3 s of realtime sampling; the last diagnostics of the simulator and the controller."""
+    opts = RunOptions(compensator='none', mode='realtime', deploy='composed', duration=3.0,
+                      watch_loop=False, timeout=60.0,
+                      sets={'controller': {'inject_delay': delay, 'stale_after': 0.1}})
+    with GraphRun(opts) as run:
+        result = run.run()
+    assert not result.dead, result.problems
+    return {node: {k: float(v) for k, v in result.reports[node].values.items()
+                   if _is_number(v)} for node in ('simulator', 'controller')}
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def test_an_injected_controller_delay_is_counted_as_misses() -> None:
+    slow = realtime_run(DELAY)
+    fast = realtime_run(0.0)
+    sim_slow, sim_fast = slow['simulator'], fast['simulator']
+    print(f"\nwith {DELAY * 1e3:g} ms delay: samples={sim_slow['samples']:.0f} "
+          f"misses={sim_slow['misses']:.0f} overruns={sim_slow['overruns']:.0f} "
+          f"latency p50={sim_slow['latency_p50_us']:.0f} us; without: "
+          f"samples={sim_fast['samples']:.0f} misses={sim_fast['misses']:.0f} "
+          f"overruns={sim_fast['overruns']:.0f} latency p50={sim_fast['latency_p50_us']:.0f} us")
+    for sim in (sim_slow, sim_fast):
+        assert sim['samples'] >= 2900          # the plant ran the whole 3 s either way
+        assert sim['latency_count'] > 0
+    # every sample the slow loop published came back after its deadline: at most one in
+    # three samples can be published when each round takes > 2 periods, all of them late
+    published = sim_slow['samples'] - sim_slow['overruns']
+    assert sim_slow['misses'] >= 0.9 * published
+    assert sim_slow['misses'] / sim_slow['samples'] > 0.2
+    assert sim_slow['overruns'] / sim_slow['samples'] > 0.4  # the tick slept through periods
+    # a command cannot come back sooner than the controller slept
+    assert sim_slow['latency_p50_us'] >= DELAY * 1e6
+    assert sim_slow['latency_p50_us'] > sim_fast['latency_p50_us']
+    assert sim_fast['misses'] < sim_slow['misses']
+    assert sim_fast['misses'] / sim_fast['samples'] < sim_slow['misses'] / sim_slow['samples']
+    # the controller counts its own overlong callbacks
+    assert slow['controller']['overruns'] >= 0.9 * slow['controller']['received']
+    assert fast['controller']['overruns'] < slow['controller']['overruns']

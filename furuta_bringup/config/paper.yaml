@@ -25,7 +25,7 @@ simulator:
     substeps: 10
     seed: 0
     initial_state: [0.0, 0.0, 0.02, 0.0]   # released 0.02 rad off upright
-    lockstep_timeout: 0.5
+    lockstep_timeout: 2.0         # s of wall time; long, so a stalled process is not a miss
     command_timeout: 0.005
     plant:                        # the true plant; equal to the design model here
       a23: -11.0

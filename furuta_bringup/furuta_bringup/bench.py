@@ -265,6 +265,8 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     row['overrun_fraction'] = overruns / samples if samples > 0 else math.nan
     for p in ('p1', 'p50', 'p99'):
         row[f'period_{p}_us'] = _num(values.get(f'period_{p}_us'))
+    for p in ('p50', 'p99', 'max'):    # the simulator timer's own wake-up lateness
+        row[f'wake_{p}_us'] = _num(values.get(f'wake_{p}_us'))
     drops = drops_from(result.reports)
     skipped = int(overruns) if math.isfinite(overruns) else 0
     row['drops'] = drops
@@ -432,16 +434,18 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
              f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs', '',
              f'{"deploy":<10} {"executor":<8} {"latency p50/p99/p99.9/max us":>29} '
              f'{"x floor p99":>17} {"miss %":>7} {"ovr %":>6} {"period p1/p50/p99":>18} '
-             f'{"drops":>6} {"CPU %":>6} {"floor p50/p99":>14}']
+             f'{"drops":>6} {"CPU %":>6} {"tick late p50/p99":>17} {"floor p50/p99":>14}']
     for r in rows:
         lat = '/'.join(_f(r[f'latency_{p}_us']) for p in ('p50', 'p99', 'p999', 'max'))
         ratio = '/'.join(_f(r[f'latency_{p}_ratio'], '.2g') for p in ('p50', 'p99', 'max'))
         period = '/'.join(_f(r[f'period_{p}_us']) for p in ('p1', 'p50', 'p99'))
         floor = f'{_f(r["floor_p50_us"])}/{_f(r["floor_p99_us"])}'
+        wake = f'{_f(r["wake_p50_us"])}/{_f(r["wake_p99_us"])}'
         lines.append(f'{r["deploy"]:<10} {r["executor"]:<8} {lat:>29} {ratio:>17} '
                      f'{_f(100 * r["miss_fraction"], ".2f"):>7} '
                      f'{_f(100 * r["overrun_fraction"], ".1f"):>6} {period:>18} '
-                     f'{r["drops_total"]:>6} {_f(r["cpu_total_percent"]):>6} {floor:>14}')
+                     f'{r["drops_total"]:>6} {_f(r["cpu_total_percent"]):>6} {wake:>17} '
+                     f'{floor:>14}')
     lines.append('')
     for r in rows:
         procs = ', '.join(f'{n} {_f(c)} % / {_f(r["rss_mb"].get(n), ".0f")} MiB'

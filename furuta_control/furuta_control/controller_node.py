@@ -72,6 +72,8 @@ class ControllerNode(Node):
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
         self.counter = StampCounter(self.period_ns)
         self.rejected = 0
+        self.repeats = 0
+        self._last_ns = -1
         self.overruns = 0
         self.latency_max_us = 0.0
         self._last_state_ns: int | None = None
@@ -98,6 +100,11 @@ class ControllerNode(Node):
         except IndexError:
             self.rejected += 1
             return
+        if stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
+            self.repeats += 1
+            self._pub.publish(self._out)
+            return
+        self._last_ns = stamp_ns
         if not all(math.isfinite(v) for v in x):
             self.rejected += 1
         self.counter.add(stamp_ns)
@@ -161,7 +168,7 @@ class ControllerNode(Node):
             'rate_hz': c.rate(), 'received': c.received, 'dropped': c.dropped,
             'out_of_order': c.out_of_order, 'rejected_non_finite': self.rejected,
             'overruns': self.overruns, 'state_age_max_us': self.latency_max_us,
-            'transitions': self.supervisor.transitions,
+            'transitions': self.supervisor.transitions, 'repeats': self.repeats,
         }
 
 

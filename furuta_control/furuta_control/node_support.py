@@ -9,6 +9,7 @@ about 1 Hz, and the Jazzy ``main()`` idiom with a ``spin_once`` loop (EventsExec
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import struct
 import time
@@ -28,6 +29,7 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -43,6 +45,12 @@ CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=5,
                          durability=DurabilityPolicy.VOLATILE)
 
+#: /clock (lockstep): best effort, keep last 1, as rclcpp's ClockQoS and as every rclpy
+#: TimeSource subscribes; a reliable writer costs more per sample and buys nothing here.
+CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                       history=HistoryPolicy.KEEP_LAST, depth=1,
+                       durability=DurabilityPolicy.VOLATILE)
+
 EXECUTORS = ('events', 'single')
 DEFAULT_EXECUTOR = 'events'
 
@@ -55,6 +63,7 @@ _ROS_TYPE = {
 }
 
 Config = TypeVar('Config')
+RCLError = _rclpy.RCLError
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -342,14 +351,46 @@ def split_args(args: Sequence[str] | None, description: str,
     return options, argv
 
 
+def freeze_startup_objects() -> None:
+    """Move every object alive now out of the cyclic garbage collector's sight (gc.freeze).
+
+    A node process holds ~130k objects after its imports (rclpy, numpy, scipy); a full
+    collection scans all of them: 40 ms on an idle 2-core machine, over 100 ms on a busy
+    one, a stall of the 1 kHz loop (and in lockstep of the whole graph) every few seconds.
+    Frozen, they are never scanned again; what the loop allocates later is collected as
+    before (reference counting frees almost all of it at once).
+    """
+    gc.collect()
+    gc.freeze()
+
+
+class _ShutdownFlag:
+    """Set by the context's on_shutdown callback: a cheap stand-in for rclpy.ok()."""
+
+    def __init__(self) -> None:
+        self.down = False
+
+    def set(self) -> None:
+        self.down = True
+
+
 def spin(nodes: Iterable[Node], executor_kind: str) -> None:
-    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown) with a spin_once loop."""
+    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown) with a spin_once loop.
+
+    The loop tests a flag the context's shutdown sets, not rclpy.ok() (a lock and a C
+    call per callback: ~8 % of a composed graph's CPU), with the same meaning.
+    """
     executor = make_executor(executor_kind)
     for node in nodes:
         executor.add_node(node)
+    freeze_startup_objects()
+    flag = _ShutdownFlag()
+    context = rclpy.get_default_context()
+    context.on_shutdown(flag.set)      # called at once if already shut down
+    spin_once = executor.spin_once
     try:
-        while rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
+        while not flag.down:
+            spin_once(timeout_sec=0.1)
     finally:
         executor.shutdown(timeout_sec=1.0)
 
@@ -375,6 +416,11 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
     except (FurutaError, rclpy.exceptions.ParameterException) as exc:
         _startup_error(exc)
         code = 2
+    except RCLError:
+        if rclpy.ok():
+            raise
+        # SIGINT/SIGTERM shut the context down while a callback was still publishing
+        # (composed: the signal lands mid-chain): that is a clean exit, not a crash
     finally:
         for node in nodes:
             node.destroy_node()

@@ -37,6 +37,8 @@ class ThetaFilterNode(Node):
         self.filter: ThetaFilter = self._params.config
         self.counter = StampCounter(period_ns(get_float(self._params.values, 'period')))
         self.rejected = 0
+        self.repeats = 0
+        self._last_ns = -1
         # reused every sample, arrays filled in place
         self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._pub = self.create_publisher(JointState, 'state', CONTROL_QOS)
@@ -54,6 +56,11 @@ class ThetaFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
             return
+        if msg.stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
+            self.repeats += 1
+            self._pub.publish(self._out)
+            return
+        self._last_ns = msg.stamp_ns
         self.counter.add(msg.stamp_ns)
         theta_f, theta_f_dot = self.filter.step(theta)
         out = self._out
@@ -69,7 +76,8 @@ class ThetaFilterNode(Node):
         level = ERROR if self.rejected else OK
         return level, 'filtering', {'rate_hz': c.rate(), 'received': c.received,
                                     'dropped': c.dropped, 'out_of_order': c.out_of_order,
-                                    'rejected_non_finite': self.rejected}
+                                    'rejected_non_finite': self.rejected,
+                                    'repeats': self.repeats}
 
 
 def main(args: Sequence[str] | None = None) -> int:

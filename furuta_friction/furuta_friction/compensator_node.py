@@ -59,6 +59,8 @@ class FrictionCompensatorNode(Node):
         self.states = StampCounter(self.period_ns)
         self.controls = StampCounter(self.period_ns)
         self.rejected = 0
+        self.repeats = 0
+        self._last_ns = -1
         self.unpaired = 0
         self.clamped = 0
         self.overruns = 0
@@ -76,8 +78,19 @@ class FrictionCompensatorNode(Node):
         self.compensator = compensator
         self.get_logger().info(f'compensator now {compensator.name!r} (observer reset)')
 
+    def _repeat(self, stamp_ns: int) -> bool:
+        """Lockstep resent a sample already answered: repeat the last outputs, no step."""
+        if stamp_ns != self._last_ns:
+            return False
+        self.repeats += 1
+        self._cmd_pub.publish(self._cmd)
+        self._est_pub.publish(self._est)
+        return True
+
     def _on_state(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
+        if self._repeat(stamp_ns):
+            return
         try:
             x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
         except IndexError:
@@ -93,6 +106,8 @@ class FrictionCompensatorNode(Node):
 
     def _on_control(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
+        if self._repeat(stamp_ns):
+            return
         try:
             u_bar = msg.effort[0]
         except IndexError:
@@ -132,6 +147,7 @@ class FrictionCompensatorNode(Node):
 
     def _publish(self, msg: JointSample, supervisor_state: str, u: float, f_hat: float
                  ) -> None:
+        self._last_ns = msg.stamp_ns
         cmd = self._cmd
         stamp = cmd.header.stamp
         stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
@@ -151,7 +167,7 @@ class FrictionCompensatorNode(Node):
             'states': self.states.received, 'dropped_states': self.states.dropped,
             'controls': self.controls.received, 'dropped_controls': self.controls.dropped,
             'unpaired': self.unpaired, 'rejected_non_finite': self.rejected,
-            'clamped': self.clamped, 'overruns': self.overruns,
+            'clamped': self.clamped, 'overruns': self.overruns, 'repeats': self.repeats,
             'observer_state': self.compensator.observer_state,
         }
 

@@ -28,11 +28,13 @@ from collections.abc import Callable, Mapping, Sequence
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from furuta_control.node_support import (
+    CLOCK_QOS,
     CONTROL_QOS,
     ERROR,
     OK,
@@ -52,6 +54,8 @@ from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram
 
 JOINTS = ['arm', 'pendulum']
+#: lockstep: resend a sample that got no command for this long (s, wall time)
+RETRY_S = 0.1
 BALANCING = 'balancing'
 
 
@@ -91,11 +95,12 @@ class SimulatorNode(Node):
         self._stepped = False          # realtime: the plant already ran over this sample
         self.latency = Histogram()          # t_k (stamp) -> command for t_k applied
         self.period = Histogram()           # realtime: time between samples
+        self.wake = Histogram()             # realtime: tick time - the stamp it publishes
         self._last_tick_ns = 0
 
         self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
         self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
         joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
         self.create_subscription(JointState, 'disturbance', self._on_disturbance, 10)
@@ -107,10 +112,18 @@ class SimulatorNode(Node):
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
         self._clock_msg = ClockMsg()
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._tick_timer = self.create_timer(self.period_ns * 1e-9, self._on_tick, clock=steady,
-                                             autostart=False)
-        self._watch_timer = (self.create_timer(self._lockstep_timeout / 5, self._on_watch,
-                                               clock=steady) if self.lockstep else None)
+        # realtime: the tick timer runs from the start (idle ticks return at once), because
+        # the EventsExecutor neither notices a reset() nor a timer created in a callback
+        # until it next wakes for another reason, tens of ms later
+        self._tick_timer: Timer | None = (
+            None if self.lockstep else
+            self.create_timer(self.period_ns * 1e-9, self._on_tick, clock=steady))
+        self._first_tick = False       # realtime: sample 0 is still to be published
+        self._watch_timer = (self.create_timer(min(self._lockstep_timeout / 5, RETRY_S),
+                                               self._on_watch, clock=steady)
+                             if self.lockstep else None)
+        self.retransmits = 0
+        self._retried_wall = 0.0
         self._autostart_timer = (self.create_timer(0.1, self._try_autostart, clock=steady)
                                  if get_bool(values, 'autostart') else None)
         self._matched_since: float | None = None
@@ -157,9 +170,15 @@ class SimulatorNode(Node):
             self._start_ns = self.rig.stamp_ns
             self._publish_sample(self.rig.stamp_ns)
         else:
-            self._start_ns = self.get_clock().now().nanoseconds
-            self._publish_sample(self._start_ns)
-            self._tick_timer.reset()
+            # t_0 is the timer's next due time, so every stamp t_k = t_0 + k h is the time
+            # its tick was due (else every latency would carry the offset between the two
+            # grids, up to a whole period); sample 0 is published by that tick. The timer
+            # may be overdue already (a tick queued behind this callback): its grid is kept.
+            assert self._tick_timer is not None
+            until_ns = (self._tick_timer.time_until_next_call() or 0) % self.period_ns
+            self._start_ns = self.get_clock().now().nanoseconds + until_ns
+            self._sample_ns = self._start_ns
+            self._first_tick = True
         self.get_logger().info(f'sampling started ({"lockstep" if self.lockstep else "realtime"})')
         return True
 
@@ -219,7 +238,8 @@ class SimulatorNode(Node):
 
     def _finish(self) -> None:
         self.state = 'finished'
-        self._tick_timer.cancel()
+        if self._tick_timer is not None:
+            self._tick_timer.cancel()
         if self._watch_timer is not None:
             self._watch_timer.cancel()
         self.get_logger().info(f'finished after {self.rig.k} samples')
@@ -267,8 +287,22 @@ class SimulatorNode(Node):
         self._stepped = True
 
     def _on_watch(self) -> None:
-        if (self.state == 'running' and not self._answered
-                and time.monotonic() - self._published_wall > self._lockstep_timeout):
+        if self.state != 'running' or self._answered:
+            return
+        now = time.monotonic()
+        if (now - self._published_wall > RETRY_S and now - self._retried_wall > RETRY_S
+                and now - self._published_wall <= self._lockstep_timeout):
+            # a sample (or a message downstream of it) was lost, e.g. while discovery was
+            # still settling: send the very same sample again; every node answers a repeated
+            # stamp by repeating its last output, so nothing is computed twice
+            self.retransmits += 1
+            self._retried_wall = now
+            if self._clock_pub is not None:
+                self._clock_pub.publish(self._clock_msg)
+            self._joint_pub.publish(self._joint_msg)
+            self._truth_pub.publish(self._truth_msg)
+            return
+        if now - self._published_wall > self._lockstep_timeout:
             self.misses += 1
             self.get_logger().warn('lockstep: no command in time, holding the last one',
                                    throttle_duration_sec=1.0)
@@ -279,6 +313,14 @@ class SimulatorNode(Node):
         if self.state != 'running':
             return
         now_ns = self.get_clock().now().nanoseconds
+        if self._first_tick:
+            if now_ns < self._start_ns - self.period_ns // 2:
+                return                 # the overdue tick of the grid point before t_0
+            self._first_tick = False
+            self._last_tick_ns = now_ns
+            self.wake.add((now_ns - self._start_ns) * 1e-3)
+            self._publish_sample(self._start_ns)
+            return
         if self._last_tick_ns:
             self.period.add((now_ns - self._last_tick_ns) * 1e-3)
         self._last_tick_ns = now_ns
@@ -286,6 +328,8 @@ class SimulatorNode(Node):
             (self._sample_ns - self._start_ns) // self.period_ns)
         if due <= 0:
             return
+        # how late the timer woke for the sample it publishes: the node's own floor
+        self.wake.add((now_ns - self._sample_ns - due * self.period_ns) * 1e-3)
         if not self._answered:
             self.misses += 1
         if due > 1:
@@ -316,12 +360,16 @@ class SimulatorNode(Node):
             'samples': self.rig.k, 'sim_time': (self._sample_ns - self._start_ns) * 1e-9,
             'commands': self.commands.received, 'command_rate_hz': self.commands.rate(),
             'dropped_commands': self.commands.dropped, 'misses': self.misses,
+            'retransmits': self.retransmits,
             'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
             'rejected_non_finite': self.rejected, 'ignored_not_enabled': self.disabled_commands,
             **self.latency.summary('latency'),
             'period_p1_us': self.period.percentile(1.0),
             'period_p50_us': self.period.percentile(50.0),
             'period_p99_us': self.period.percentile(99.0),
+            'wake_p50_us': self.wake.percentile(50.0),
+            'wake_p99_us': self.wake.percentile(99.0),
+            'wake_max_us': self.wake.max_us,
             **{f'realtime_{k}': v for k, v in self._realtime.applied.items()},
             **({'realtime_warnings': '; '.join(self._realtime.warnings)}
                if self._realtime.warnings else {}),

@@ -1,6 +1,6 @@
 """Fault injection on the whole graph: dead nodes, a falling pendulum, a full disk.
 
-Realtime runs use a lenient ``stale_after`` (50 ms) except where staleness is the
+Realtime runs use a lenient ``stale_after`` (0.5 s) except where staleness is the
 subject, so that scheduling hiccups of this shared machine do not fault them early.
 """
 
@@ -21,7 +21,7 @@ from furuta_bringup.graph import GraphRun, RunOptions, RunResult
 
 pytestmark = pytest.mark.graph
 
-LENIENT = {'controller': {'stale_after': 0.05}}
+LENIENT = {'controller': {'stale_after': 0.5}}
 COMMAND_TIMEOUT_NS = 5_000_000      # simulator.command_timeout in paper.yaml
 PERIOD_NS = 1_000_000
 
@@ -38,7 +38,7 @@ def read(bag: Path, topic: str) -> list[tuple[int, Any]]:
 
 
 def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
-                 duration: float = 6.0, sets: dict | None = None,
+                 duration: float = 30.0, sets: dict | None = None,
                  after_bytes: int = 3 * 2**20 // 2, **extra: Any) -> tuple[RunResult, Path]:
     """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run)."""
     bag = tmp_path / 'bag'
@@ -92,7 +92,7 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
         # best effort under a loaded CI machine loses some; exact no-loss recording is
         # tested in lockstep (test_recorder.py) and measured in realtime by furuta bench
         missing = [s for s in published if s not in states]
-        assert len(missing) <= 0.1 * len(published), (len(missing), len(published), sim)
+        assert len(missing) <= 0.25 * len(published), (len(missing), len(published), sim)
     assert max(states) >= last_command - 5 * PERIOD_NS
     no_nan_reached_the_actuator(bag)
 

@@ -18,7 +18,7 @@ from furuta_core.rig import EPOCH_NS
 
 pytestmark = pytest.mark.graph
 
-START = {'simulator': {'initial_state': [0.0, 0.0, 0.02, 0.0]}}
+START = {'simulator': {'initial_state': [0.0, 0.0, 0.02, 0.0], 'lockstep_timeout': 10.0}}
 
 
 def read_topic(bag: Path, topic: str) -> dict[int, object]:

@@ -103,7 +103,9 @@ def floor_loop(seconds: float, period: float = PERIOD_S) -> dict[str, float]:
     late.sort()
     return {'floor_p50_us': _rank(late, 50.0), 'floor_p99_us': _rank(late, 99.0),
             'floor_p999_us': _rank(late, 99.9), 'floor_max_us': late[-1],
-            'floor_wakeups': len(late), 'floor_skipped': skipped}
+            'floor_wakeups': len(late), 'floor_skipped': skipped,
+            # deadlines slept through, as the simulator's overruns / samples
+            'floor_overrun_fraction': skipped / (len(late) + skipped)}
 
 
 def _rank(ordered: Sequence[float], p: float) -> float:
@@ -278,7 +280,8 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     row['monitor_cpu_percent'] = monitor_cpu
     row['rss_mb'] = dict(result.rss_mb)
     row.update({k: floor.get(k, math.nan) for k in
-                ('floor_p50_us', 'floor_p99_us', 'floor_p999_us', 'floor_max_us')})
+                ('floor_p50_us', 'floor_p99_us', 'floor_p999_us', 'floor_max_us',
+                 'floor_overrun_fraction')})
     for p in ('p50', 'p99', 'p999', 'max'):
         row[f'latency_{p}_ratio'] = _ratio(row[f'latency_{p}_us'], row['floor_p99_us'])
     controller = result.reports.get('controller')
@@ -452,6 +455,10 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
                           for n, c in r['cpu_percent'].items())
         lines.append(f'{r["deploy"]}/{r["executor"]}: CPU/RSS {procs}; monitor '
                      f'{_f(r["monitor_cpu_percent"])} %')
+        lines.append(f'  floor p50/p99/p99.9/max {_f(r["floor_p50_us"])}/{_f(r["floor_p99_us"])}/'
+                     f'{_f(r["floor_p999_us"])}/{_f(r["floor_max_us"])} us, '
+                     f'{_f(100 * r["floor_overrun_fraction"], ".1f")} % of its deadlines slept '
+                     f'through; latency p99.9 {_f(r["latency_p999_ratio"], ".2g")} x floor p99')
         lost = {k: v for k, v in r['drops'].items() if v}
         lines.append(f'  drops {lost or "none"} (skipped samples {r["skipped_samples"]}); '
                      f'controller {r["controller_state"]}'

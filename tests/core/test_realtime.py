@@ -1,0 +1,50 @@
+"""furuta_core.realtime: parameters parsed strictly, refusals are warnings, never errors."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from furuta_core.errors import ParameterError
+from furuta_core.params import resolve
+from furuta_core.realtime import RealtimeSettings, apply_realtime, parse_cpu_list
+
+
+def test_cpu_lists() -> None:
+    assert parse_cpu_list('') == frozenset()
+    assert parse_cpu_list('1') == {1}
+    assert parse_cpu_list('0,2-3') == {0, 2, 3}
+    for bad in ('a', '3-1', '-1', '1-x'):
+        with pytest.raises(ParameterError, match='cpu_affinity'):
+            parse_cpu_list(bad)
+
+
+def test_paper_defaults_are_all_off() -> None:
+    settings = RealtimeSettings.from_params(resolve('simulator'))
+    assert settings == RealtimeSettings()
+    assert not settings.enabled
+    report = apply_realtime(settings)
+    assert report.applied == {} and report.warnings == []
+
+
+def test_settings_from_parameters() -> None:
+    values = resolve('simulator', {'realtime.sched_priority': 50,
+                                   'realtime.cpu_affinity': '0-1',
+                                   'realtime.timer_slack_ns': 1,
+                                   'realtime.lock_memory': True})
+    s = RealtimeSettings.from_params(values)
+    assert (s.sched_priority, s.cpu_affinity, s.timer_slack_ns, s.lock_memory) == (
+        50, frozenset({0, 1}), 1, True)
+    assert s.enabled
+    with pytest.raises(ParameterError):
+        resolve('simulator', {'realtime.sched_priority': 100})
+
+
+@pytest.mark.skipif(not hasattr(os, 'sched_setaffinity'), reason='Linux only')
+def test_a_refused_setting_is_a_warning_and_changes_nothing() -> None:
+    before = os.sched_getaffinity(0)
+    report = apply_realtime(RealtimeSettings(cpu_affinity=frozenset({4095})))
+    assert 'cpu_affinity' not in report.applied
+    assert report.warnings and 'CPU affinity 4095 not applied' in report.warnings[0]
+    assert os.sched_getaffinity(0) == before

@@ -1,0 +1,37 @@
+"""`furuta paper --json` on a shortened run: five rows with the contract's keys."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.graph
+
+KEYS = {'compensator', 'samples', 'dropped', 'sigma_phi', 'sigma_theta', 'sigma_u_bar',
+        'limit_cycle_amplitude', 'limit_cycle_period', 'latency_p99_us'}
+
+
+def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, '-m', 'furuta_bringup.cli', 'paper', '--json', '--duration', '4',
+         '--out', str(tmp_path)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    rows = result['rows']
+    assert [r['compensator'] for r in rows] == ['none', 'coulomb', 'stiction', 'lugre',
+                                                'lugre_feedback']
+    for row in rows:
+        assert KEYS <= set(row), KEYS - set(row)
+        assert row['samples'] == 4000 and row['dropped'] == 0
+        assert row['sigma_phi'] is not None and row['sigma_phi'] >= 0.0
+    assert rows[0]['ratio']['sigma_phi'] > 0
+    assert Path(result['report']).is_file()
+    figures = sorted(p.name for p in Path(result['figures']).glob('*.png'))
+    assert figures == ['compare.png', 'coulomb.png', 'lugre.png', 'lugre_feedback.png',
+                       'none.png', 'stiction.png']
+    for method in ('none', 'lugre'):
+        assert (Path(result['run_dir']) / method / 'metadata.yaml').is_file()

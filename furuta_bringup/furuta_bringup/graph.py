@@ -434,6 +434,7 @@ class GraphRun:
         cpu_start = {n: process_cpu_seconds(p.pid) for n, p in self.procs.items()}
         wall_start = time.monotonic()
         finished = False
+        at_finish: NodeReport | None = None
         last_report: NodeReport | None = None
         try:
             while time.monotonic() < run_deadline:
@@ -443,6 +444,7 @@ class GraphRun:
                 sim = monitor.reports.get('simulator')
                 if sim is not None and sim.message == 'finished':
                     finished = True
+                    at_finish = monitor.reports.get('controller')
                     break
                 if sim is not None and opts.progress is not None and sim is not last_report:
                     last_report = sim
@@ -468,7 +470,13 @@ class GraphRun:
                             + driver.values.get('output_inhibited', ''))
         controller = monitor.reports.get('controller')
         if controller is not None and controller.message == 'fault':
-            problems.append('controller fault: ' + controller.values.get('fault_reason', '?'))
+            reason = controller.values.get('fault_reason', '?')
+            # in realtime the controller goes stale once the simulator has finished: that
+            # is the end of the run, not a fault of it
+            after_the_end = (finished and 'stale' in reason and at_finish is not None
+                             and at_finish.message != 'fault')
+            if not after_the_end:
+                problems.append('controller fault: ' + reason)
         recorder = monitor.reports.get('recorder')
         if recorder is not None and recorder.message == 'failed':
             problems.append('recorder: ' + recorder.values.get('failure', '?'))

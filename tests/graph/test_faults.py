@@ -187,8 +187,9 @@ def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
     assert 'recorder' not in result.dead
 
 
-def test_commands_without_supervisor_authority_are_ignored() -> None:
-    """A command that does not say 'balancing' never drives the arm."""
+@pytest.fixture
+def lone_simulator() -> Any:
+    """A started lockstep simulator node in a private context, and its rig."""
     import rclpy
     from rclpy.parameter import Parameter
 
@@ -202,54 +203,40 @@ def test_commands_without_supervisor_authority_are_ignored() -> None:
     node = SimulatorNode(context=ctx, make_rig=lambda _v: rig,
                          parameter_overrides=[Parameter('autostart', value=False)])
     try:
-        from sensor_msgs.msg import JointState
         node.start()
-        for frame in ('waiting', 'fault', '', 'BALANCING', 'balancing '):
-            msg = JointState(name=['arm'], effort=[5.0])
-            msg.header.stamp = node._joint_msg.header.stamp
-            msg.header.frame_id = frame
-            node._on_command(msg)
-            assert rig.applied_u == 0.0, frame
-        assert node.disabled_commands == 5
-        msg = JointState(name=['arm'], effort=[5.0])
-        msg.header.stamp = node._joint_msg.header.stamp
-        msg.header.frame_id = 'balancing'
-        node._on_command(msg)
-        assert rig.applied_u == pytest.approx(5.0, abs=0.005)
+        yield node, rig
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
 
 
-def test_nan_and_out_of_range_commands_never_reach_the_plant() -> None:
-    import rclpy
-    from rclpy.parameter import Parameter
+def command_for_current_sample(node: Any, u: float, frame: str) -> Any:
+    """A command answering the sample the simulator published last."""
     from sensor_msgs.msg import JointState
 
-    from furuta_core.params import resolve
-    from furuta_core.rig import RigSimulation
-    from furuta_sim.simulator_node import SimulatorNode
+    msg = JointState(name=['arm'], effort=[u])
+    msg.header.stamp = node._joint_msg.header.stamp
+    msg.header.frame_id = frame
+    return msg
 
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    rig = RigSimulation(resolve('simulator'))
-    node = SimulatorNode(context=ctx, make_rig=lambda _v: rig,
-                         parameter_overrides=[Parameter('autostart', value=False)])
-    try:
-        node.start()
-        for u in (math.nan, math.inf, -math.inf):
-            msg = JointState(name=['arm'], effort=[u])
-            msg.header.stamp = node._joint_msg.header.stamp
-            msg.header.frame_id = 'balancing'
-            node._on_command(msg)
-            assert math.isfinite(rig.applied_u) and rig.applied_u == 0.0
-        assert node.rejected == 3
-        msg = JointState(name=['arm'], effort=[250.0])
-        msg.header.stamp = node._joint_msg.header.stamp
-        msg.header.frame_id = 'balancing'
-        node._on_command(msg)
-        assert 9.99 <= rig.applied_u <= 10.0
-        assert np.isfinite(rig.truth.as_array()).all()
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+
+def test_commands_without_supervisor_authority_are_ignored(lone_simulator: Any) -> None:
+    """A command that does not say 'balancing' never drives the arm."""
+    node, rig = lone_simulator
+    for frame in ('waiting', 'fault', '', 'BALANCING', 'balancing '):
+        node._on_command(command_for_current_sample(node, 5.0, frame))
+        assert rig.applied_u == 0.0, frame
+    assert node.disabled_commands == 5
+    node._on_command(command_for_current_sample(node, 5.0, 'balancing'))
+    assert rig.applied_u == pytest.approx(5.0, abs=0.005)
+
+
+def test_nan_and_out_of_range_commands_never_reach_the_plant(lone_simulator: Any) -> None:
+    node, rig = lone_simulator
+    for u in (math.nan, math.inf, -math.inf):
+        node._on_command(command_for_current_sample(node, u, 'balancing'))
+        assert math.isfinite(rig.applied_u) and rig.applied_u == 0.0
+    assert node.rejected == 3
+    node._on_command(command_for_current_sample(node, 250.0, 'balancing'))
+    assert 9.99 <= rig.applied_u <= 10.0
+    assert np.isfinite(rig.truth.as_array()).all()

@@ -1,0 +1,41 @@
+"""`furuta design --json` and `furuta simulate --json`: the contract's keys, and true values."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from furuta_bringup.cli import main
+
+
+def test_design_json_keys_and_invariants(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['design', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {'A', 'B', 'L', 'closed_loop_poles', 'K', 'spr_min_real',
+                        'linearization_max_rel_error'}
+    a, b, gain = np.array(out['A']), np.array(out['B']), np.array(out['L'])
+    poles = np.sort_complex(np.linalg.eigvals(a - b @ gain.reshape(1, 4)))
+    reported = np.sort_complex([complex(re, im) for re, im in out['closed_loop_poles']])
+    np.testing.assert_allclose(poles, reported, atol=1e-9)
+    expected = np.sort_complex(np.roots(np.polymul([1, 2 * 0.7 * 7, 49], [1, 2 * 0.7 * 5, 25])))
+    np.testing.assert_allclose(poles, expected, atol=1e-9)
+    assert out['spr_min_real'] > 0
+    assert out['linearization_max_rel_error'] < 1e-6
+
+
+def test_design_with_a_parameter_file(tmp_path: object, capsys: pytest.CaptureFixture[str]
+                                      ) -> None:
+    from pathlib import Path
+    f = Path(str(tmp_path)) / 'p.yaml'
+    f.write_text('/**:\n  ros__parameters:\n    design:\n      omega1: 9.0\n')
+    assert main(['design', '--json', '--params', str(f)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    magnitudes = sorted({round(abs(complex(re, im)), 6) for re, im in out['closed_loop_poles']})
+    assert magnitudes == [5.0, 9.0]
+
+
+def test_simulate_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['simulate', '--compensator', 'coulomb', '--duration', '4', '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert rows[0]['compensator'] == 'coulomb' and rows[0]['sigma_phi'] > 0

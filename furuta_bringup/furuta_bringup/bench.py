@@ -17,9 +17,12 @@ runs in realtime mode on the simulator (with the recorder, into a temporary bag,
 * CPU per node process and in total, % of one core, between the start and the end of
   sampling (and the benchmark's own monitor process apart); RSS per process (MiB);
 * the floor: the wake-up lateness (us) of a bare Python 1 kHz loop (absolute deadlines,
-  ``time.sleep``) in a subprocess for ``--floor-seconds``, right before each
-  configuration (``--floor before``, default) or while it runs (``--floor concurrent``);
-  every latency figure is also given as a ratio to that floor's p99;
+  ``time.sleep``) in its own process, run while each configuration runs (``--floor
+  concurrent``, the default: the same load at the same moment; this machine's noise
+  swings within seconds) or for 3 s right before it (``--floor before``); every latency
+  figure is also given as a ratio to that floor's p99, and the fraction of the floor's
+  deadlines it slept through (a whole period late) is the counterpart of the
+  simulator's overruns;
 * lockstep speed: the whole graph with the recorder in lockstep, sample time / wall time
   between the simulator's 'sampling started' and 'finished' log lines, per deployment.
 
@@ -301,12 +304,12 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
 
     name = f'{deploy}-{executor}'
     record = not args.no_record
-    floor_before = Floor(args.floor_seconds).result() if args.floor == 'before' else {}
+    floor_before = Floor(floor_seconds(args)).result() if args.floor == 'before' else {}
     concurrent: list[Floor] = []
 
     def progress(_sim_time: float) -> None:
         if args.floor == 'concurrent' and not concurrent:
-            concurrent.append(Floor(max(1.0, min(args.floor_seconds, args.duration - 2.0))))
+            concurrent.append(Floor(floor_seconds(args)))
 
     opts = RunOptions(compensator=args.compensator, mode='realtime', deploy=deploy,
                       executor=executor, duration=args.duration, params=args.params or (),
@@ -340,6 +343,17 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
         row['memory_trace'] = sampler.summary()
         row['memory_trace_every_s'] = args.memory_trace
     return row
+
+
+def floor_seconds(args: argparse.Namespace) -> float:
+    """How long the floor loop runs: --floor-seconds, else 3 s before / the run concurrently."""
+    if args.floor_seconds is not None:
+        seconds = float(args.floor_seconds)
+    else:
+        seconds = 3.0 if args.floor == 'before' else args.duration - 2.0
+    if args.floor == 'concurrent':     # it starts with the first report, ~1 s in
+        seconds = min(seconds, args.duration - 2.0)
+    return max(1.0, seconds)
 
 
 def lockstep_times(log: Path) -> tuple[float, float] | None:
@@ -400,14 +414,25 @@ def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[
         value = math.nan if row is None else float(row[key])
         if key == 'cpu_total_percent' and row is not None and not row['record']:
             value = math.nan            # the budget is for the graph *with* the recorder
+        note = ''
+        if row is not None and key == 'latency_p99_us' and row['floor_p99_us'] > limit:
+            note = f'the bare 1 kHz timer alone had p99 {row["floor_p99_us"]:.0f} us'
+        elif (row is not None and key == 'miss_fraction'
+              and row['floor_overrun_fraction'] > limit):
+            note = (f'the bare 1 kHz timer alone slept through '
+                    f'{100 * row["floor_overrun_fraction"]:.1f} % of its deadlines')
         out.append({'budget': what, 'deploy': deploy, 'executor': ex, 'key': key,
-                    'limit': limit, 'value': value,
+                    'limit': limit, 'value': value, 'note': note,
                     'met': None if not math.isfinite(value) else value <= limit})
     for row in lockstep:
         value = float(row['speed'])
+        need = 1e6 / (LOCKSTEP_BUDGET * 1000.0)
+        note = (f'{row["cpu_us_per_sample"]:.0f} us of CPU per sample at '
+                f'{row["cpu_total_percent"]:.0f} % of a core (3x needs <= {need:.0f} us and a '
+                'whole core)') if math.isfinite(row['cpu_us_per_sample']) else ''
         out.append({'budget': f'lockstep, {row["deploy"]}, with recording: x real time',
                     'deploy': row['deploy'], 'executor': row['executor'], 'key': 'speed',
-                    'limit': LOCKSTEP_BUDGET, 'value': value,
+                    'limit': LOCKSTEP_BUDGET, 'value': value, 'note': note,
                     'met': None if not math.isfinite(value) or not row['record']
                     else value >= LOCKSTEP_BUDGET})
     return out
@@ -434,7 +459,8 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     rows = doc['configurations']
     lines = [f'furuta bench: {doc["duration_s"]:g} s realtime per configuration, '
              f'compensator {doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
-             f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs', '',
+             f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs'
+             + (f', --set {" ".join(doc["sets"])}' if doc['sets'] else ''), '',
              f'{"deploy":<10} {"executor":<8} {"latency p50/p99/p99.9/max us":>29} '
              f'{"x floor p99":>17} {"miss %":>7} {"ovr %":>6} {"period p1/p50/p99":>18} '
              f'{"drops":>6} {"CPU %":>6} {"tick late p50/p99":>17} {"floor p50/p99":>14}']
@@ -485,7 +511,8 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
         fmt = '.2%' if b['key'] == 'miss_fraction' else '.2f' if b['key'] == 'speed' else '.0f'
         op = '>=' if b['key'] == 'speed' else '<='
         lines.append(f'budget {b["budget"]}: {_f(b["value"], fmt)} {op} '
-                     f'{format(b["limit"], fmt)}: {state}')
+                     f'{format(b["limit"], fmt)}: {state}'
+                     + (f' ({b["note"]})' if b.get('note') and b['met'] is False else ''))
     return lines
 
 
@@ -512,11 +539,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--compensator', default='lugre',
                    choices=('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'),
                    help='friction compensator (default: %(default)s)')
-    p.add_argument('--floor', choices=('before', 'concurrent'), default='before',
-                   help='run the floor loop right before each configuration or while it '
-                   'runs (default: %(default)s)')
-    p.add_argument('--floor-seconds', type=float, default=3.0, metavar='S',
-                   help='length of the floor measurement (default: %(default)s)')
+    p.add_argument('--floor', choices=('before', 'concurrent'), default='concurrent',
+                   help='run the floor loop while each configuration runs, under the same '
+                   'load, or right before it (default: %(default)s)')
+    p.add_argument('--floor-seconds', type=float, metavar='S',
+                   help='length of the floor measurement (default: 3 s before, the whole '
+                   'run less 2 s concurrently)')
     p.add_argument('--lockstep-duration', type=float, default=10.0, metavar='S',
                    help='s of samples of the lockstep speed runs, 0 to skip them '
                    '(default: %(default)s)')
@@ -571,7 +599,8 @@ def run(args: argparse.Namespace) -> int:
             return 1
     doc = {'duration_s': args.duration, 'compensator': args.compensator,
            'record': not args.no_record, 'floor': args.floor,
-           'floor_seconds': args.floor_seconds, 'cpus': os.cpu_count(),
+           'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
+           'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,
            'budgets': check_budgets(rows, lockstep)}
     if args.json:

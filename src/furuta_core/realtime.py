@@ -171,6 +171,8 @@ def _slack(slack_ns: int, tids: list[int], report: RealtimeReport) -> None:
         try:
             Path(f'/proc/self/task/{tid}/timerslack_ns').write_text(str(slack_ns))
             others += 1
+        except FileNotFoundError:
+            continue                    # a short-lived thread that has exited meanwhile
         except OSError as exc:
             failed.append(f'thread {tid}: {_err(exc)}')
             break

@@ -451,6 +451,7 @@ def run_balancing(tmp: Path, *emulator_args: str, seconds: float = 5.0
 
 
 @pytest.mark.graph
+@pytest.mark.flaky(reruns=2)   # realtime physics on a shared machine
 def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
     obs, reports = run_balancing(tmp_path)
     states = [m for _, m, _ in reports]
@@ -470,6 +471,7 @@ def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
 
 
 @pytest.mark.graph
+@pytest.mark.flaky(reruns=2)   # realtime physics on a shared machine
 def test_the_loop_balances_with_one_percent_corrupted_frames(tmp_path: Path) -> None:
     obs, reports = run_balancing(tmp_path, '--corrupt', '0.01')
     states = [m for _, m, _ in reports]

@@ -1,0 +1,94 @@
+"""furuta bench's own arithmetic: the floor loop, the per-configuration summary, budgets."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+from furuta_bringup import bench
+from furuta_bringup.cli import build_parser
+from furuta_bringup.graph import NodeReport
+
+
+def report(name: str, message: str = 'ok', **values: object) -> NodeReport:
+    return NodeReport(name, 0, message, {k: str(v) for k, v in values.items()})
+
+
+def fake_result() -> SimpleNamespace:
+    reports = {
+        'simulator': report('simulator', 'finished', samples=10000, misses=25, overruns=40,
+                            latency_p50_us=300, latency_p99_us=900, latency_p999_us=1500,
+                            latency_max_us=4000, latency_count=9900, period_p1_us=700,
+                            period_p50_us=1000, period_p99_us=1400, wake_p50_us=100,
+                            wake_p99_us=600, wake_max_us=3000, dropped_commands=45,
+                            realtime_sched='SCHED_FIFO 50'),
+        'theta_filter': report('theta_filter', dropped=40),
+        'controller': report('controller', 'balancing', dropped=41),
+        'friction_compensator': report('friction_compensator', dropped_states=40,
+                                       dropped_controls=42),
+        'recorder': report('recorder', 'recording', **{'/state.gaps': 40, '/state.count': 9960,
+                                                      '/diagnostics.count': 50}),
+    }
+    return SimpleNamespace(reports=reports, cpu_percent={'composed': 45.0},
+                           rss_mb={'composed': 190.0}, problems=[])
+
+
+def test_floor_loop_counts_every_deadline() -> None:
+    floor = bench.floor_loop(0.2)
+    assert floor['floor_wakeups'] == 200
+    assert 0.0 <= floor['floor_p50_us'] <= floor['floor_p99_us'] <= floor['floor_max_us']
+    assert 0.0 <= floor['floor_overrun_fraction'] < 1.0
+
+
+def test_summary_of_one_configuration() -> None:
+    floor = {'floor_p50_us': 50.0, 'floor_p99_us': 300.0, 'floor_p999_us': 900.0,
+             'floor_max_us': 2000.0, 'floor_overrun_fraction': 0.002}
+    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    assert row['miss_fraction'] == 25 / 10000
+    assert row['overrun_fraction'] == 40 / 10000
+    assert row['latency_p99_ratio'] == 3.0
+    assert row['drops'] == {'joint_states@theta_filter': 40, 'state@controller': 41,
+                            'state@friction_compensator': 40,
+                            'linear_control@friction_compensator': 42,
+                            'command@simulator': 45, 'state@recorder': 40}
+    assert row['drops_net']['command@simulator'] == 5     # minus the 40 skipped samples
+    assert row['cpu_total_percent'] == 45.0
+    assert row['realtime'] == {'sched': 'SCHED_FIFO 50'}
+    for key in ('deploy', 'executor', 'latency_p50_us', 'latency_p99_us', 'latency_max_us',
+                'miss_fraction', 'drops', 'cpu_total_percent', 'floor_p99_us'):
+        assert key in row
+
+
+def test_budgets_say_met_missed_or_not_measured() -> None:
+    floor = {'floor_p99_us': 800.0, 'floor_overrun_fraction': 0.05}
+    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    lockstep = [{'deploy': 'composed', 'executor': 'events', 'record': True, 'speed': 2.5,
+                 'cpu_us_per_sample': 400.0, 'cpu_total_percent': 100.0}]
+    budgets = {(b['deploy'], b['key']): b for b in bench.check_budgets([row], lockstep)}
+    assert budgets['composed', 'latency_p99_us']['met'] is False
+    assert '800' in budgets['composed', 'latency_p99_us']['note']
+    assert budgets['composed', 'miss_fraction']['met'] is False
+    assert budgets['composed', 'cpu_total_percent']['met'] is True
+    assert budgets['processes', 'latency_p99_us']['met'] is None
+    assert budgets['composed', 'speed']['met'] is False
+    assert '400 us' in budgets['composed', 'speed']['note']
+
+
+def test_memory_slope_and_lockstep_log(tmp_path: Path) -> None:
+    assert math.isclose(bench._slope([(0.0, 1.0), (10.0, 2.0), (20.0, 3.0)]), 0.1)
+    assert bench._slope([(0.0, 5.0)]) == 0.0
+    log = tmp_path / 'simulator.log'
+    log.write_text('[INFO] [1700000000.250000000] [simulator]: sampling started (lockstep)\n'
+                   '[INFO] [1700000004.250000000] [simulator]: finished after 10000 samples\n')
+    assert bench.lockstep_times(log) == (1700000000.25, 1700000004.25)
+    assert bench.lockstep_times(tmp_path / 'none.log') is None
+
+
+def test_command_line(capsys: object) -> None:
+    args = build_parser().parse_args(['bench', '--json', '--deploy', 'composed',
+                                      '--executor', 'both', '--duration', '5'])
+    assert (args.deploy, args.executor, args.duration, args.floor) == (
+        'composed', 'both', 5.0, 'concurrent')
+    args = build_parser().parse_args(['bench', '--driver', 'hw'])
+    assert bench.run(args) == 2

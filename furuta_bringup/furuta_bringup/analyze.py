@@ -17,8 +17,11 @@ Per bag (see furuta_core.analysis for the maths):
   upper bound of the loop latency. None in lockstep, where stamps are sim time.
 * faults: entries into the supervisor's 'fault' state (from /linear_control's frame_id),
   with the controller's fault_reason values from /diagnostics when recorded.
-* timing: the simulator's (or driver's) last diagnostics: misses, overruns,
-  watchdog_zeroed, dropped_commands, ...
+* timing: the simulator's (or driver's) last diagnostics, the run's timing health: its
+  own latency histogram (latency_p50/p99/p999/max_us: t_k -> the command for t_k applied;
+  in lockstep the wall time from publishing a sample to its command), misses, overruns
+  (lost_samples on the driver), the sampling period p1/p50/p99, watchdog_zeroed,
+  dropped_commands, ...
 * unknowns: what the bag does not say (no run_info: compensator, mode, parameters).
 
 ``--json`` prints a JSON array with one object per bag (always an array, also for one
@@ -60,8 +63,11 @@ from .bagio import RunData, load_run
 #: Paper figure of each compensator (Figures 6-9).
 PAPER_FIGURE = {'none': 6, 'coulomb': 7, 'stiction': 8, 'lugre': 9}
 SIGMAS = ('sigma_phi', 'sigma_theta', 'sigma_u_bar')
-TIMING_KEYS = ('samples', 'commands', 'misses', 'overruns', 'watchdog_zeroed',
-               'dropped_commands', 'rejected_non_finite', 'ignored_not_enabled')
+TIMING_KEYS = ('samples', 'commands', 'misses', 'overruns', 'lost_samples', 'watchdog_zeroed',
+               'dropped_commands', 'rejected_non_finite', 'ignored_not_enabled',
+               'latency_p50_us', 'latency_p99_us', 'latency_p999_us', 'latency_max_us',
+               'latency_count', 'period_p1_us', 'period_p50_us', 'period_p99_us',
+               'wake_p50_us', 'wake_p99_us', 'wake_max_us')
 #: |median(receive - stamp)| above this: stamps and receive times are not on one clock.
 _CLOCK_MISMATCH_NS = 10_000_000_000
 
@@ -103,13 +109,13 @@ def _num(v: Any) -> Any:
 
 
 def _value(text: str) -> Any:
-    """A diagnostics value as int or float when it is a finite number, else the string."""
+    """A diagnostics value as int or float, None for nan/inf (JSON null), else the string."""
     for cast in (int, float):
         try:
             value = cast(text)
         except ValueError:
             continue
-        return value if math.isfinite(value) else text
+        return value if math.isfinite(value) else None
     return text
 
 
@@ -274,8 +280,8 @@ def print_row(row: Mapping[str, Any], out: Any = None) -> None:
     print(f'  supervisor faults: {row["faults"]}{reasons}', file=out)
     if row['timing']:
         t = row['timing']
-        print(f'  timing ({t["node"]}): ' + ', '.join(f'{k} {t[k]}' for k in TIMING_KEYS
-                                                     if k in t), file=out)
+        print(f'  timing ({t["node"]}): ' + ', '.join(
+            f'{k} {"-" if t[k] is None else t[k]}' for k in TIMING_KEYS if k in t), file=out)
     for note in row['unknowns']:
         print(f'  note: {note}', file=out)
     for name, path in (row.get('plots') or {}).items():

@@ -26,10 +26,19 @@ runs in realtime mode on the simulator (with the recorder, into a temporary bag,
 * lockstep speed: the whole graph with the recorder in lockstep, sample time / wall time
   between the simulator's 'sampling started' and 'finished' log lines, per deployment.
 
+With ``--driver hw`` the driver node stands for the simulator, on a board emulator
+(``furuta board-emulator``) started for each configuration: latency is t_k -> the command
+frame for sample k written to the board, the period is the interval between sample
+arrivals at the PC, overruns are samples the board sent that never arrived, and the
+emulator's own CPU is listed apart (it is the rig, not the graph). Lockstep does not
+exist on a rig, so those runs are skipped.
+
 The controller's stale-state fault limit is raised to 100 ms (a scheduling hiccup on a
 loaded machine would latch the fault and change what the loop computes); pass
-``--set controller.stale_after=0.005`` to keep the rig's limit. Budgets are checked and
-printed; they are benchmark results, the exit code is 0 when every run completed.
+``--set controller.stale_after=0.005`` to keep the rig's limit. On the driver the PC
+watchdog holds a command for 100 ms and the board's for 500 ms, for the same reason.
+Budgets are checked and printed; they are benchmark results, the exit code is 0 when
+every run completed.
 """
 
 from __future__ import annotations
@@ -54,6 +63,8 @@ EXECUTORS = ('events', 'single')
 DEFAULT_EXECUTOR = 'events'          # furuta_control.node_support.DEFAULT_EXECUTOR
 PERIOD_S = 1e-3
 STALE_AFTER = 0.1                    # s, controller.stale_after for the benchmark
+#: driver settings for the benchmark (--driver hw): ride out this VM's stalls, as the tests do
+DRIVER_SETS = {'command_timeout': 0.1, 'board_watchdog_ms': 500, 'sample_timeout': 1.0}
 
 #: (deploy, executor or None = the default, key, limit, what): key <= limit is met
 BUDGETS = (
@@ -73,6 +84,7 @@ DROP_COUNTERS = (
     ('friction_compensator', 'dropped_states', 'state'),
     ('friction_compensator', 'dropped_controls', 'linear_control'),
     ('simulator', 'dropped_commands', 'command'),
+    ('driver', 'dropped_commands', 'command'),
 )
 
 _LOG_LINE = re.compile(r'\[(\d+\.\d+)\] \[[\w./]*simulator\]: (sampling started|finished after)')
@@ -233,6 +245,10 @@ def _sets(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
 
     sets = parse_sets(args.set or [])
     sets.setdefault('controller', {}).setdefault('stale_after', STALE_AFTER)
+    if args.driver == 'hw':
+        driver = sets.setdefault('driver', {})
+        for key, value in DRIVER_SETS.items():
+            driver.setdefault(key, value)
     return sets
 
 
@@ -252,14 +268,16 @@ def drops_from(reports: Mapping[str, Any]) -> dict[str, int]:
 
 
 def summarise(deploy: str, executor: str, record: bool, result: Any,
-              floor: Mapping[str, float], monitor_cpu: float) -> dict[str, Any]:
+              floor: Mapping[str, float], monitor_cpu: float, driver: str = 'sim'
+              ) -> dict[str, Any]:
     """One configuration's figures from a RunResult and its floor."""
-    sim = result.reports.get('simulator')
+    sim = result.reports.get('driver' if driver == 'hw' else 'simulator')
     values = sim.values if sim is not None else {}
     samples = _num(values.get('samples'))
     misses = _num(values.get('misses'))
-    overruns = _num(values.get('overruns'))
-    row: dict[str, Any] = {'deploy': deploy, 'executor': executor, 'driver': 'sim',
+    # the driver cannot skip a sample; the board's samples that never arrived stand in
+    overruns = _num(values.get('lost_samples' if driver == 'hw' else 'overruns'))
+    row: dict[str, Any] = {'deploy': deploy, 'executor': executor, 'driver': driver,
                            'record': record, 'samples': samples,
                            'latency_count': _num(values.get('latency_count'))}
     for p in ('p50', 'p99', 'p999', 'max'):
@@ -267,6 +285,8 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     row['misses'] = misses
     row['miss_fraction'] = misses / samples if samples > 0 else math.nan
     row['overruns'] = overruns
+    if driver == 'hw':      # read together with a later sample: could not be answered in time
+        row['batched_samples'] = _num(values.get('batched_samples'))
     row['overrun_fraction'] = overruns / samples if samples > 0 else math.nan
     for p in ('p1', 'p50', 'p99'):
         row[f'period_{p}_us'] = _num(values.get(f'period_{p}_us'))
@@ -297,6 +317,46 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     return row
 
 
+class BoardEmulator:
+    """``furuta board-emulator`` in its own process, on a pty behind the symlink ``link``."""
+
+    def __init__(self, link: Path, params: Sequence[str]) -> None:
+        from furuta_bringup.graph import BringupError
+
+        self.link = link
+        self._log = open(link.with_suffix('.log'), 'wb')  # noqa: SIM115 - closed in stop()
+        cmd = [sys.executable, '-m', 'furuta_hw.board_emulator', '--link', str(link),
+               '--initial-theta', '0.02', '--seed', '1']
+        if params:           # the emulator reads one file's simulator section: the last
+            cmd += ['--params', str(params[-1])]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._log,
+                                     start_new_session=True)
+        deadline = time.monotonic() + 20.0
+        while not link.exists():
+            if self.proc.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise BringupError('the board emulator did not start: '
+                                   + link.with_suffix('.log').read_text(errors='replace')[-500:])
+            time.sleep(0.05)
+
+    def cpu_seconds(self) -> float:
+        """CPU time (s) the emulator has used so far."""
+        from furuta_bringup.graph import process_cpu_seconds
+
+        return process_cpu_seconds(self.proc.pid)
+
+    def stop(self) -> None:
+        """SIGTERM, then SIGKILL after 5 s."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+
+
 def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Path
                  ) -> dict[str, Any]:
     """Run one configuration in realtime and return its figures."""
@@ -311,27 +371,41 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
         if args.floor == 'concurrent' and not concurrent:
             concurrent.append(Floor(floor_seconds(args)))
 
-    opts = RunOptions(compensator=args.compensator, mode='realtime', deploy=deploy,
-                      executor=executor, duration=args.duration, params=args.params or (),
-                      sets=_sets(args), timeout=args.duration + 120.0,
-                      log_dir=str(work / name), watch_loop=False, progress=progress,
-                      bag=str(work / f'{name}.bag') if record else None)
-    run = GraphRun(opts)
-    sampler = RssSampler(lambda: run.procs, args.memory_trace) if args.memory_trace else None
-    cpu0, wall0 = time.process_time(), time.monotonic()
+    hardware = args.driver == 'hw'
+    emulator = BoardEmulator(work / f'{name}-board', args.params or ()) if hardware else None
     try:
-        with run:
+        opts = RunOptions(compensator=args.compensator, mode='realtime', deploy=deploy,
+                          executor=executor, duration=args.duration,
+                          params=args.params or (), sets=_sets(args), log_dir=str(work / name),
+                          timeout=args.duration + 120.0, watch_loop=False, progress=progress,
+                          bag=str(work / f'{name}.bag') if record else None,
+                          driver=args.driver, port=str(emulator.link) if emulator else '')
+        run = GraphRun(opts)
+        sampler = (RssSampler(lambda: run.procs, args.memory_trace) if args.memory_trace
+                   else None)
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        emulator_cpu0 = emulator.cpu_seconds() if emulator else 0.0
+        try:
+            with run:
+                if sampler is not None:
+                    sampler.start()
+                result = run.run()
+        finally:
             if sampler is not None:
-                sampler.start()
-            result = run.run()
+                sampler.stop()
+            floor = concurrent[0].result() if concurrent else floor_before
+            for f in concurrent:
+                f.stop()
+        wall = max(time.monotonic() - wall0, 1e-9)
+        emulator_cpu = (100.0 * (emulator.cpu_seconds() - emulator_cpu0) / wall if emulator
+                        else math.nan)
     finally:
-        if sampler is not None:
-            sampler.stop()
-        floor = concurrent[0].result() if concurrent else floor_before
-        for f in concurrent:
-            f.stop()
-    monitor_cpu = 100.0 * (time.process_time() - cpu0) / max(time.monotonic() - wall0, 1e-9)
-    row = summarise(deploy, executor, record, result, floor, monitor_cpu)
+        if emulator is not None:
+            emulator.stop()
+    monitor_cpu = 100.0 * (time.process_time() - cpu0) / wall
+    row = summarise(deploy, executor, record, result, floor, monitor_cpu, args.driver)
+    if hardware:
+        row['emulator_cpu_percent'] = emulator_cpu
     row['floor_mode'] = args.floor
     row['compensator'] = args.compensator
     row['duration_s'] = args.duration
@@ -480,7 +554,10 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
         procs = ', '.join(f'{n} {_f(c)} % / {_f(r["rss_mb"].get(n), ".0f")} MiB'
                           for n, c in r['cpu_percent'].items())
         lines.append(f'{r["deploy"]}/{r["executor"]}: CPU/RSS {procs}; monitor '
-                     f'{_f(r["monitor_cpu_percent"])} %')
+                     f'{_f(r["monitor_cpu_percent"])} %'
+                     + (f'; board emulator {_f(r["emulator_cpu_percent"])} %, samples '
+                        f'read in a batch {_f(r["batched_samples"])}'
+                        if 'emulator_cpu_percent' in r else ''))
         lines.append(f'  floor p50/p99/p99.9/max {_f(r["floor_p50_us"])}/{_f(r["floor_p99_us"])}/'
                      f'{_f(r["floor_p999_us"])}/{_f(r["floor_max_us"])} us, '
                      f'{_f(100 * r["floor_overrun_fraction"], ".1f")} % of its deadlines slept '
@@ -566,10 +643,6 @@ def run(args: argparse.Namespace) -> int:
     from furuta_bringup.graph import BringupError
     from furuta_core.errors import FurutaError
 
-    if args.driver == 'hw':
-        print('furuta bench: --driver hw is not available yet (the hardware driver and board '
-              'emulator benchmark is not wired); use --driver sim', file=sys.stderr)
-        return 2
     if args.duration < 3.0:
         print('furuta bench: --duration must be at least 3 s', file=sys.stderr)
         return 2
@@ -587,7 +660,10 @@ def run(args: argparse.Namespace) -> int:
                     print(f'furuta bench: {deploy}/{executor}, {args.duration:g} s realtime ...',
                           file=sys.stderr, flush=True)
                     rows.append(bench_config(deploy, executor, args, work))
-            if args.lockstep_duration > 0:
+            if args.driver == 'hw' and args.lockstep_duration > 0:
+                print('furuta bench: --driver hw: no lockstep runs (a rig has no lockstep)',
+                      file=sys.stderr)
+            elif args.lockstep_duration > 0:
                 for deploy in deploys:
                     print(f'furuta bench: lockstep {deploy}, {args.lockstep_duration:g} s of '
                           'samples ...', file=sys.stderr, flush=True)

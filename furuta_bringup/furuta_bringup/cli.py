@@ -183,6 +183,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       sets=sets, namespace=args.namespace or '',
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
+                      reliable_recording=args.reliable_recording,
                       port=args.port or '')
     try:
         with GraphRun(opts) as run:
@@ -306,6 +307,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='bag storage (default: %(default)s)')
     p.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    p.add_argument('--reliable-recording', action=argparse.BooleanOptionalAction,
+                   help='loop publishers offer RELIABLE and the recorder subscribes '
+                   'RELIABLE: the bag holds every sample (sets reliable_recording on every '
+                   'node; default: the parameter files)')
     p.add_argument('--namespace', metavar='NS', help='run the graph under this namespace')
     p.add_argument('--domain-id', type=int, metavar='N',
                    help='ROS_DOMAIN_ID for this run (default: inherited)')

@@ -77,6 +77,9 @@ class RunOptions:
     bag: str | None = None
     storage: str = 'mcap'
     overwrite: bool = False
+    # reliable_recording on every node (None: the parameter files decide): the publishers
+    # offer RELIABLE and the recorder asks for it, so a bag holds every sample
+    reliable_recording: bool | None = None
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
     file_size_limits: Mapping[str, int] = field(default_factory=dict)  # process -> bytes
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
@@ -125,6 +128,10 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     if opts.bag:
         nodes['recorder'] = {'bag_path': str(Path(opts.bag).resolve()), 'storage': opts.storage,
                              'overwrite': opts.overwrite, 'run_info': run_info(opts)}
+    if opts.reliable_recording is not None:
+        # on every node at once: a reliable recorder does not match a best-effort writer
+        for node in (*NODE_MODULES, 'recorder'):
+            nodes.setdefault(node, {})['reliable_recording'] = opts.reliable_recording
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
@@ -147,6 +154,8 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     for node in (*SIM_TIME_NODES, source_node(opts)):
         names = {s.name for s in NODE_SPECS[node]}
         values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
+        if opts.reliable_recording is not None:
+            values['reliable_recording'] = opts.reliable_recording
         out[node] = resolve(node, {k: v for k, v in values.items() if k in names})
     return out
 
@@ -408,6 +417,7 @@ class GraphRun:
         deadline = time.monotonic() + 30.0
         matched_at: float | None = None
         hardware = opts.driver == 'hw'
+        source = source_node(opts)
         while True:
             executor.spin_once(timeout_sec=0.05)
             if self.dead():
@@ -441,7 +451,7 @@ class GraphRun:
                 executor.spin_once(timeout_sec=0.05)
                 if self.dead():
                     break
-                sim = monitor.reports.get('simulator')
+                sim = monitor.reports.get(source)
                 if sim is not None and sim.message == 'finished':
                     finished = True
                     at_finish = monitor.reports.get('controller')

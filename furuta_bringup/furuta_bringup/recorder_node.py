@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -53,6 +54,12 @@ SUMMARY_KEY = 'furuta.recorder_summary'
 
 LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST, depth=1000)
+#: reliable_recording: what the publishers' writer history (node_support.RELIABLE_DEPTH)
+#: still holds is sent again until this reader has it; the deep reader queue takes the
+#: burst that follows a stall of this process.
+RELIABLE_LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                               history=HistoryPolicy.KEEP_LAST, depth=1000,
+                               durability=DurabilityPolicy.VOLATILE)
 RELIABLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST, depth=100,
                           durability=DurabilityPolicy.VOLATILE)
@@ -101,6 +108,7 @@ def open_writer(path: Path, storage: str, overwrite: bool) -> Writer:
     writer = Writer(path, version=9, storage_plugin=STORAGES[storage])
     writer.open()
     install_fast_chunk_close(writer)
+    install_fast_write(writer)
     return writer
 
 
@@ -127,6 +135,65 @@ def install_fast_chunk_close(writer: Writer) -> bool:
                                                       'compression', 'close_chunk'))):
         return False
     storage.close_chunk = lambda: _close_chunk(storage)
+    return True
+
+
+_MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # op 0x05, length, channel, sequence, log/publish time
+
+
+def install_fast_write(writer: Writer) -> bool:
+    """Give an MCAP writer a write() that packs each Message record with one struct.
+
+    rosbags' Writer.write checks the connection against its list (a dataclass comparison
+    per connection) and builds every record from five small writes: ~6 us of Python per
+    message, eight messages per sample. The replacement does the same bookkeeping and
+    writes the same bytes in ~2 us; anything unusual (a closed writer, a connection it
+    does not know) goes to rosbags' own write and its errors. True if installed.
+    """
+    from importlib.metadata import version
+
+    from rosbags.rosbag2.enums import CompressionMode
+
+    storage = getattr(writer, 'storage', None)
+    if (type(storage).__name__ != 'McapWriter'
+            or not version('rosbags').startswith(_FAST_CLOSE_VERSIONS)
+            or writer.compression_mode == CompressionMode.MESSAGE
+            or not all(hasattr(storage, a) for a in ('chunk', 'channel_stats',
+                                                      'message_start_time',
+                                                      'message_end_time'))):
+        return False
+    original = writer.write
+    counts = writer.counts
+    stats = storage.channel_stats
+    pack = _MESSAGE_HEAD.pack
+
+    def write(connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        cid = connection.id
+        if writer.storage is not storage or cid not in counts:
+            original(connection, timestamp, data)
+            return
+        counts[cid] += 1
+        stats[cid] += 1
+        if timestamp < writer.min_timestamp:
+            writer.min_timestamp = timestamp
+        if timestamp > writer.max_timestamp:
+            writer.max_timestamp = timestamp
+        if timestamp < storage.message_start_time:
+            storage.message_start_time = timestamp
+        if timestamp > storage.message_end_time:
+            storage.message_end_time = timestamp
+        chunk = storage.chunk
+        if timestamp < chunk.message_start_time:
+            chunk.message_start_time = timestamp
+        if timestamp > chunk.message_end_time:
+            chunk.message_end_time = timestamp
+        bio = chunk.bio
+        chunk.msgs[cid].append((timestamp, bio.tell()))
+        bio.write(pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp))
+        bio.write(data)
+        if bio.tell() > 2**20:
+            storage.close_chunk()
+    writer.write = write  # type: ignore[method-assign]
     return True
 
 
@@ -180,8 +247,10 @@ class RecorderNode(Node):
         self.tallies: dict[str, TopicTally] = {}
         self._connections: dict[str, Any] = {}
         period = period_ns(get_float(values, 'period'))
+        self.reliable = get_bool(values, 'reliable_recording')
         for topic in LOOP_TOPICS:
-            self._record(topic, JointState, LOOP_QOS, period)
+            self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else LOOP_QOS,
+                         period)
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
@@ -199,7 +268,18 @@ class RecorderNode(Node):
         def on_raw(data: bytes) -> None:
             tally.add(data)
             self._write(conn, data)
-        self.create_subscription(msg_type, topic, on_raw, qos, raw=True)
+        # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
+        # the topic, silently; say so as a failure (furuta run reports it)
+        events = SubscriptionEventCallbacks(
+            incompatible_qos=lambda info: self._incompatible(name, info))
+        self.create_subscription(msg_type, topic, on_raw, qos, raw=True,
+                                 event_callbacks=events)
+
+    def _incompatible(self, topic: str, info: Any) -> None:
+        policy = getattr(info.last_policy_kind, 'name', str(info.last_policy_kind))
+        self.failure = (f'{topic}: a publisher offers QoS incompatible with the recorder '
+                        f'({policy}); reliable_recording must be the same on every node')
+        self.get_logger().error(self.failure, throttle_duration_sec=5.0)
 
     def _write_run_info(self, text: str) -> None:
         if not text:
@@ -260,7 +340,7 @@ class RecorderNode(Node):
         level = ERROR if self.failure else (WARN if self.gaps() else OK)
         values: dict[str, object] = {'state': state, 'bag': str(self.path),
                                      'written': self.written, 'gaps': self.gaps(),
-                                     'failure': self.failure}
+                                     'failure': self.failure, 'reliable': self.reliable}
         for name, tally in self.tallies.items():
             values[f'{name}.count'] = tally.count
             if tally.period_ns:

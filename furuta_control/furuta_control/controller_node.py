@@ -79,7 +79,8 @@ class ControllerNode(Node):
         self._last_state_ns: int | None = None
         self._last_reason = ''
         self._out = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
-        self._pub = self.create_publisher(JointState, 'linear_control', CONTROL_QOS)
+        self._pub = self.create_publisher(JointState, 'linear_control',
+                                          self._params.publisher_qos())
         joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
         self.create_service(Trigger, '~/arm', self._on_arm)
         self.create_service(Trigger, '~/disarm', self._on_disarm)

@@ -2,8 +2,10 @@
 
 Parameters from :mod:`furuta_core.params` specs (descriptors, ranges, on-set validation),
 the control-path QoS, stamp bookkeeping (drops from stamp gaps), ``/diagnostics`` at
-about 1 Hz, and the Jazzy ``main()`` idiom with a ``spin_once`` loop (EventsExecutor's
-``spin()`` ignores SIGINT/SIGTERM on these wheels: see the design's pitfalls).
+about 1 Hz, and the Jazzy ``main()`` idiom with a loop of bounded executor calls
+(EventsExecutor's ``spin()`` ignores SIGINT/SIGTERM on these wheels: see the design's
+pitfalls). The loop nodes subscribe raw and decode JointState themselves
+(:func:`joint_state_subscription`).
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
@@ -44,6 +47,18 @@ from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=5,
                          durability=DurabilityPolicy.VOLATILE)
+
+#: Loop publishers with ``reliable_recording``: a reliable writer also serves the loop's
+#: best-effort readers (no retransmission to them), and its history lets a RELIABLE recorder
+#: that fell behind get every sample again. KEEP_LAST never blocks the publisher: a reader
+#: more than the depth behind loses samples (and the recorder counts them as gaps). 2 s at
+#: 1 kHz: a subscriber process stopped for 1 s lost 807 of 5000 samples with depth 100
+#: (Fast DDS repairs only what the writer still holds), 1 with 1000, none with 2000 (1.5 s
+#: stops); the histories cost ~4 MB over the graph.
+RELIABLE_DEPTH = 2000
+RELIABLE_CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                                  history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
+                                  durability=DurabilityPolicy.VOLATILE)
 
 #: /clock (lockstep): best effort, keep last 1, as rclcpp's ClockQoS and as every rclpy
 #: TimeSource subscribes; a reliable writer costs more per sample and buys nothing here.
@@ -112,6 +127,11 @@ class ParameterBinding:
         self.values: Mapping[str, ParamValue] = values
         self.config = build(values)
         node.add_on_set_parameters_callback(self._on_set)
+
+    def publisher_qos(self) -> QoSProfile:
+        """The QoS of the node's loop publishers: CONTROL_QOS, or reliable with
+        ``reliable_recording`` (read-only, so fixed for the publishers' lifetime)."""
+        return RELIABLE_CONTROL_QOS if self.values.get('reliable_recording') else CONTROL_QOS
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         candidate = dict(self.values)
@@ -375,10 +395,11 @@ class _ShutdownFlag:
 
 
 def spin(nodes: Iterable[Node], executor_kind: str) -> None:
-    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown) with a spin_once loop.
+    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown).
 
-    The loop tests a flag the context's shutdown sets, not rclpy.ok() (a lock and a C
-    call per callback: ~8 % of a composed graph's CPU), with the same meaning.
+    Not EventsExecutor.spin(), which ignores both signals on these wheels: a loop of
+    bounded (0.1 s) executor calls that tests a flag the context's shutdown sets, not
+    rclpy.ok() (a lock and a C call per callback: ~8 % of a composed graph's CPU).
     """
     executor = make_executor(executor_kind)
     for node in nodes:
@@ -387,10 +408,19 @@ def spin(nodes: Iterable[Node], executor_kind: str) -> None:
     flag = _ShutdownFlag()
     context = rclpy.get_default_context()
     context.on_shutdown(flag.set)      # called at once if already shut down
-    spin_once = executor.spin_once
+    if executor_kind == 'events':
+        # Many callbacks per call into the executor: each spin_once() call also runs
+        # Context.ok() in Python, 6-8 % of a composed graph's CPU. The future never
+        # completes (a new one each time: nothing piles up on it); the call returns after
+        # 0.1 s or at shutdown. Lockstep, composed: 2.9x -> 3.4x real time.
+        def step() -> None:
+            executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+    else:
+        def step() -> None:
+            executor.spin_once(timeout_sec=0.1)
     try:
         while not flag.down:
-            spin_once(timeout_sec=0.1)
+            step()
     finally:
         executor.shutdown(timeout_sec=1.0)
 

@@ -41,7 +41,7 @@ class ThetaFilterNode(Node):
         self._last_ns = -1
         # reused every sample, arrays filled in place
         self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
-        self._pub = self.create_publisher(JointState, 'state', CONTROL_QOS)
+        self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
         joint_state_subscription(self, 'joint_states', self._on_joint_states, CONTROL_QOS)
         self._diag = Diagnostics(self, self._report)
 

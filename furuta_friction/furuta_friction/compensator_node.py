@@ -68,8 +68,9 @@ class FrictionCompensatorNode(Node):
         self._controls: dict[int, tuple[float, str]] = {}
         self._cmd = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
         self._est = JointState(name=['arm'], effort=[0.0])
-        self._cmd_pub = self.create_publisher(JointState, 'command', CONTROL_QOS)
-        self._est_pub = self.create_publisher(JointState, 'friction_estimate', CONTROL_QOS)
+        self._cmd_pub = self.create_publisher(JointState, 'command', self._params.publisher_qos())
+        self._est_pub = self.create_publisher(JointState, 'friction_estimate',
+                                              self._params.publisher_qos())
         joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
         joint_state_subscription(self, 'linear_control', self._on_control, CONTROL_QOS)
         self._diag = Diagnostics(self, self._report)

@@ -10,7 +10,10 @@ Same topics, types, units, QoS and stamps as ``furuta_sim``'s simulator node:
   t_k it answers, header.frame_id = the supervisor state; the command goes to the board at
   once (COMMAND frame for sample k) and only when frame_id is ``balancing``; otherwise the
   board is told 0 with the amplifier disabled;
-* ``/diagnostics`` at about 1 Hz; services ``~/estop``, ``~/reset``, ``~/zero``
+* ``/diagnostics`` at about 1 Hz, with the simulator's timing keys: ``latency_*_us`` (t_k
+  -> the command frame for sample k written to the board), ``misses`` (written after
+  t_k + h, or not before sample k + 1 was read) and ``period_*_us`` (intervals between
+  sample arrivals at the PC); services ``~/estop``, ``~/reset``, ``~/zero``
   (std_srvs/Trigger).
 
 Safety: commands are clamped to +-limits.u_max (and +-10 V by the DAC), NaN/inf are refused;
@@ -55,6 +58,8 @@ from furuta_control.node_support import (
 from furuta_core.errors import InputError, ParameterError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_int, get_str
+from furuta_core.realtime import RealtimeSettings, apply_realtime
+from furuta_core.timing import Histogram
 
 from .calibration import Calibration, Limits
 from .link import BoardLink, BoardRefused, DriverError, HandshakeError, LinkLost, PortError
@@ -140,6 +145,13 @@ class DriverNode(Node):
         cfg: DriverConfig = self._params.config
         # the reader thread and the executor share the GIL: hand it over quickly (1 kHz loop)
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
+        # before the reader thread starts: it inherits the policy, affinity and slack
+        self._realtime = apply_realtime(RealtimeSettings.from_params(self._params.values))
+        for warning in self._realtime.warnings:
+            self.get_logger().warn(f'realtime: {warning}')
+        if self._realtime.applied:
+            self.get_logger().info('realtime: ' + ', '.join(
+                f'{k}={v}' for k, v in self._realtime.applied.items()))
         self.period_ns = cfg.period_ns
         self.clock = SampleClock(cfg.period_ns, CLOCK_WINDOW)
         self.link = BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns)
@@ -192,11 +204,21 @@ class DriverNode(Node):
         self.tx_overruns = 0
         self.adc_saturated = 0
         self.stamp_lag_max_ns = 0
+        # timing health, the simulator's keys: t_k -> the command frame for sample k written
+        # to the board, commands for k written after t_k + h or not before sample k + 1 was
+        # read, and the interval between sample arrivals (the PC's view of the board timer)
+        self.latency = Histogram()
+        self.arrival_period = Histogram()
+        self.misses = 0
+        self.batched_samples = 0
+        self._answered_idx = -1
+        self._prev_arrival_ns = 0
         self._rate_samples = 0
         self._rate_t = time.monotonic()
 
         self._joint_msg = JointState(name=list(JOINTS))
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
+        self._joint_pub = self.create_publisher(JointState, 'joint_states',
+                                                self._params.publisher_qos())
         self.create_subscription(JointState, 'command', self._on_command, CONTROL_QOS)
         self.create_service(Trigger, '~/estop', self._on_estop)
         self.create_service(Trigger, '~/reset', self._on_reset)
@@ -277,6 +299,8 @@ class DriverNode(Node):
         self._latest_idx = -1
         self._latest_flags = 0
         self._stale = False
+        self._answered_idx = -1
+        self._prev_arrival_ns = 0
         self._last_sample_mono = time.monotonic()
         self.firmware = ack.firmware
         self.sessions += 1
@@ -295,11 +319,17 @@ class DriverNode(Node):
                 except LinkLost as exc:
                     self._lost(str(exc))
                     continue
+                in_read = 0
                 for frame in frames:
                     if type(frame) is Sample:
                         self._on_sample(frame, arrival)
+                        in_read += 1
                     elif type(frame) is HelloAck:
                         self._on_late_ack(frame)
+                if in_read > 1:
+                    # all but the newest came late together (a stalled read, a USB latency
+                    # timer): none of them can be answered before its successor exists
+                    self.batched_samples += in_read - 1
                 self._check_silence()
             except BoardRefused as exc:
                 self._die(str(exc))
@@ -347,6 +377,11 @@ class DriverNode(Node):
             self.get_logger().info('samples flow again')
         self.samples += 1
         self._rate_samples += 1
+        if self._prev_arrival_ns:
+            self.arrival_period.add((arrival_ns - self._prev_arrival_ns) * 1e-3)
+        self._prev_arrival_ns = arrival_ns
+        if 0 <= prev_idx and self._held_idx is not None and self._answered_idx < prev_idx:
+            self.misses += 1             # sample k + 1 is here and k got no command
         lag = arrival_ns - stamp
         if lag > self.stamp_lag_max_ns and self.samples > CLOCK_WINDOW:
             self.stamp_lag_max_ns = lag
@@ -514,29 +549,36 @@ class DriverNode(Node):
         self.commands.add(stamp_ns)
         self._held_idx = idx
         self._stale = False
-        seq = idx % SEQ_MODULUS
-        if msg.header.frame_id != BALANCING:
+        self._send(self._command_frame(idx % SEQ_MODULUS, u, msg.header.frame_id))
+        if idx > self._answered_idx:
+            # every first answer to a sample, also a late one: late ones are the tail
+            late_ns = self._now_ns() - stamp_ns
+            self.latency.add(late_ns * 1e-3)
+            if late_ns > self.period_ns and idx == self._latest_idx:
+                self.misses += 1         # (once sample k + 1 is read, _on_sample counts it)
+            self._answered_idx = idx
+
+    def _command_frame(self, seq: int, u: float, supervisor_state: str) -> Command:
+        """The frame that answers sample ``seq`` with u (V): 0 unless the output may follow."""
+        if supervisor_state != BALANCING:
             if u != 0.0:
                 self.disabled_commands += 1
             if self._rearm and not self._latest_flags & SampleFlag.WATCHDOG_TRIPPED:
-                self.get_logger().info(f'controller left balancing ({msg.header.frame_id!r}):'
+                self.get_logger().info(f'controller left balancing ({supervisor_state!r}):'
                                        f' output may follow it again ({self._rearm})')
                 self._rearm = ''
-            self._send(Command.stop(seq))
-            return
+            return Command.stop(seq)
         if self._estop or self._fault or self._rearm:
             self.inhibited += 1
-            self._send(Command.stop(seq))
-            return
+            return Command.stop(seq)
         if self._limit_reason:
             self.limit_zeroed += 1
             self.get_logger().warn(f'output 0: {self._limit_reason}', throttle_duration_sec=1.0)
-            self._send(Command.stop(seq))
-            return
-        limit = cfg.calibration.u_max
-        if abs(u) > limit:
+            return Command.stop(seq)
+        calibration = self.config.calibration
+        if abs(u) > calibration.u_max:
             self.clamped += 1
-        self._send(Command(seq, cfg.calibration.command_code(u), True))
+        return Command(seq, calibration.command_code(u), True)
 
     # --- services -------------------------------------------------------------------
 
@@ -638,6 +680,7 @@ class DriverNode(Node):
             'crc_errors': st.crc_errors, 'malformed': st.malformed,
             'bytes_discarded': st.bytes_discarded,
             'commands': self.commands.received, 'command_rate_hz': self.commands.rate(),
+            'dropped_commands': self.commands.dropped,
             'frames_sent': self.link.frames_sent, 'send_overruns': self.link.send_overruns,
             'late_commands': self.late_commands, 'stale_commands': self.stale_commands,
             'unknown_stamp': self.unknown_stamp, 'rejected_non_finite': self.rejected,
@@ -653,6 +696,14 @@ class DriverNode(Node):
             'estopped': self._estop,
             'stamp_lag_us': (self._latest_arrival_ns - self._latest_stamp_ns) * 1e-3,
             'stamp_lag_max_us': self.stamp_lag_max_ns * 1e-3,
+            'misses': self.misses, 'batched_samples': self.batched_samples,
+            **self.latency.summary('latency'),
+            'period_p1_us': self.arrival_period.percentile(1.0),
+            'period_p50_us': self.arrival_period.percentile(50.0),
+            'period_p99_us': self.arrival_period.percentile(99.0),
+            **{f'realtime_{k}': v for k, v in self._realtime.applied.items()},
+            **({'realtime_warnings': '; '.join(self._realtime.warnings)}
+               if self._realtime.warnings else {}),
         }
 
     def destroy_node(self) -> None:

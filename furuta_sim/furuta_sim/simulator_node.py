@@ -98,8 +98,9 @@ class SimulatorNode(Node):
         self.wake = Histogram()             # realtime: tick time - the stamp it publishes
         self._last_tick_ns = 0
 
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
+        loop_qos = self._params.publisher_qos()
+        self._joint_pub = self.create_publisher(JointState, 'joint_states', loop_qos)
+        self._truth_pub = self.create_publisher(JointState, 'ground_truth', loop_qos)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
         joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)

@@ -129,6 +129,18 @@ DESIGN = (
 
 PERIOD = _f('period', 'sampling period h', 's', 1e-4, 0.1, True)
 
+#: Loop publishers (and, on the recorder, its loop subscriptions): one name on every node,
+#: set together (paper.yaml's /**), since a RELIABLE reader does not match a best-effort
+#: writer. Off by default: see the README (Recording) for the measured cost.
+RELIABLE_PUBLISHER = ParamSpec(
+    'reliable_recording', 'bool', 'offer the loop topics this node publishes RELIABLE '
+    '(keep last 2000: 2 s at 1 kHz) so a reliable recorder gets every sample; its own '
+    'subscriptions stay best effort', read_only=True)
+RELIABLE_RECORDER = ParamSpec(
+    'reliable_recording', 'bool', 'subscribe RELIABLE to the loop topics (every sample, '
+    'also when this process falls behind); needs reliable_recording on every publishing '
+    'node, else nothing matches and the recorder reports failed', read_only=True)
+
 #: Real-time settings of the process that samples the rig (furuta_core.realtime); all off
 #: by default, applied to every thread of the process, skipped with a warning if refused.
 REALTIME = (
@@ -194,6 +206,7 @@ SIMULATOR = (
     _f('sensors.tach_noise', 'tachometer noise std', 'rad/s', 0.0, 10.0, True),
     _f('sensors.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0, True),
     _f('sensors.tach_offset', 'tachometer offset', 'V', -1.0, 1.0, True),
+    RELIABLE_PUBLISHER,
     *REALTIME,
 )
 
@@ -202,6 +215,7 @@ THETA_FILTER = (
     _f('cutoff', 'natural frequency of the second-order theta low-pass', 'rad/s', 1.0, 2000.0,
        True),
     _f('damping', 'damping ratio of the theta low-pass', '', 0.1, 2.0, True),
+    RELIABLE_PUBLISHER,
 )
 
 SUPERVISOR = (
@@ -227,7 +241,8 @@ CONTROLLER = (PERIOD, *MODEL, *DESIGN,
                         '', -1e4, 1e4, read_only=True, length=4),
               *SUPERVISOR, *EXCITATION,
               _f('inject_delay', 'fault injection for tests: sleep this long in every state '
-                 'callback (0: off)', 's', 0.0, 0.1))
+                 'callback (0: off)', 's', 0.0, 0.1),
+              RELIABLE_PUBLISHER)
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,
@@ -250,6 +265,7 @@ COMPENSATOR = (
     _f('lugre.spr_zero', 'designed K: the free zero of G(s)', 'rad/s', 1e-3, 1e4),
     _f('lugre.spr_gain', 'designed K: K B, the high-frequency gain of G / sigma1', '', 1e-9,
        1e6),
+    RELIABLE_PUBLISHER,
 )
 
 RECORDER = (
@@ -260,6 +276,7 @@ RECORDER = (
     ParamSpec('overwrite', 'bool', 'replace an existing bag at bag_path', read_only=True),
     ParamSpec('run_info', 'str', 'JSON description of the run, stored in the bag',
               read_only=True),
+    RELIABLE_RECORDER,
 )
 
 DRIVER = (
@@ -301,6 +318,8 @@ DRIVER = (
        1000.0),
     _f('limits.theta_max', 'driver cut-off: output 0 while |theta| exceeds this', 'rad', 0.01,
        0.79),
+    *REALTIME,
+    RELIABLE_PUBLISHER,
 )
 
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {

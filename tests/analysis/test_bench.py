@@ -90,5 +90,5 @@ def test_command_line(capsys: object) -> None:
                                       '--executor', 'both', '--duration', '5'])
     assert (args.deploy, args.executor, args.duration, args.floor) == (
         'composed', 'both', 5.0, 'concurrent')
-    args = build_parser().parse_args(['bench', '--driver', 'hw'])
-    assert bench.run(args) == 2
+    args = build_parser().parse_args(['bench', '--driver', 'hw', '--duration', '1'])
+    assert bench.run(args) == 2      # too short to measure anything

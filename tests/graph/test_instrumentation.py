@@ -2,13 +2,17 @@
 
 Realtime, composed (one process: the delayed callback also holds up the simulator's tick,
 the case where a miss is easy to overlook), once with ``controller.inject_delay`` = 2 ms
-and once without. Only counts and relations are asserted, never absolute times.
+and once without; the same on the driver and a board emulator. Only counts and relations
+are asserted, never absolute times.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
+from furuta_bringup.bench import DRIVER_SETS, BoardEmulator
 from furuta_bringup.graph import GraphRun, RunOptions
 
 pytestmark = pytest.mark.graph
@@ -62,3 +66,34 @@ def test_an_injected_controller_delay_is_counted_as_misses() -> None:
     # the controller counts its own overlong callbacks
     assert slow['controller']['overruns'] >= 0.9 * slow['controller']['received']
     assert fast['controller']['overruns'] < slow['controller']['overruns']
+
+
+def driver_run(tmp_path: Path, delay: float) -> dict[str, float]:
+    """3 s of the composed graph on the driver and a board emulator; the driver's report."""
+    emulator = BoardEmulator(tmp_path / f'board-{delay:g}', ())
+    try:
+        opts = RunOptions(compensator='none', mode='realtime', deploy='composed', duration=3.0,
+                          watch_loop=False, timeout=60.0, driver='hw', port=str(emulator.link),
+                          sets={'controller': {'inject_delay': delay, 'stale_after': 0.1},
+                                'driver': dict(DRIVER_SETS)})
+        with GraphRun(opts) as run:
+            result = run.run()
+    finally:
+        emulator.stop()
+    assert not result.dead, result.problems
+    return {k: float(v) for k, v in result.reports['driver'].values.items() if _is_number(v)}
+
+
+@pytest.mark.flaky(reruns=2)   # realtime on a shared machine: the fast run must stay fast
+def test_the_driver_counts_an_injected_controller_delay_as_misses(tmp_path: Path) -> None:
+    slow, fast = driver_run(tmp_path, DELAY), driver_run(tmp_path, 0.0)
+    print(f"\ndriver with {DELAY * 1e3:g} ms delay: samples={slow['samples']:.0f} "
+          f"misses={slow['misses']:.0f} latency p50={slow['latency_p50_us']:.0f} us; "
+          f"without: samples={fast['samples']:.0f} misses={fast['misses']:.0f} "
+          f"latency p50={fast['latency_p50_us']:.0f} us")
+    for drv in (slow, fast):
+        assert drv['samples'] >= 2000 and drv['latency_count'] > 0
+    # a 2 ms controller answers at most every other 1 ms sample, each one late
+    assert slow['misses'] / slow['samples'] > 0.8
+    assert slow['latency_p50_us'] >= DELAY * 1e6 > fast['latency_p50_us']
+    assert fast['misses'] / fast['samples'] < 0.5 * slow['misses'] / slow['samples']

@@ -28,6 +28,11 @@ def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
         assert KEYS <= set(row), KEYS - set(row)
         assert row['samples'] == 4000 and row['dropped'] == 0
         assert row['sigma_phi'] is not None and row['sigma_phi'] >= 0.0
+        # the simulator's timing health travels in the bag: its latency histogram too
+        timing = row['timing']
+        assert timing['node'] == '/simulator' and timing['misses'] == 0
+        assert timing['latency_count'] >= 1000      # the last report recorded
+        assert 0 < timing['latency_p50_us'] <= timing['latency_p99_us']
     assert rows[0]['ratio']['sigma_phi'] > 0
     assert Path(result['report']).is_file()
     figures = sorted(p.name for p in Path(result['figures']).glob('*.png'))

@@ -1,18 +1,25 @@
-"""The recorder in a real graph: round trip, a second reader, SIGINT and SIGKILL mid-run."""
+"""The recorder in a real graph: round trip, a second reader, SIGINT and SIGKILL mid-run,
+reliable recording (nothing lost on a starved machine; a mismatch is a failure)."""
 
 from __future__ import annotations
 
+import json
 import signal
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from furuta_bringup.graph import GraphRun, RunOptions
-from furuta_bringup.recorder_node import repair_bag
+from furuta_bringup.recorder_node import LOOP_TOPICS, repair_bag
+from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 from furuta_core.closed_loop import ClosedLoop, resolve_all
 from furuta_core.rig import EPOCH_NS
 
@@ -35,9 +42,11 @@ def read_topic(bag: Path, topic: str) -> dict[int, object]:
 
 
 def run_with_bag(bag: Path, storage: str, duration: float, kill: signal.Signals | None = None,
-                 kill_at_bytes: int = 0):
+                 kill_at_bytes: int = 0, deploy: str = 'processes',
+                 reliable: bool | None = None):
     opts = RunOptions(compensator='lugre', duration=duration, sets=START, bag=str(bag),
-                      storage=storage, timeout=120.0)
+                      storage=storage, timeout=120.0, deploy=deploy,
+                      reliable_recording=reliable)
     run = GraphRun(opts)
     if kill is not None:
         def killer() -> None:
@@ -57,7 +66,7 @@ def run_with_bag(bag: Path, storage: str, duration: float, kill: signal.Signals 
 
 
 # best effort (the loop's QoS) can lose a message when another job starves the recorder;
-# such a run is retried (see the closing note of issue 6: a reliable recording option)
+# such a run is retried (reliable_recording is the loss-free option, tested below)
 @pytest.mark.flaky(reruns=2)
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_round_trip_equals_what_the_nodes_published(tmp_path: Path, storage: str) -> None:
@@ -128,3 +137,56 @@ def test_sigkill_mid_run_leaves_what_was_flushed_readable(tmp_path: Path) -> Non
     assert len(states) > 0
     ks = sorted(states)
     assert ks == list(range(ks[0], ks[-1] + 1, 1_000_000)), 'the recovered prefix has gaps'
+
+
+@pytest.fixture
+def busy_cores() -> Iterator[None]:
+    """Two CPU-bound processes (one per core of the CI machine) while the test runs:
+    the starved recorder that made best-effort bags lose samples. Killed by pid, also
+    when the test fails."""
+    procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                              start_new_session=True) for _ in range(2)]
+    try:
+        yield
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+
+
+def recorder_summary(bag: Path) -> dict[str, dict[str, int]]:
+    """The recorder's own tally (messages, sample gaps per topic) from metadata.yaml."""
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    return json.loads(meta['rosbag2_bagfile_information']['custom_data'][RECORDER_SUMMARY])
+
+
+# No rerun: with reliable_recording a lost sample is a bug, not bad luck on a busy machine.
+@pytest.mark.parametrize('deploy', ['processes', 'composed'])
+def test_reliable_recording_loses_nothing_in_lockstep_under_load(
+        tmp_path: Path, deploy: str, busy_cores: None) -> None:
+    bag = tmp_path / 'run'
+    duration = 5.0
+    result = run_with_bag(bag, 'mcap', duration, deploy=deploy, reliable=True)
+    assert result.ok, result.problems
+    assert result.reports['recorder'].values.get('reliable') == 'True'
+    n = int(duration * 1000)
+    summary = recorder_summary(bag)
+    for topic in LOOP_TOPICS:
+        # more than n messages is fine: a lockstep retransmit sends a sample again
+        assert summary[f'/{topic}']['sample_gaps'] == 0, topic
+        assert summary[f'/{topic}']['messages'] >= n, topic
+        stamps = read_topic(bag, f'/{topic}')
+        assert [(s - EPOCH_NS) // 1_000_000 for s in sorted(stamps)] == list(range(n)), topic
+
+
+def test_reliable_recorder_against_best_effort_publishers_fails_the_run(tmp_path: Path) -> None:
+    # a RELIABLE reader never matches a best-effort writer: the recorder must say so, not
+    # write a bag without the loop topics
+    only_recorder = tmp_path / 'recorder_only.yaml'
+    only_recorder.write_text('recorder:\n  ros__parameters:\n    reliable_recording: true\n')
+    opts = RunOptions(duration=1.0, sets=START, bag=str(tmp_path / 'run'),
+                      params=[str(only_recorder)], timeout=60.0)
+    with GraphRun(opts) as run:
+        result = run.run()
+    assert any('incompatible' in p and 'reliable_recording' in p for p in result.problems), \
+        result.problems

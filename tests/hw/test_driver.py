@@ -465,6 +465,14 @@ def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
           f"{drv['stamp_lag_max_us']} corrupted={drv['corrupted_frames']}")
     assert drv['state'] == 'running' and drv['output_inhibited'] == ''
     assert int(drv['samples']) > 4000
+    # the driver's timing health, the simulator's keys: every command it wrote is timed
+    print(f"driver latency p50/p99/max {drv['latency_p50_us']}/{drv['latency_p99_us']}/"
+          f"{drv['latency_max_us']} us, misses {drv['misses']}, period p1/p50/p99 "
+          f"{drv['period_p1_us']}/{drv['period_p50_us']}/{drv['period_p99_us']} us")
+    assert int(drv['latency_count']) > 4000
+    assert 0 < float(drv['latency_p50_us']) <= float(drv['latency_p99_us'])
+    assert 0 <= int(drv['misses']) < int(drv['samples'])
+    assert 500 < float(drv['period_p50_us']) <= 1500    # samples arrive at about 1 kHz
     assert int(drv['rejected_non_finite']) == 0
     text = (tmp_path / 'emulator.err').read_text()
     assert 'operator lets go of the pendulum' in text
@@ -614,17 +622,26 @@ def test_board_watchdog_trips_when_the_pc_stops_sending(tmp_path: Path) -> None:
 
 
 def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) -> None:
-    """Units and stamps of the published samples: the driver's view of the emulator."""
+    """Units and stamps of the published samples: the driver's view of the emulator.
+
+    With two of the real-time options on (those an unprivileged process may set), which the
+    diagnostics must report.
+    """
     with processes() as procs, observer() as obs:
         link = start_emulator(procs, tmp_path, '--initial-theta', '0.1', '--seed', '2')
-        overrides = write_overrides(tmp_path, {'driver': {'port': str(link)}})
+        overrides = write_overrides(tmp_path, {'driver': {
+            'port': str(link), 'realtime': {'timer_slack_ns': 1, 'cpu_affinity': '0'}}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         got: list[Any] = []
         from sensor_msgs.msg import JointState
 
         from furuta_control.node_support import CONTROL_QOS
         obs.node.create_subscription(JointState, 'joint_states', got.append, CONTROL_QOS)
-        obs.spin_until(lambda: len(got) > 300, 30.0, 'samples', procs)
+        obs.spin_until(lambda: len(got) > 300 and bool(obs.of('/driver')), 30.0, 'samples',
+                       procs)
+    report = obs.last('/driver')
+    assert report['realtime_timer_slack_ns'] == '1'
+    assert report['realtime_cpu_affinity'] == '0'
     msg = got[-1]
     assert list(msg.name) == ['arm', 'pendulum']
     assert msg.position[1] == pytest.approx(0.1, abs=2e-3)      # held at 0.1 rad

@@ -309,10 +309,14 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
         row[f'latency_{p}_ratio'] = _ratio(row[f'latency_{p}_us'], row['floor_p99_us'])
     controller = result.reports.get('controller')
     row['controller_state'] = controller.message if controller is not None else None
+    faulted_in_run = any(p.startswith('controller fault') for p in result.problems)
+    if row['controller_state'] == 'fault' and not faulted_in_run:
+        # the last report comes after the simulator finished: the state went stale then
+        row['controller_state'] = 'ran to the end'
     row['realtime'] = {k[len('realtime_'):]: v for k, v in values.items()
                        if k.startswith('realtime_')}
     row['problems'] = [p for p in result.problems if not p.startswith('controller fault')]
-    if controller is not None and controller.message == 'fault':
+    if row['controller_state'] == 'fault':
         row['fault_reason'] = controller.values.get('fault_reason', '')
     return row
 

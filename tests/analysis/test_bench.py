@@ -92,3 +92,24 @@ def test_command_line(capsys: object) -> None:
         'composed', 'both', 5.0, 'concurrent')
     args = build_parser().parse_args(['bench', '--driver', 'hw', '--duration', '1'])
     assert bench.run(args) == 2      # too short to measure anything
+
+
+def test_controller_state_after_the_end_and_the_driver_summary() -> None:
+    result = fake_result()
+    floor = {'floor_p99_us': 300.0}
+    # stale only after the simulator finished: no problem was recorded, the run was fine
+    result.reports['controller'] = report('controller', 'fault', fault_reason='state stale')
+    row = bench.summarise('composed', 'events', True, result, floor, 1.0)
+    assert row['controller_state'] == 'ran to the end' and 'fault_reason' not in row
+    result.problems = ['controller fault: pendulum fell']
+    row = bench.summarise('composed', 'events', True, result, floor, 1.0)
+    assert row['controller_state'] == 'fault' and row['fault_reason'] == 'state stale'
+    # on the driver: its report, lost samples as the overruns, batched samples kept
+    result.reports['driver'] = report('driver', 'running', samples=5000, misses=50,
+                                      lost_samples=10, batched_samples=30,
+                                      latency_p99_us=1200, dropped_commands=12)
+    row = bench.summarise('composed', 'events', True, result, floor, 1.0, driver='hw')
+    assert (row['driver'], row['samples'], row['misses'], row['overruns']) == (
+        'hw', 5000, 50, 10)
+    assert row['batched_samples'] == 30 and row['latency_p99_ratio'] == 4.0
+    assert row['drops']['command@driver'] == 12

@@ -246,9 +246,35 @@ class Monitor(Node):
             if have_p < pubs or have_s - own < subs:
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
+        missing += self._unmatched_writers(hardware)
         if lockstep and self.count_subscribers('/clock') < len(SIM_TIME_NODES):
             missing.append(f'/clock ({self.count_subscribers("/clock")}/'
                            f'{len(SIM_TIME_NODES)} subscribers)')
+        return missing
+
+
+    def _unmatched_writers(self, hardware: bool) -> list[str]:
+        """Loop writers that have not matched every reader the graph shows yet.
+
+        The graph's counts say a subscription exists, not that each publisher has matched
+        it; the nodes report ``<topic>.matched`` per publisher in their diagnostics.
+        """
+        missing = []
+        writers = ('driver' if hardware else 'simulator', 'theta_filter', 'controller',
+                   'friction_compensator')
+        loop = {self.resolve_topic_name(t) for t in LOOP_TOPICS}
+        for node in writers:
+            report = self.reports.get(node)
+            if report is None:
+                missing.append(f'{node} (no diagnostics yet)')
+                continue
+            for key, value in report.values.items():
+                topic = key[:-len('.matched')]
+                if key.endswith('.matched') and topic in loop:
+                    readers = self.count_subscribers(topic)
+                    if int(value) < readers:
+                        missing.append(f'{topic} ({node} has matched {value}/{readers} '
+                                       'subscriptions)')
         return missing
 
 
@@ -422,6 +448,10 @@ class GraphRun:
             executor.spin_once(timeout_sec=0.05)
             if self.dead():
                 raise BringupError(self._death_text('before the loop started'))
+            recorder = monitor.reports.get('recorder')
+            if recorder is not None and recorder.message == 'failed':
+                # e.g. QoS that can never match: the writers would never match it either
+                raise BringupError('recorder: ' + recorder.values.get('failure', '?'))
             missing = monitor.unmatched(lockstep, bool(opts.bag), hardware)
             if not missing and (hardware or monitor.start_client.service_is_ready()):
                 matched_at = matched_at or time.monotonic()

@@ -320,15 +320,24 @@ class Diagnostics:
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
     def publish(self) -> None:
-        """Publish the current report now."""
+        """Publish the current report now, with ``<topic>.matched`` per publisher."""
         level, message, values = self._report()
+        # the subscriptions each writer has matched (not the graph's view): a run starts
+        # only once every writer has matched every reader, or a reliable recorder misses
+        # the first samples of a writer that had not matched it yet
+        matched = {f'{pub.topic_name}.matched': pub.get_subscription_count()
+                   for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
         status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
                                   hardware_id=self._name,
                                   values=[KeyValue(key=k, value=_fmt(v))
-                                          for k, v in values.items()])
+                                          for k, v in {**values, **matched}.items()])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
+
+
+#: publishers every node has, left out of the ``.matched`` counts
+_UNREPORTED = frozenset(('/rosout', '/parameter_events', '/diagnostics'))
 
 
 def _fmt(value: Any) -> str:

@@ -17,7 +17,7 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from furuta_bringup.graph import GraphRun, RunOptions
+from furuta_bringup.graph import BringupError, GraphRun, RunOptions
 from furuta_bringup.recorder_node import LOOP_TOPICS, repair_bag
 from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 from furuta_core.closed_loop import ClosedLoop, resolve_all
@@ -186,7 +186,8 @@ def test_reliable_recorder_against_best_effort_publishers_fails_the_run(tmp_path
     only_recorder.write_text('recorder:\n  ros__parameters:\n    reliable_recording: true\n')
     opts = RunOptions(duration=1.0, sets=START, bag=str(tmp_path / 'run'),
                       params=[str(only_recorder)], timeout=60.0)
-    with GraphRun(opts) as run:
-        result = run.run()
-    assert any('incompatible' in p and 'reliable_recording' in p for p in result.problems), \
-        result.problems
+    with GraphRun(opts) as run, pytest.raises(BringupError) as failed:
+        run.run()
+    # before the loop starts: the writers can never match that recorder
+    assert 'recorder' in str(failed.value) and 'incompatible' in str(failed.value)
+    assert 'reliable_recording' in str(failed.value)

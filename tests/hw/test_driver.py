@@ -641,6 +641,8 @@ def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) ->
                        procs)
     report = obs.last('/driver')
     assert report['realtime_timer_slack_ns'] == '1'
+    # the writer reports the subscriptions it has matched: this test's, at least
+    assert int(report['/joint_states.matched']) >= 1
     assert report['realtime_cpu_affinity'] == '0'
     msg = got[-1]
     assert list(msg.name) == ['arm', 'pendulum']

@@ -49,11 +49,12 @@ from furuta_control.node_support import (
     OK,
     WARN,
     Diagnostics,
+    JointSample,
     ParameterBinding,
     StampCounter,
-    ns_to_stamp,
+    as_sample,
+    joint_state_subscription,
     run_nodes,
-    stamp_to_ns,
 )
 from furuta_core.errors import InputError, ParameterError
 from furuta_core.loop import period_ns
@@ -216,10 +217,13 @@ class DriverNode(Node):
         self._rate_samples = 0
         self._rate_t = time.monotonic()
 
-        self._joint_msg = JointState(name=list(JOINTS))
+        # built once and filled in place per sample (no per-sample allocation)
+        self._joint_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
+                                     velocity=[0.0, math.nan])
         self._joint_pub = self.create_publisher(JointState, 'joint_states',
                                                 self._params.publisher_qos())
-        self.create_subscription(JointState, 'command', self._on_command, CONTROL_QOS)
+        # raw + the loop nodes' CDR decoder: no Python JointState per command
+        joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
         self.create_service(Trigger, '~/estop', self._on_estop)
         self.create_service(Trigger, '~/reset', self._on_reset)
         self.create_service(Trigger, '~/zero', self._on_zero)
@@ -355,9 +359,11 @@ class DriverNode(Node):
         except InputError:   # cannot happen for a decoded frame; never publish garbage
             return
         msg = self._joint_msg
-        msg.header.stamp = ns_to_stamp(stamp)
-        msg.position = [phi, theta]
-        msg.velocity = [phi_dot, math.nan]   # the pendulum velocity is not measured
+        header_stamp = msg.header.stamp
+        header_stamp.sec, header_stamp.nanosec = divmod(stamp, 1_000_000_000)
+        position = msg.position
+        position[0], position[1] = phi, theta
+        msg.velocity[0] = phi_dot              # [1] stays NaN: the pendulum rate is not measured
         self._joint_pub.publish(msg)
 
         self._idx_of_stamp[stamp] = idx
@@ -524,7 +530,8 @@ class DriverNode(Node):
             return self._rearm + ': waiting for the controller to re-arm'
         return self._limit_reason
 
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointSample | JointState) -> None:
+        msg = as_sample(msg)          # the subscription delivers JointSample; tests call it too
         try:
             u = float(msg.effort[0])
         except IndexError:
@@ -534,7 +541,7 @@ class DriverNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite command refused', throttle_duration_sec=1.0)
             return
-        stamp_ns = stamp_to_ns(msg.header.stamp)
+        stamp_ns = msg.stamp_ns
         idx = self._idx_of_stamp.get(stamp_ns)
         if idx is None:
             self.unknown_stamp += 1     # not a sample of this session (or long gone)
@@ -549,7 +556,7 @@ class DriverNode(Node):
         self.commands.add(stamp_ns)
         self._held_idx = idx
         self._stale = False
-        self._send(self._command_frame(idx % SEQ_MODULUS, u, msg.header.frame_id))
+        self._send(self._command_frame(idx % SEQ_MODULUS, u, msg.frame_id))
         if idx > self._answered_idx:
             # every first answer to a sample, also a late one: late ones are the tail
             late_ns = self._now_ns() - stamp_ns

@@ -771,8 +771,12 @@ def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) ->
         link = start_emulator(procs, tmp_path, '--initial-theta', '0.0', '--drop', '0.02',
                               '--stall-at', '1.0', '--stall-for', '0.3', '--fault-at', '2.5',
                               '--fault-for', '0.5')
+        # stalled after 0.2 s, a new HELLO only after 0.4 s: the 0.3 s stall ends in the
+        # same session, so the board's next sample carries TX_OVERRUN (a new session would
+        # start clean, and which comes first after the stall is a race)
         overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
-                                                          'board_watchdog_ms': 100}})
+                                                          'board_watchdog_ms': 100,
+                                                          'sample_timeout': 0.2}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         obs.spin_until(lambda: obs.samples > 100, 30.0, 'samples', procs)
         obs.mode = 'balancing'
@@ -792,7 +796,7 @@ def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) ->
         drv = obs.last('/driver')
     assert drv['state'] == 'running' and 're-arm' in drv['output_inhibited']
     assert int(drv['lost_samples']) > 0.01 * int(drv['samples'])   # 2 % dropped + the stall
-    assert int(drv['tx_overruns']) >= 1                           # the stall, as flagged
+    assert int(drv['tx_overruns']) >= 1, drv                       # the stall, as flagged
     text = next(q for q in procs if q.name == 'driver').output()
     assert 'no sample from the board' in text and 'BOARD_FAULT' in text
     assert 'Traceback' not in text

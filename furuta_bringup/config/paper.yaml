@@ -106,7 +106,7 @@ recorder:
     overwrite: false
     run_info: ''                  # furuta run fills it with the run's JSON description
 
-driver:                           # furuta_hw driver node (the real rig); see furuta_hw/README_hw.md
+driver:                           # furuta_hw driver node (the real rig); README 'Hardware'
   ros__parameters:
     port: /dev/ttyACM0
     baud: 921600                  # bit/s; PROTOCOL.md "Baud rate" has the budget

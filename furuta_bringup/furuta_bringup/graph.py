@@ -252,7 +252,6 @@ class Monitor(Node):
                            f'{len(SIM_TIME_NODES)} subscribers)')
         return missing
 
-
     def _unmatched_writers(self, hardware: bool) -> list[str]:
         """Loop writers that have not matched every reader the graph shows yet.
 
@@ -260,8 +259,7 @@ class Monitor(Node):
         it; the nodes report ``<topic>.matched`` per publisher in their diagnostics.
         """
         missing = []
-        writers = ('driver' if hardware else 'simulator', 'theta_filter', 'controller',
-                   'friction_compensator')
+        writers = ('driver' if hardware else 'simulator', *SIM_TIME_NODES)
         loop = {self.resolve_topic_name(t) for t in LOOP_TOPICS}
         for node in writers:
             report = self.reports.get(node)
@@ -269,8 +267,8 @@ class Monitor(Node):
                 missing.append(f'{node} (no diagnostics yet)')
                 continue
             for key, value in report.values.items():
-                topic = key[:-len('.matched')]
-                if key.endswith('.matched') and topic in loop:
+                topic = key.removesuffix('.matched')
+                if topic != key and topic in loop:
                     readers = self.count_subscribers(topic)
                     if int(value) < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '

@@ -126,16 +126,25 @@ def install_fast_chunk_close(writer: Writer) -> bool:
     The replacement writes the same bytes in ~1 ms. Only for the rosbags versions it was
     checked against; otherwise the writer is left as it is. True if installed.
     """
+    storage = _checked_mcap_storage(writer, ('chunk', 'chunks', 'bio', 'compressor',
+                                             'compression', 'close_chunk'))
+    if storage is None:
+        return False
+    storage.close_chunk = lambda: _close_chunk(storage)
+    return True
+
+
+def _checked_mcap_storage(writer: Writer, attributes: Sequence[str]) -> Any | None:
+    """The writer's McapWriter if it is a rosbags version the fast paths were checked
+    against and has ``attributes``, else None (the writer is then left as it is)."""
     from importlib.metadata import version
 
     storage = getattr(writer, 'storage', None)
     if (type(storage).__name__ != 'McapWriter'
             or not version('rosbags').startswith(_FAST_CLOSE_VERSIONS)
-            or not all(hasattr(storage, a) for a in ('chunk', 'chunks', 'bio', 'compressor',
-                                                      'compression', 'close_chunk'))):
-        return False
-    storage.close_chunk = lambda: _close_chunk(storage)
-    return True
+            or not all(hasattr(storage, a) for a in attributes)):
+        return None
+    return storage
 
 
 _MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # op 0x05, length, channel, sequence, log/publish time
@@ -150,17 +159,11 @@ def install_fast_write(writer: Writer) -> bool:
     writes the same bytes in ~2 us; anything unusual (a closed writer, a connection it
     does not know) goes to rosbags' own write and its errors. True if installed.
     """
-    from importlib.metadata import version
-
     from rosbags.rosbag2.enums import CompressionMode
 
-    storage = getattr(writer, 'storage', None)
-    if (type(storage).__name__ != 'McapWriter'
-            or not version('rosbags').startswith(_FAST_CLOSE_VERSIONS)
-            or writer.compression_mode == CompressionMode.MESSAGE
-            or not all(hasattr(storage, a) for a in ('chunk', 'channel_stats',
-                                                      'message_start_time',
-                                                      'message_end_time'))):
+    storage = _checked_mcap_storage(writer, ('chunk', 'channel_stats', 'message_start_time',
+                                             'message_end_time'))
+    if storage is None or writer.compression_mode == CompressionMode.MESSAGE:
         return False
     original = writer.write
     counts = writer.counts

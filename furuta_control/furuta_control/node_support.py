@@ -42,6 +42,7 @@ from sensor_msgs.msg import JointState
 
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
+from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
 
 #: Control path: best effort, keep last, small depth (design: drops are counted, not hidden).
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -303,6 +304,17 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
                 return
         callback(sample)
     return node.create_subscription(JointState, topic, on_raw, qos, raw=True)
+
+
+def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> RealtimeReport:
+    """Apply the node's ``realtime.*`` parameters to its process and log the outcome."""
+    report = apply_realtime(RealtimeSettings.from_params(values))
+    for warning in report.warnings:
+        node.get_logger().warn(f'realtime: {warning}')
+    if report.applied:
+        node.get_logger().info('realtime: ' + ', '.join(
+            f'{k}={v}' for k, v in report.applied.items()))
+    return report
 
 
 # --- diagnostics --------------------------------------------------------------------

@@ -52,6 +52,7 @@ from furuta_control.node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     as_sample,
     joint_state_subscription,
     run_nodes,
@@ -59,7 +60,6 @@ from furuta_control.node_support import (
 from furuta_core.errors import InputError, ParameterError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_int, get_str
-from furuta_core.realtime import RealtimeSettings, apply_realtime
 from furuta_core.timing import Histogram
 
 from .calibration import Calibration, Limits
@@ -147,12 +147,7 @@ class DriverNode(Node):
         # the reader thread and the executor share the GIL: hand it over quickly (1 kHz loop)
         sys.setswitchinterval(min(sys.getswitchinterval(), 0.0005))
         # before the reader thread starts: it inherits the policy, affinity and slack
-        self._realtime = apply_realtime(RealtimeSettings.from_params(self._params.values))
-        for warning in self._realtime.warnings:
-            self.get_logger().warn(f'realtime: {warning}')
-        if self._realtime.applied:
-            self.get_logger().info('realtime: ' + ', '.join(
-                f'{k}={v}' for k, v in self._realtime.applied.items()))
+        self._realtime = apply_realtime_options(self, self._params.values)
         self.period_ns = cfg.period_ns
         self.clock = SampleClock(cfg.period_ns, CLOCK_WINDOW)
         self.link = BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns)
@@ -705,12 +700,8 @@ class DriverNode(Node):
             'stamp_lag_max_us': self.stamp_lag_max_ns * 1e-3,
             'misses': self.misses, 'batched_samples': self.batched_samples,
             **self.latency.summary('latency'),
-            'period_p1_us': self.arrival_period.percentile(1.0),
-            'period_p50_us': self.arrival_period.percentile(50.0),
-            'period_p99_us': self.arrival_period.percentile(99.0),
-            **{f'realtime_{k}': v for k, v in self._realtime.applied.items()},
-            **({'realtime_warnings': '; '.join(self._realtime.warnings)}
-               if self._realtime.warnings else {}),
+            **self.arrival_period.spread('period'),
+            **self._realtime.diagnostics(),
         }
 
     def destroy_node(self) -> None:

@@ -43,13 +43,13 @@ from furuta_control.node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     as_sample,
     joint_state_subscription,
     run_nodes,
 )
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
-from furuta_core.realtime import RealtimeSettings, apply_realtime
 from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram
 
@@ -72,12 +72,7 @@ class SimulatorNode(Node):
         self.period_ns = period_ns(get_float(values, 'period'))
         self.duration_ns = round(get_float(values, 'duration') * 1e9)
         self._apply_runtime(values)
-        self._realtime = apply_realtime(RealtimeSettings.from_params(values))
-        for warning in self._realtime.warnings:
-            self.get_logger().warn(f'realtime: {warning}')
-        if self._realtime.applied:
-            self.get_logger().info('realtime: ' + ', '.join(
-                f'{k}={v}' for k, v in self._realtime.applied.items()))
+        self._realtime = apply_realtime_options(self, values)
 
         self.commands = StampCounter(self.period_ns)
         self.misses = 0
@@ -365,15 +360,11 @@ class SimulatorNode(Node):
             'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
             'rejected_non_finite': self.rejected, 'ignored_not_enabled': self.disabled_commands,
             **self.latency.summary('latency'),
-            'period_p1_us': self.period.percentile(1.0),
-            'period_p50_us': self.period.percentile(50.0),
-            'period_p99_us': self.period.percentile(99.0),
+            **self.period.spread('period'),
             'wake_p50_us': self.wake.percentile(50.0),
             'wake_p99_us': self.wake.percentile(99.0),
             'wake_max_us': self.wake.max_us,
-            **{f'realtime_{k}': v for k, v in self._realtime.applied.items()},
-            **({'realtime_warnings': '; '.join(self._realtime.warnings)}
-               if self._realtime.warnings else {}),
+            **self._realtime.diagnostics(),
         }
 
 

@@ -91,6 +91,13 @@ class RealtimeReport:
     applied: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
+    def diagnostics(self) -> dict[str, str]:
+        """``realtime_<setting>`` per applied setting, ``realtime_warnings`` if any."""
+        out = {f'realtime_{k}': v for k, v in self.applied.items()}
+        if self.warnings:
+            out['realtime_warnings'] = '; '.join(self.warnings)
+        return out
+
 
 def thread_ids() -> list[int]:
     """The ids of every thread of this process (Linux), else just this one."""

@@ -55,6 +55,10 @@ class Histogram:
                 f'{prefix}_p999_us': self.percentile(99.9),
                 f'{prefix}_max_us': self.max_us, f'{prefix}_count': self.count}
 
+    def spread(self, prefix: str) -> dict[str, float]:
+        """{prefix_p1_us, prefix_p50_us, prefix_p99_us}: e.g. the jitter of a period."""
+        return {f'{prefix}_p{p:g}_us': self.percentile(p) for p in (1.0, 50.0, 99.0)}
+
     def reset(self) -> None:
         """Forget everything."""
         self.counts = [0] * (BINS + 1)

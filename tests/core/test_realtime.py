@@ -48,3 +48,5 @@ def test_a_refused_setting_is_a_warning_and_changes_nothing() -> None:
     assert 'cpu_affinity' not in report.applied
     assert report.warnings and 'CPU affinity 4095 not applied' in report.warnings[0]
     assert os.sched_getaffinity(0) == before
+    assert report.diagnostics() == {'realtime_warnings': report.warnings[0]}
+    assert apply_realtime(RealtimeSettings()).diagnostics() == {}

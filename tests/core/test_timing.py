@@ -29,3 +29,12 @@ def test_overflow_and_empty() -> None:
     h.add(float('nan'))
     assert h.percentile(99.0) == 50_000.0
     assert h.summary('x')['x_count'] == 2
+
+
+def test_spread_of_a_period() -> None:
+    h = Histogram()
+    for us in [995.0] * 98 + [500.0, 2500.0]:
+        h.add(us)
+    # nearest rank, to the upper edge of its 10 us bin
+    assert h.spread('period') == {'period_p1_us': 510.0, 'period_p50_us': 1000.0,
+                                  'period_p99_us': 1000.0}

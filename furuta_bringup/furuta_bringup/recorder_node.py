@@ -37,6 +37,7 @@ from furuta_control.node_support import (
     ERROR,
     OK,
     WARN,
+    CallbackGuard,
     Diagnostics,
     ParameterBinding,
     run_nodes,
@@ -247,6 +248,7 @@ class RecorderNode(Node):
                                                  get_bool(values, 'overwrite'))
         self.failure = ''
         self.written = 0
+        self._guard = CallbackGuard(self)
         self.tallies: dict[str, TopicTally] = {}
         self._connections: dict[str, Any] = {}
         period = period_ns(get_float(values, 'period'))
@@ -257,7 +259,7 @@ class RecorderNode(Node):
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, self._guard.report(self._report))
 
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)
@@ -274,8 +276,8 @@ class RecorderNode(Node):
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
-            incompatible_qos=lambda info: self._incompatible(name, info))
-        self.create_subscription(msg_type, topic, on_raw, qos, raw=True,
+            incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
+        self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
                                  event_callbacks=events)
 
     def _incompatible(self, topic: str, info: Any) -> None:

@@ -7,6 +7,10 @@ Publishes ``linear_control`` (JointState, joint ``arm``, effort = u_bar in V) st
 the state's t_k; header.frame_id carries the supervisor state (``disarmed``, ``waiting``,
 ``balancing``, ``fault``), which the compensator forwards with the command and the
 driver/simulator obeys. ``~/arm`` and ``~/disarm`` (std_srvs/Trigger) re-arm and stop.
+
+A state stamped more than a few periods ahead of this node's own clock is refused and
+counted (``rejected_future_stamps``): it would otherwise be the newest state, answered
+with a future-stamped command, and would hide staleness (its age is negative).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from std_srvs.srv import Trigger
 
 from furuta_core.design import gain_from_params
 from furuta_core.excitation import Prbs, PrbsConfig
-from furuta_core.loop import linear_control, period_ns, stamp_seconds
+from furuta_core.loop import linear_control, period_ns, stamp_ahead, stamp_seconds
 from furuta_core.params import ParamValue, get_float
 from furuta_core.supervisor import Supervisor, SupervisorConfig, SupervisorState
 
@@ -31,6 +35,7 @@ from .node_support import (
     ERROR,
     OK,
     WARN,
+    CallbackGuard,
     Diagnostics,
     JointSample,
     ParameterBinding,
@@ -72,6 +77,7 @@ class ControllerNode(Node):
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
         self.counter = StampCounter(self.period_ns)
         self.rejected = 0
+        self.rejected_future = 0
         self.repeats = 0
         self._last_ns = -1
         self.overruns = 0
@@ -81,11 +87,12 @@ class ControllerNode(Node):
         self._out = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
         self._pub = self.create_publisher(JointState, 'linear_control',
                                           self._params.publisher_qos())
-        joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
-        self.create_service(Trigger, '~/arm', self._on_arm)
-        self.create_service(Trigger, '~/disarm', self._on_disarm)
-        self.create_timer(config.supervisor.stale_after, self._check_stale)
-        self._diag = Diagnostics(self, self._report)
+        self._guard = guard = CallbackGuard(self)
+        joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
+        self.create_service(Trigger, '~/arm', guard(self._on_arm))
+        self.create_service(Trigger, '~/disarm', guard(self._on_disarm))
+        self.create_timer(config.supervisor.stale_after, guard(self._check_stale))
+        self._diag = Diagnostics(self, guard.report(self._report))
 
     def _on_params(self, config: ControllerConfig, values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor
@@ -105,12 +112,18 @@ class ControllerNode(Node):
             self.repeats += 1
             self._pub.publish(self._out)
             return
+        now_ns = self.get_clock().now().nanoseconds
+        if stamp_ahead(stamp_ns, now_ns, self.period_ns):
+            self.rejected_future += 1
+            self.get_logger().warn('state stamped in the future dropped',
+                                   throttle_duration_sec=1.0)
+            return
         self._last_ns = stamp_ns
         if not all(math.isfinite(v) for v in x):
             self.rejected += 1
         self.counter.add(stamp_ns)
         self._last_state_ns = stamp_ns
-        age_ns = self.get_clock().now().nanoseconds - stamp_ns
+        age_ns = now_ns - stamp_ns
         if age_ns > self._stale_ns:
             self.supervisor.stale(age_ns * 1e-9)
         t = stamp_seconds(stamp_ns)
@@ -168,6 +181,7 @@ class ControllerNode(Node):
             'state': state.value, 'fault_reason': self.supervisor.fault_reason,
             'rate_hz': c.rate(), 'received': c.received, 'dropped': c.dropped,
             'out_of_order': c.out_of_order, 'rejected_non_finite': self.rejected,
+            'rejected_future_stamps': self.rejected_future,
             'overruns': self.overruns, 'state_age_max_us': self.latency_max_us,
             'transitions': self.supervisor.transitions, 'repeats': self.repeats,
         }

@@ -1,4 +1,10 @@
-"""theta_filter node: joint_states (phi, phi_dot, theta raw) -> state x (section 5.1)."""
+"""theta_filter node: joint_states (phi, phi_dot, theta raw) -> state x (section 5.1).
+
+Refused and counted, never filtered: a sample with a non-finite value, one outside the
+rig's sensor ranges (furuta_core.sensors.reading_violation), and one stamped more than a
+few periods ahead of this node's own clock (furuta_core.loop.stamp_ahead: it must never
+become the newest sample, nor travel on as a future-stamped state).
+"""
 
 from __future__ import annotations
 
@@ -9,13 +15,15 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from furuta_core.filters import ThetaFilter
-from furuta_core.loop import period_ns
+from furuta_core.loop import period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
+from furuta_core.sensors import reading_violation
 
 from .node_support import (
     CONTROL_QOS,
     ERROR,
     OK,
+    CallbackGuard,
     Diagnostics,
     JointSample,
     ParameterBinding,
@@ -35,15 +43,21 @@ class ThetaFilterNode(Node):
         super().__init__('theta_filter', **kwargs)  # type: ignore[arg-type]
         self._params = ParameterBinding(self, 'theta_filter', make_filter)
         self.filter: ThetaFilter = self._params.config
-        self.counter = StampCounter(period_ns(get_float(self._params.values, 'period')))
+        self.period_ns = period_ns(get_float(self._params.values, 'period'))
+        self.counter = StampCounter(self.period_ns)
         self.rejected = 0
+        self.rejected_range = 0
+        self.rejected_future = 0
         self.repeats = 0
         self._last_ns = -1
         # reused every sample, arrays filled in place
         self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
-        joint_state_subscription(self, 'joint_states', self._on_joint_states, CONTROL_QOS)
-        self._diag = Diagnostics(self, self._report)
+        # a step that raised leaves the filter state unknown: restart at the next input
+        self._guard = CallbackGuard(self, lambda: self.filter.reset())
+        joint_state_subscription(self, 'joint_states', self._guard(self._on_joint_states),
+                                 CONTROL_QOS)
+        self._diag = Diagnostics(self, self._guard.report(self._report))
 
     def _on_joint_states(self, msg: JointSample) -> None:
         try:
@@ -56,9 +70,20 @@ class ThetaFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
             return
+        violation = reading_violation(phi, phi_dot, theta)
+        if violation:
+            self.rejected_range += 1
+            self.get_logger().warn(f'joint state dropped: {violation}',
+                                   throttle_duration_sec=1.0)
+            return
         if msg.stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
             self.repeats += 1
             self._pub.publish(self._out)
+            return
+        if stamp_ahead(msg.stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
+            self.rejected_future += 1
+            self.get_logger().warn('joint state stamped in the future dropped',
+                                   throttle_duration_sec=1.0)
             return
         self._last_ns = msg.stamp_ns
         self.counter.add(msg.stamp_ns)
@@ -73,10 +98,13 @@ class ThetaFilterNode(Node):
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
         c = self.counter
-        level = ERROR if self.rejected else OK
+        level = ERROR if self.rejected or self.rejected_range or self.rejected_future else OK
         return level, 'filtering', {'rate_hz': c.rate(), 'received': c.received,
                                     'dropped': c.dropped, 'out_of_order': c.out_of_order,
                                     'rejected_non_finite': self.rejected,
+                                    'rejected_out_of_range': self.rejected_range,
+                                    'rejected_future_stamps': self.rejected_future,
+                                    'filter_resets': self.filter.resets,
                                     'repeats': self.repeats}
 
 

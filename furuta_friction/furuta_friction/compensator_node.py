@@ -8,6 +8,9 @@ supervisor state; the command is 0 unless the supervisor is balancing.
 Changing ``method`` or any compensator parameter at run time is allowed, also while
 balancing: a new compensator is built from the new values and starts from its reset
 state (z_hat = 0), which is logged. A refused value changes nothing.
+
+A state or u_bar stamped more than a few periods ahead of this node's own clock is refused
+and counted (``rejected_future_stamps``): it is never paired, answered or kept pending.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from furuta_control.node_support import (
     CONTROL_QOS,
     OK,
     WARN,
+    CallbackGuard,
     Diagnostics,
     JointSample,
     ParameterBinding,
@@ -34,7 +38,7 @@ from furuta_control.node_support import (
 from furuta_core.compensators import Compensator, compensator_from_params
 from furuta_core.design import gain_from_params
 from furuta_core.errors import InputError
-from furuta_core.loop import actuator_command, period_ns
+from furuta_core.loop import actuator_command, period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
 
 BALANCING = 'balancing'
@@ -59,6 +63,7 @@ class FrictionCompensatorNode(Node):
         self.states = StampCounter(self.period_ns)
         self.controls = StampCounter(self.period_ns)
         self.rejected = 0
+        self.rejected_future = 0
         self.repeats = 0
         self._last_ns = -1
         self.unpaired = 0
@@ -71,9 +76,10 @@ class FrictionCompensatorNode(Node):
         self._cmd_pub = self.create_publisher(JointState, 'command', self._params.publisher_qos())
         self._est_pub = self.create_publisher(JointState, 'friction_estimate',
                                               self._params.publisher_qos())
-        joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
-        joint_state_subscription(self, 'linear_control', self._on_control, CONTROL_QOS)
-        self._diag = Diagnostics(self, self._report)
+        self._guard = guard = CallbackGuard(self)
+        joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
+        joint_state_subscription(self, 'linear_control', guard(self._on_control), CONTROL_QOS)
+        self._diag = Diagnostics(self, guard.report(self._report))
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator
@@ -88,9 +94,18 @@ class FrictionCompensatorNode(Node):
         self._est_pub.publish(self._est)
         return True
 
+    def _future(self, stamp_ns: int) -> bool:
+        """A stamp ahead of this node's clock: counted, never paired or answered."""
+        if not stamp_ahead(stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
+            return False
+        self.rejected_future += 1
+        self.get_logger().warn('message stamped in the future dropped',
+                               throttle_duration_sec=1.0)
+        return True
+
     def _on_state(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
-        if self._repeat(stamp_ns):
+        if self._repeat(stamp_ns) or self._future(stamp_ns):
             return
         try:
             x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
@@ -107,7 +122,7 @@ class FrictionCompensatorNode(Node):
 
     def _on_control(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
-        if self._repeat(stamp_ns):
+        if self._repeat(stamp_ns) or self._future(stamp_ns):
             return
         try:
             u_bar = msg.effort[0]
@@ -162,12 +177,13 @@ class FrictionCompensatorNode(Node):
         self._est_pub.publish(est)
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
-        level = WARN if self.rejected or self.unpaired else OK
+        level = WARN if self.rejected or self.rejected_future or self.unpaired else OK
         return level, self.compensator.name, {
             'method': self.compensator.name, 'state_rate_hz': self.states.rate(),
             'states': self.states.received, 'dropped_states': self.states.dropped,
             'controls': self.controls.received, 'dropped_controls': self.controls.dropped,
             'unpaired': self.unpaired, 'rejected_non_finite': self.rejected,
+            'rejected_future_stamps': self.rejected_future,
             'clamped': self.clamped, 'overruns': self.overruns, 'repeats': self.repeats,
             'observer_state': self.compensator.observer_state,
         }

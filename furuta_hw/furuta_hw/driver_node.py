@@ -48,6 +48,7 @@ from furuta_control.node_support import (
     ERROR,
     OK,
     WARN,
+    CallbackGuard,
     Diagnostics,
     JointSample,
     ParameterBinding,
@@ -217,14 +218,16 @@ class DriverNode(Node):
                                      velocity=[0.0, math.nan])
         self._joint_pub = self.create_publisher(JointState, 'joint_states',
                                                 self._params.publisher_qos())
+        # an exception in any callback: counted, and the board is told 0 V, amplifier off
+        self._guard = guard = CallbackGuard(self, self._stop_now)
         # raw + the loop nodes' CDR decoder: no Python JointState per command
-        joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
-        self.create_service(Trigger, '~/estop', self._on_estop)
-        self.create_service(Trigger, '~/reset', self._on_reset)
-        self.create_service(Trigger, '~/zero', self._on_zero)
+        joint_state_subscription(self, 'command', guard(self._on_command), CONTROL_QOS)
+        self.create_service(Trigger, '~/estop', guard(self._on_estop))
+        self.create_service(Trigger, '~/reset', guard(self._on_reset))
+        self.create_service(Trigger, '~/zero', guard(self._on_zero))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.create_timer(0.1, self._housekeeping, clock=steady)
-        self._diag = Diagnostics(self, self._report)
+        self.create_timer(0.1, guard(self._housekeeping), clock=steady)
+        self._diag = Diagnostics(self, guard.report(self._report))
         try:
             self._connect_at_start(cfg)
         except BaseException:

@@ -5,8 +5,15 @@ Same topics, types, units, QoS and stamps as the driver. Per sample k it publish
 (zero-order hold). A held command older than ``command_timeout`` is replaced by 0, and a
 command whose header.frame_id is not ``balancing`` (the supervisor's state, carried with
 every command) is applied as 0: only the controller's supervisor can enable the actuator.
+Like the driver, it takes a command only for a sample it issued that is still current (at
+most ``command_timeout`` older than the newest sample): any other stamp (in the future,
+never issued, too old) is counted as ``rejected_stamps`` and can neither be held nor shadow
+the commands after it. Disturbances beyond furuta_core.rig's bounds are refused
+(``rejected_disturbances``); an exception in any callback is counted (``callback_errors``),
+drops the held command to 0 V, and the node goes on.
 
-``mode=lockstep``: publishes /clock, waits for the command stamped t_k before it
+``mode=lockstep``: publishes /clock (t_0 while waiting to start, so every node's clock has
+reached t_0 before sample 0 goes out), waits for the command stamped t_k before it
 advances (or ``lockstep_timeout`` of wall time, counted as a miss). ``mode=realtime``:
 samples on a 1 kHz wall-clock timer; a command for t_k applied after t_k + h (sample
 k + 1 was due), or not at all before sample k + 1 was taken, is a deadline miss. The
@@ -24,6 +31,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 
 from rclpy.clock import Clock, ClockType
@@ -39,6 +47,7 @@ from furuta_control.node_support import (
     ERROR,
     OK,
     WARN,
+    CallbackGuard,
     Diagnostics,
     JointSample,
     ParameterBinding,
@@ -46,8 +55,10 @@ from furuta_control.node_support import (
     apply_realtime_options,
     as_sample,
     joint_state_subscription,
+    ns_to_stamp,
     run_nodes,
 )
+from furuta_core.errors import InputError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
@@ -57,6 +68,9 @@ JOINTS = ['arm', 'pendulum']
 #: lockstep: resend a sample that got no command for this long (s, wall time)
 RETRY_S = 0.1
 BALANCING = 'balancing'
+#: Stamps of the newest samples published, for "did I issue this sample?" (the driver's
+#: STAMP_MEMORY); a command also has to be within command_timeout of the newest sample.
+ISSUED_MEMORY = 256
 
 
 class SimulatorNode(Node):
@@ -78,6 +92,8 @@ class SimulatorNode(Node):
         self.misses = 0
         self.watchdog_zeroed = 0
         self.rejected = 0
+        self.rejected_stamps = 0
+        self.rejected_disturbances = 0
         self.disabled_commands = 0
         self.overruns = 0
         self.state = 'idle'
@@ -87,6 +103,8 @@ class SimulatorNode(Node):
         self._published_wall = 0.0
         self._start_ns = 0
         self._answered = True
+        self._issued: set[int] = set()
+        self._issued_order: deque[int] = deque()
         self._stepped = False          # realtime: the plant already ran over this sample
         self.latency = Histogram()          # t_k (stamp) -> command for t_k applied
         self.period = Histogram()           # realtime: time between samples
@@ -98,32 +116,35 @@ class SimulatorNode(Node):
         self._truth_pub = self.create_publisher(JointState, 'ground_truth', loop_qos)
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
-        joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
-        self.create_subscription(JointState, 'disturbance', self._on_disturbance, 10)
-        self.create_service(Trigger, '~/start', self._on_start)
+        self._guard = CallbackGuard(self, self._on_callback_error)
+        guard = self._guard
+        joint_state_subscription(self, 'command', guard(self._on_command), CONTROL_QOS)
+        self.create_subscription(JointState, 'disturbance', guard(self._on_disturbance), 10)
+        self.create_service(Trigger, '~/start', guard(self._on_start))
         # reused every sample and filled in place (no per-sample message/array allocation)
         self._joint_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
                                      velocity=[0.0, math.nan])
         self._truth_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
                                      velocity=[0.0, 0.0], effort=[0.0, 0.0])
-        self._clock_msg = ClockMsg()
+        self._clock_msg = ClockMsg(clock=ns_to_stamp(self.rig.stamp_ns))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         # realtime: the tick timer runs from the start (idle ticks return at once), because
         # the EventsExecutor neither notices a reset() nor a timer created in a callback
         # until it next wakes for another reason, tens of ms later
         self._tick_timer: Timer | None = (
             None if self.lockstep else
-            self.create_timer(self.period_ns * 1e-9, self._on_tick, clock=steady))
+            self.create_timer(self.period_ns * 1e-9, guard(self._on_tick), clock=steady))
         self._first_tick = False       # realtime: sample 0 is still to be published
         self._watch_timer = (self.create_timer(min(self._lockstep_timeout / 5, RETRY_S),
-                                               self._on_watch, clock=steady)
+                                               guard(self._on_watch), clock=steady)
                              if self.lockstep else None)
         self.retransmits = 0
         self._retried_wall = 0.0
-        self._autostart_timer = (self.create_timer(0.1, self._try_autostart, clock=steady)
+        self._autostart_timer = (self.create_timer(0.1, guard(self._try_autostart),
+                                                   clock=steady)
                                  if get_bool(values, 'autostart') else None)
         self._matched_since: float | None = None
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, guard.report(self._report))
 
     # --- parameters -----------------------------------------------------------------
 
@@ -203,6 +224,10 @@ class SimulatorNode(Node):
         velocity[0], velocity[1] = truth.phi_dot, truth.theta_dot
         effort[0], effort[1] = self.rig.plant.friction_force, self.rig.applied_u
         self._truth_pub.publish(t)
+        self._issued.add(stamp_ns)
+        self._issued_order.append(stamp_ns)
+        if len(self._issued_order) > ISSUED_MEMORY:
+            self._issued.discard(self._issued_order.popleft())
         self._sample_ns = stamp_ns
         self._published_wall = time.monotonic()
         self._answered = False
@@ -253,6 +278,14 @@ class SimulatorNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite command ignored', throttle_duration_sec=1.0)
             return
+        if stamp_ns not in self._issued:
+            self.rejected_stamps += 1
+            self.get_logger().warn('command for a sample this simulator did not issue (a '
+                                   'future or unknown stamp) ignored', throttle_duration_sec=1.0)
+            return
+        if self._sample_ns - stamp_ns > self._command_timeout_ns:
+            self.rejected_stamps += 1          # too old to apply: the watchdog holds 0 V
+            return
         self.commands.add(stamp_ns)
         if msg.frame_id != BALANCING:
             if u != 0.0:
@@ -283,6 +316,12 @@ class SimulatorNode(Node):
         self._stepped = True
 
     def _on_watch(self) -> None:
+        if self.state == 'idle' and self._clock_pub is not None:
+            # sim time is t_0 until sample 0: every node's clock reaches it before sample 0
+            # is out, so none takes a legitimate sample for a future one (a new /clock
+            # reader may match late; one per watch period reaches it)
+            self._clock_pub.publish(self._clock_msg)
+            return
         if self.state != 'running' or self._answered:
             return
         now = time.monotonic()
@@ -338,16 +377,26 @@ class SimulatorNode(Node):
 
     def _on_disturbance(self, msg: JointState) -> None:
         for i, name in enumerate(msg.name):
-            if name == 'arm' and i < len(msg.effort) and math.isfinite(msg.effort[i]):
-                self.rig.disturb_arm(msg.effort[i], self._pulse)
-                self.get_logger().info(f'arm torque pulse {msg.effort[i]:g} V')
-            elif name == 'pendulum' and i < len(msg.velocity) and math.isfinite(msg.velocity[i]):
-                self.rig.push_pendulum(msg.velocity[i])
-                self.get_logger().info(f'pendulum push {msg.velocity[i]:g} rad/s')
+            try:
+                if name == 'arm' and i < len(msg.effort):
+                    self.rig.disturb_arm(msg.effort[i], self._pulse)
+                    self.get_logger().info(f'arm torque pulse {msg.effort[i]:g} V')
+                elif name == 'pendulum' and i < len(msg.velocity):
+                    self.rig.push_pendulum(msg.velocity[i])
+                    self.get_logger().info(f'pendulum push {msg.velocity[i]:g} rad/s')
+            except InputError as exc:
+                self.rejected_disturbances += 1
+                self.get_logger().warn(f'disturbance refused: {exc}', throttle_duration_sec=1.0)
+
+    def _on_callback_error(self) -> None:
+        # whatever failed, the plant gets 0 V until the next valid command, and a lockstep
+        # sample left half-answered is answered again (retransmit, then the timeout)
+        self._held_u = 0.0
+        self._answered = False
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
         level = OK if self.state in ('running', 'finished') else WARN
-        if self.rejected or self.misses:
+        if self.rejected or self.rejected_stamps or self.misses:
             level = max(level, WARN)
         if self.watchdog_zeroed and self.state == 'running':
             level = ERROR
@@ -358,7 +407,9 @@ class SimulatorNode(Node):
             'dropped_commands': self.commands.dropped, 'misses': self.misses,
             'retransmits': self.retransmits,
             'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
-            'rejected_non_finite': self.rejected, 'ignored_not_enabled': self.disabled_commands,
+            'rejected_non_finite': self.rejected, 'rejected_stamps': self.rejected_stamps,
+            'rejected_disturbances': self.rejected_disturbances,
+            'ignored_not_enabled': self.disabled_commands,
             **self.latency.summary('latency'),
             **self.period.spread('period'),
             'wake_p50_us': self.wake.percentile(50.0),

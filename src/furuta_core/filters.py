@@ -82,6 +82,8 @@ class ThetaFilter:
         self._x1 = 0.0
         self._prev = 0.0
         self._primed = False
+        #: times the state went non-finite (an input near the float range) and was reset
+        self.resets = 0
 
     @classmethod
     def from_params(cls, values: Mapping[str, Any]) -> ThetaFilter:
@@ -129,6 +131,8 @@ class ThetaFilter:
 
         The first step after construction or reset() starts from (theta_k, 0), so there
         is no start transient. NaN/inf raises InputError and leaves the state unchanged.
+        A finite input so large that the state overflows (e.g. 1.7e308) restarts the filter
+        at (theta_k, 0), counted in ``resets``: the state is never left non-finite.
         """
         theta = float(theta)
         if not math.isfinite(theta):
@@ -139,5 +143,8 @@ class ThetaFilter:
         x0, x1, p = self._x0, self._x1, self._prev
         y0 = self._a00 * x0 + self._a01 * x1 + self._p0 * p + self._n0 * theta
         y1 = self._a10 * x0 + self._a11 * x1 + self._p1 * p + self._n1 * theta
+        if not (math.isfinite(y0) and math.isfinite(y1)):
+            self.resets += 1
+            y0, y1 = theta, 0.0
         self._x0, self._x1, self._prev = y0, y1, theta
         return y0, y1

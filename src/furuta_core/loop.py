@@ -11,6 +11,12 @@ from collections.abc import Sequence
 #: Actuator limit: the normalised command range is +-10 V.
 U_MAX = 10.0
 
+#: A sample stamped more than this many periods ahead of the receiver's own clock is
+#: refused. A legitimate one is never ahead by more than one: in realtime the stamp is the
+#: instant the sample was due on the same clock; in lockstep /clock carries t_k before
+#: sample k goes out (and t_0 while the simulator waits to start).
+MAX_AHEAD_PERIODS = 5
+
 
 def linear_control(gain: Sequence[float], x: Sequence[float]) -> float:
     """u_bar = -L x (4) in V for state x = (phi, phi_dot, theta, theta_dot)."""
@@ -25,6 +31,12 @@ def actuator_command(u_bar: float, f_hat: float, enabled: bool) -> float:
     if not math.isfinite(u):
         return 0.0
     return U_MAX if u > U_MAX else -U_MAX if u < -U_MAX else u
+
+
+def stamp_ahead(stamp_ns: int, now_ns: int, period_ns: int) -> bool:
+    """True if ``stamp_ns`` lies more than MAX_AHEAD_PERIODS periods after ``now_ns``, the
+    receiver's own clock (ns): such a sample must never become the newest."""
+    return stamp_ns - now_ns > MAX_AHEAD_PERIODS * period_ns
 
 
 def period_ns(period: float) -> int:

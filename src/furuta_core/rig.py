@@ -14,8 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 from .friction import friction_from_params
-from .loop import period_ns
+from .loop import U_MAX, period_ns
 from .model import FurutaConstants, LinearModel
 from .params import ParamValue, get_float, get_floats, get_int
 from .plant import Plant, PlantState
@@ -23,6 +24,12 @@ from .sensors import Dac, RawSample, sensors_from_params
 
 #: Sim time of sample 0 (ns). Not 0: a zero stamp reads as 'unset' in ROS tools.
 EPOCH_NS = 1_000_000_000
+#: The largest arm torque pulse (V) a disturbance may apply: as strong as the motor.
+ARM_TORQUE_MAX = U_MAX
+#: The fastest the pendulum (rad/s) or the arm may move for a disturbance to be accepted:
+#: twice what a fall from upright reaches with the paper's a43 = 33 (2 sqrt(a43) = 11.5
+#: rad/s), beyond the tachometer's 10 rad/s. Bounds what repeated disturbances can build up.
+RATE_MAX = 25.0
 
 
 @dataclass(frozen=True)
@@ -86,13 +93,33 @@ class RigSimulation:
         self.k += 1
 
     def disturb_arm(self, torque: float, duration: float) -> None:
-        """A torque pulse (V) on the arm for ``duration`` s from the next sample on."""
-        self._arm_torque = float(torque)
+        """A torque pulse (V) on the arm for ``duration`` s from the next sample on.
+
+        InputError (nothing applied) beyond +-ARM_TORQUE_MAX, or while the arm moves faster
+        than RATE_MAX.
+        """
+        t = float(torque)
+        if not abs(t) <= ARM_TORQUE_MAX:
+            raise InputError(f'arm torque {t:g} V is outside the allowed range '
+                             f'+-{ARM_TORQUE_MAX:g} V')
+        rate = self.plant.state.phi_dot
+        if not abs(rate) <= RATE_MAX:
+            raise InputError(f'the arm already moves at {rate:g} rad/s (a disturbance is '
+                             f'accepted up to +-{RATE_MAX:g} rad/s)')
+        self._arm_torque = t
         self._arm_torque_samples = max(1, round(duration / self.period))
 
     def push_pendulum(self, delta_theta_dot: float) -> None:
-        """An impulsive push on the pendulum: theta_dot jumps by ``delta_theta_dot`` rad/s."""
-        self.plant.push_pendulum(float(delta_theta_dot))
+        """An impulsive push on the pendulum: theta_dot jumps by ``delta_theta_dot`` rad/s.
+
+        InputError (nothing applied) if theta_dot would leave +-RATE_MAX.
+        """
+        delta = float(delta_theta_dot)
+        after = self.plant.state.theta_dot + delta
+        if not abs(after) <= RATE_MAX:
+            raise InputError(f'a push of {delta:g} rad/s would take theta_dot to {after:g} '
+                             f'rad/s, outside the allowed range +-{RATE_MAX:g} rad/s')
+        self.plant.push_pendulum(delta)
 
     @property
     def truth(self) -> PlantState:

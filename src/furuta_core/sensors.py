@@ -281,3 +281,34 @@ def sensors_from_params(values: Mapping[str, Any], rng: np.random.Generator) -> 
     return SensorSuite(Encoder(), Potentiometer(), tach,
                        theta_noise=_param(values, 'sensors.theta_noise'),
                        tach_noise=_param(values, 'sensors.tach_noise'), rng=rng)
+
+
+# --- plausibility of a published sample -------------------------------------------------
+
+#: The largest |theta| (rad) a calibrated potentiometer reading can carry: the pot spans
+#: +-pi/4 around its zero, and that zero (the driver's calibration.pot_offset, set by
+#: ~/zero from an unsaturated reading) lies inside the same span.
+THETA_READING_MAX = math.pi / 2
+#: The largest |phi_dot| (rad/s) a tachometer reading can carry: the ADC's +-10 V plus the
+#: largest offset (1 V) at the smallest gain any configuration allows (1e-3 V per rad/s).
+#: Loose on purpose: a bound tighter than every allowed calibration would refuse real
+#: samples of a valid rig and fault the loop for staleness.
+PHI_DOT_READING_MAX = (10.0 + 1.0) / 1e-3
+#: The largest |phi| (rad) an encoder reading may carry: ten times the largest phi_limit
+#: the controller accepts (100 rad), the driver's own largest limits.phi_max.
+PHI_READING_MAX = 1000.0
+
+
+def reading_violation(phi: float, phi_dot: float, theta: float) -> str:
+    """Why (phi rad, phi_dot rad/s, theta rad) cannot be a sample of the rig, or ''.
+
+    NaN and inf are refused too. Cheap enough for every sample (three comparisons).
+    """
+    if not abs(theta) <= THETA_READING_MAX:
+        return f'theta={theta:g} rad is outside the potentiometer range +-{THETA_READING_MAX:.4g}'
+    if not abs(phi_dot) <= PHI_DOT_READING_MAX:
+        return (f'phi_dot={phi_dot:g} rad/s is outside the tachometer range '
+                f'+-{PHI_DOT_READING_MAX:g}')
+    if not abs(phi) <= PHI_READING_MAX:
+        return f'phi={phi:g} rad is outside the encoder range +-{PHI_READING_MAX:g}'
+    return ''

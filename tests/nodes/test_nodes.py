@@ -6,12 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from furuta_control.controller_node import ControllerNode
-from furuta_control.node_support import CONTROL_QOS, ns_to_stamp, stamp_to_ns
+from furuta_control.node_support import CLOCK_QOS, CONTROL_QOS, ns_to_stamp, stamp_to_ns
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_core.compensators import compensator_from_params
 from furuta_core.design import gain_from_params
@@ -63,6 +65,29 @@ def now_ns(h: Harness) -> int:
     return h.node.get_clock().now().nanoseconds
 
 
+def past_grid(h: Harness, samples: int) -> int:
+    """t_0 of a 1 ms grid of ``samples`` stamps that ends now: the test sends faster than
+    real time, and a stamp ahead of the receiver's clock is refused (rejected_future_stamps)."""
+    return now_ns(h) - samples * PERIOD_NS
+
+
+class SimClock:
+    """Drives a node on sim time, as the lockstep simulator does: /clock, then the sample."""
+
+    def __init__(self, h: Harness, node: Node) -> None:
+        self.h = h
+        self.node = node
+        node.set_parameters([Parameter('use_sim_time', value=True)])
+        self.pub = h.node.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        assert h.spin_until(lambda: self.pub.get_subscription_count() > 0)
+
+    def set(self, stamp_ns: int) -> None:
+        """Publish /clock = stamp_ns and wait until the node's clock reads it."""
+        self.pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
+        assert self.h.spin_until(
+            lambda: self.node.get_clock().now().nanoseconds >= stamp_ns, timeout=5.0)
+
+
 # --- parameters -------------------------------------------------------------------------
 
 def test_out_of_range_start_value_is_refused(harness: Harness) -> None:
@@ -106,7 +131,7 @@ def test_filter_node_equals_core_filter(harness: Harness) -> None:
     harness.add(ThetaFilterNode)
     wire = Wire(harness, 'state', ('joint_states',))
     reference = ThetaFilter.from_params(resolve('theta_filter'))
-    t0 = now_ns(harness)
+    t0 = past_grid(harness, 60)
     for k in range(60):
         theta = 0.02 * math.sin(0.3 * k)
         phi, phi_dot = 0.001 * k, 0.1
@@ -136,11 +161,13 @@ def test_controller_outputs_minus_lx_and_follows_supervisor(harness: Harness) ->
     wire = Wire(harness, 'linear_control', ('state',))
     gain = [float(v) for v in gain_from_params(resolve('controller'))]
     hold_samples = round(node.supervisor.config.arm_hold / 1e-3)
-    t0 = now_ns(harness) + 10**9  # future stamps are never stale
+    clock = SimClock(harness, node)    # sim time: never stale, however slow the machine
+    t0 = 10**9
     states = []
     for k in range(hold_samples + 20):
         x = [0.001, -0.002, 0.003 * math.cos(0.1 * k), 0.01]
         stamp = t0 + k * PERIOD_NS
+        clock.set(stamp)
         out = wire.send('state', joint(stamp, [x[0], x[2]], [x[1], x[3]]), wait_for=stamp)
         assert out is not None
         states.append(out.header.frame_id)
@@ -154,8 +181,10 @@ def test_controller_outputs_minus_lx_and_follows_supervisor(harness: Harness) ->
     assert hold_samples - 1 <= first <= hold_samples + 1
     # theta beyond the limit: fault, latched, output 0 even when theta comes back
     stamp = t0 + len(states) * PERIOD_NS
+    clock.set(stamp)
     out = wire.send('state', joint(stamp, [0.0, 0.75], [0.0, 0.0]), wait_for=stamp)
     assert out is not None and out.header.frame_id == 'fault' and out.effort[0] == 0.0
+    clock.set(stamp + PERIOD_NS)
     out = wire.send('state', joint(stamp + PERIOD_NS, [0.0, 0.0], [0.0, 0.0]),
                     wait_for=stamp + PERIOD_NS)
     assert out is not None and out.header.frame_id == 'fault'
@@ -170,12 +199,15 @@ def test_controller_outputs_minus_lx_and_follows_supervisor(harness: Harness) ->
 def test_controller_faults_on_stale_state(harness: Harness) -> None:
     node = harness.add(ControllerNode, parameter_overrides=[Parameter('arm_hold', value=0.0)])
     wire = Wire(harness, 'linear_control', ('state',))
-    t0 = now_ns(harness) + 10**9
+    clock = SimClock(harness, node)
+    t0 = 10**9
     for k in range(3):
+        clock.set(t0 + k * PERIOD_NS)
         wire.send('state', joint(t0 + k * PERIOD_NS, [0.0, 0.0], [0.0, 0.0]),
                   wait_for=t0 + k * PERIOD_NS)
     assert node.supervisor.state.value == 'balancing'
-    old = now_ns(harness) - 50 * PERIOD_NS
+    clock.set(t0 + 60 * PERIOD_NS)
+    old = t0 + 3 * PERIOD_NS
     out = wire.send('state', joint(old, [0.0, 0.0], [0.0, 0.0]), wait_for=old)
     assert out is not None and out.header.frame_id == 'fault'
     assert 'stale' in node.supervisor.fault_reason
@@ -197,7 +229,7 @@ def test_friction_node_equals_core_compensator(harness: Harness, method: str) ->
     wire = Wire(harness, 'command', ('state', 'linear_control'))
     values = resolve('friction_compensator', {'method': method})
     reference = compensator_from_params(values, np.asarray(gain_from_params(values)))
-    t0 = now_ns(harness)
+    t0 = past_grid(harness, 40)
     rng = np.random.default_rng(1)
     for k in range(40):
         x = [float(v) for v in rng.normal(0.0, [0.1, 0.3, 0.02, 0.1])]

@@ -105,15 +105,18 @@ class FrictionCompensatorNode(Node):
 
     def _on_state(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
-        if self._repeat(stamp_ns) or self._future(stamp_ns):
+        if self._repeat(stamp_ns):
             return
         try:
             x = [msg.position[0], msg.velocity[0], msg.position[1], msg.velocity[1]]
         except IndexError:
             self.rejected += 1
             return
-        self.states.add(stamp_ns)
+        # the first of a pair is judged against the clock; the second matches its stamp
         control = self._controls.pop(stamp_ns, None)
+        if control is None and self._future(stamp_ns):
+            return
+        self.states.add(stamp_ns)
         if control is not None:
             self._compute(stamp_ns, msg, x, *control)
             return
@@ -122,15 +125,17 @@ class FrictionCompensatorNode(Node):
 
     def _on_control(self, msg: JointSample) -> None:
         stamp_ns = msg.stamp_ns
-        if self._repeat(stamp_ns) or self._future(stamp_ns):
+        if self._repeat(stamp_ns):
             return
         try:
             u_bar = msg.effort[0]
         except IndexError:
             self.rejected += 1
             return
-        self.controls.add(stamp_ns)
         x = self._states.pop(stamp_ns, None)
+        if x is None and self._future(stamp_ns):
+            return
+        self.controls.add(stamp_ns)
         if x is None:
             self._controls[stamp_ns] = (u_bar, msg.frame_id)
             self._trim(self._controls)

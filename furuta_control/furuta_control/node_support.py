@@ -15,6 +15,7 @@ import gc
 import math
 import struct
 import time
+import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -126,8 +127,20 @@ class ParameterBinding:
             raw = declared.value
             values[name] = spec.validate([] if raw is None else _plain(raw))
         self.values: Mapping[str, ParamValue] = values
-        self.config = build(values)
+        self.config = self._checked_build(values)
         node.add_on_set_parameters_callback(self._on_set)
+
+    def _checked_build(self, values: Mapping[str, ParamValue]) -> Any:
+        """``build(values)``; any exception other than a FurutaError (a defect of the core:
+        numpy on a degenerate input, say) is raised as a ParameterError, so a start exits 2
+        with one line and a runtime change is refused, with the reason."""
+        try:
+            return self._build(values)
+        except FurutaError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - every failure to build is a refusal
+            raise ParameterError(f'these values cannot be used together: building the '
+                                 f'configuration failed ({type(exc).__name__}: {exc})') from exc
 
     def publisher_qos(self) -> QoSProfile:
         """The QoS of the node's loop publishers: CONTROL_QOS, or reliable with
@@ -142,8 +155,16 @@ class ParameterBinding:
                 if spec is None:
                     continue  # use_sim_time and other rclpy-owned parameters
                 candidate[p.name] = spec.validate(_plain(p.value))
-            config = self._build(candidate)
+            config = self._checked_build(candidate)
         except FurutaError as exc:
+            cause = exc.__cause__
+            if cause is not None and not isinstance(cause, FurutaError):
+                # a defect of the core, refused all the same: keep where it came from
+                self._node.get_logger().error(
+                    f'parameter change refused: {exc}\n' + ''.join(
+                        traceback.format_exception(cause)))
+            else:
+                self._node.get_logger().warn(f'parameter change refused: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         self.values = candidate
         self.config = config

@@ -150,8 +150,11 @@ class SPRReport:
 
 
 def _even_odd_at_minus_y(coef_desc: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """p(jw) = E(y) + j w O(y) with y = w^2; E, O as ascending coefficients in y."""
-    asc = coef_desc[::-1]
+    """p(jw) = E(y) + j w O(y) with y = w^2; E, O as ascending coefficients in y.
+
+    A constant (or identically zero) p has O = 0, not an empty coefficient array.
+    """
+    asc = np.concatenate([coef_desc[::-1], np.zeros(max(0, 2 - coef_desc.size))])
     even = asc[0::2].copy()
     odd = asc[1::2].copy()
     even *= (-1.0) ** np.arange(even.size)
@@ -203,7 +206,10 @@ def spr_check(model: LinearModel, L: Sequence[float] | FloatArray,
         i = int(np.nanargmin(re_g)) if np.any(np.isfinite(re_g)) else 0
         candidates.append((float(re_g[i]), float(w[i])))
     min_real, argmin = min(candidates, key=lambda c: c[0] if math.isfinite(c[0]) else -math.inf)
-    if not stable:
+    if not np.any(num):
+        reason = (f'G(s) is identically 0 for K = {k_vec.tolist()} (sigma1 = {s1:g}): '
+                  'K must not be 0')
+    elif not stable:
         reason = (f'A - B L is not Hurwitz (largest eigenvalue real part {max_re:.4g} 1/s), '
                   'so G(s) is not stable')
     elif not g_inf > 0.0:
@@ -214,7 +220,7 @@ def spr_check(model: LinearModel, L: Sequence[float] | FloatArray,
     else:
         reason = (f'SPR: A - B L Hurwitz, G(inf) = {g_inf:.4g}, '
                   f'min Re G(jw) = {min_real:.4g} at w = {argmin:.4g} rad/s')
-    is_spr = stable and g_inf > 0.0 and min_real > 0.0
+    is_spr = bool(np.any(num)) and stable and g_inf > 0.0 and min_real > 0.0
     return SPRReport(stable=stable, g_infinity=g_inf, g_zero=g_zero, min_real=min_real,
                      argmin_omega=argmin, is_spr=is_spr, reason=reason)
 

@@ -321,3 +321,48 @@ def test_design_with_explicit_gains() -> None:
     # K B = -b41 > 0 but not SPR: reported, not raised
     assert not design.spr.is_spr
     assert design.as_dict()['spr_min_real'] == design.spr.min_real
+
+
+# --- degenerate inputs inside the documented ranges (issue: ValueError escaped) --------------
+
+def _constant_numerator_k(model: LinearModel, gain_l: np.ndarray) -> np.ndarray:
+    """K whose K adj(sI - A + B L) B is the constant 1: with sigma1 = 0, G(s) has degree 0."""
+    return np.linalg.solve(numerator_matrix(model, gain_l).T, [0.0, 0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize('sigma1', [0.0, SIGMA1])
+def test_zero_k_is_reported_not_spr_not_raised(model: LinearModel, gain_l: np.ndarray,
+                                               sigma1: float) -> None:
+    report = spr_check(model, gain_l, np.zeros(4), SIGMA0, sigma1)
+    assert not report.is_spr
+    assert 'identically 0' in report.reason
+    with pytest.raises(SPRError, match='identically 0'):
+        require_spr(model, gain_l, np.zeros(4), SIGMA0, sigma1)
+
+
+def test_constant_g_with_zero_sigma1_is_checked(model: LinearModel, gain_l: np.ndarray) -> None:
+    k = _constant_numerator_k(model, gain_l)
+    report = spr_check(model, gain_l, k, SIGMA0, 0.0)
+    # G(s) = sigma0 / den(s): G(inf) = 0, so never SPR
+    assert not report.is_spr
+    assert report.g_infinity == pytest.approx(0.0, abs=1e-12)
+    assert report.g_zero == pytest.approx(SIGMA0 / np.poly(
+        model.A - model.B @ gain_l.reshape(1, 4))[-1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(k=st.lists(st.sampled_from([0.0, 1e-6, -1e-3, 0.5, -2.0, 1e6]), min_size=4, max_size=4),
+       sigma1=st.sampled_from([0.0, 1e-9, 1.5, 1e3]), sigma0=st.sampled_from([1e-6, 80.0, 1e6]))
+def test_any_in_range_lugre_values_build_or_raise_furuta_error(k: list[float], sigma1: float,
+                                                                sigma0: float) -> None:
+    from furuta_core.compensators import compensator_from_params
+    from furuta_core.design import gain_from_params
+    from furuta_core.errors import FurutaError
+    from furuta_core.params import resolve
+
+    values = resolve('friction_compensator', {'method': 'lugre_feedback', 'lugre.K': k,
+                                              'lugre.sigma1': sigma1, 'lugre.sigma0': sigma0})
+    try:
+        compensator_from_params(values, gain_from_params(values))
+    except FurutaError as exc:
+        assert str(exc)

@@ -644,12 +644,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """The ``furuta bench`` command."""
     from furuta_bringup.cli import choose_domain
-    from furuta_bringup.graph import BringupError
+    from furuta_bringup.graph import BringupError, check_params_files, parse_sets
     from furuta_core.errors import FurutaError
 
     if args.duration < 3.0:
         print('furuta bench: --duration must be at least 3 s', file=sys.stderr)
         return 2
+    # refused before anything starts (FurutaError: exit 2, one line)
+    check_params_files(args.params or ())
+    parse_sets(args.set or [])
     choose_domain(args.domain_id)
     deploys = _choices(args.deploy, DEPLOYS)
     executors = _choices(args.executor, EXECUTORS)

@@ -49,10 +49,11 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def _file_overrides(paths: Sequence[str] | None) -> dict[str, dict[str, Any]]:
-    from furuta_core.params import read_params_file
+    from furuta_core.params import check_params_file, read_params_file
 
     merged: dict[str, dict[str, Any]] = {}
     for path in paths or ():
+        check_params_file(path)
         for node, values in read_params_file(path).items():
             if node == '/**':
                 for name in ('simulator', 'theta_filter', 'controller', 'friction_compensator'):
@@ -165,8 +166,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Start the graph, run it, stop it, print the per-node summary."""
     args.mode_given = args.mode is not None
     args.mode = args.mode or 'lockstep'
-    from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
+    from furuta_bringup.graph import (
+        BringupError,
+        GraphRun,
+        RunOptions,
+        check_params_files,
+        parse_sets,
+    )
 
+    # refused before anything starts: exit 2, one line naming file, node and parameter
+    check_params_files(args.params or ())
+    sets = parse_sets(args.set or [])
     if args.driver == 'hw':
         if not args.port:
             raise CliError('--driver hw needs --port PATH (the board, or a board emulator '
@@ -175,7 +185,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CliError('--driver hw runs in realtime only (a real rig has no lockstep)')
         args.mode = 'realtime'
     choose_domain(args.domain_id)
-    sets = parse_sets(args.set or [])
     if args.excitation:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,

@@ -28,7 +28,8 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from furuta_control.node_support import JointSample, joint_state_subscription, make_executor
-from furuta_core.params import paper_yaml_path
+from furuta_core.errors import ParameterError
+from furuta_core.params import check_params_file, paper_yaml_path
 
 #: node name -> python module of its executable
 NODE_MODULES = {
@@ -88,19 +89,46 @@ class RunOptions:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """['controller.arm_hold=0.1', ...] -> {'controller': {'arm_hold': 0.1}} (YAML-typed)."""
+    """['controller.arm_hold=0.1', ...] -> {'controller': {'arm_hold': 0.1}}.
+
+    Values are YAML-typed, then checked and converted by the parameter's spec (``1`` for a
+    double becomes 1.0). ParameterError (one line) for a malformed item, an unknown node or
+    parameter, or a value the parameter does not allow.
+    """
+    from furuta_core.params import NODE_SPECS, ROS_OWNED, ParamSpec
+
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         key, sep, text = item.partition('=')
         node, dot, name = key.partition('.')
+        where = f'--set {item!r}'
         if not sep or not dot or not name:
-            raise BringupError(f'--set {item!r}: expected node.param=value, e.g. '
-                               'controller.arm_hold=0.1')
-        if node not in NODE_MODULES:
-            raise BringupError(f'--set {item!r}: unknown node {node!r}; nodes are '
-                               f'{", ".join(NODE_MODULES)}')
-        out.setdefault(node, {})[name] = yaml.safe_load(text)
+            raise ParameterError(f'{where}: expected node.param=value, e.g. '
+                                 'controller.arm_hold=0.1')
+        if node not in NODE_SPECS:
+            raise ParameterError(f'{where}: unknown node {node!r}; the nodes are '
+                                 f'{", ".join(NODE_SPECS)}')
+        specs = {s.name: s for s in NODE_SPECS[node]}
+        specs |= {n: ParamSpec(n, kind, 'rclpy') for n, kind in ROS_OWNED.items()}
+        if name not in specs:
+            raise ParameterError(f'{where}: node {node!r} has no parameter {name!r}; its '
+                                 f'parameters are {", ".join(sorted(specs))}')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ParameterError(f'{where}: the value is not valid YAML') from None
+        try:
+            out.setdefault(node, {})[name] = specs[name].validate(value)
+        except ParameterError as exc:
+            raise ParameterError(f'{where}: {exc}; allowed: {specs[name].range_text()}'
+                                 ) from None
     return out
+
+
+def check_params_files(paths: Sequence[str]) -> None:
+    """Every ``--params`` file of a run checked before anything starts (ParameterError)."""
+    for path in paths:
+        check_params_file(path)
 
 
 def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
@@ -346,12 +374,11 @@ class GraphRun:
 
     def ros_args(self) -> list[str]:
         """The ROS arguments every process of this run gets."""
+        check_params_files(self.opts.params)
         overrides = Path(self._tmp.name) / 'run_overrides.yaml'
         write_params_file(overrides, run_overrides(self.opts))
         args = ['--ros-args', '--params-file', str(paper_yaml_path())]
         for f in self.opts.params:
-            if not Path(f).is_file():
-                raise BringupError(f'parameter file {f} does not exist')
             args += ['--params-file', str(f)]
         args += ['--params-file', str(overrides)]
         if self.opts.namespace:

@@ -20,9 +20,15 @@ from typing import Any
 
 from furuta_bringup.analyze import analyze_run, plot_overlay, plot_run
 from furuta_bringup.bagio import load_run
-from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
+from furuta_bringup.graph import (
+    BringupError,
+    GraphRun,
+    RunOptions,
+    check_params_files,
+    parse_sets,
+)
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
-from furuta_core.errors import FurutaError
+from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import paper_yaml_path
 
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
@@ -35,7 +41,7 @@ def preset_path(name: str = 'paper_rig') -> Path:
     """A plant preset parameter file shipped beside paper.yaml."""
     path = paper_yaml_path().with_name(f'{name}.yaml')
     if not path.is_file():
-        raise BringupError(f'no preset {name!r}: {path} does not exist')
+        raise ParameterError(f'no preset {name!r}: {path} does not exist')
     return path
 
 
@@ -208,11 +214,14 @@ def run(args: argparse.Namespace) -> int:
     """The ``furuta paper`` command."""
     from furuta_bringup.cli import choose_domain
 
+    params = [str(preset_path(args.preset)), *(args.params or [])]
+    # refused before anything starts (FurutaError: exit 2, one line)
+    check_params_files(params)
+    sets = parse_sets(args.set or [])
     try:
         choose_domain(None)
-        params = [str(preset_path(args.preset)), *(args.params or [])]
-        result = run_paper(Path(args.out), args.duration, args.deploy, params,
-                           parse_sets(args.set or []), args.methods, args.settle)
+        result = run_paper(Path(args.out), args.duration, args.deploy, params, sets,
+                           args.methods, args.settle)
     except (BringupError, FurutaError, OSError) as exc:
         print(f'furuta paper: {exc}', file=sys.stderr)
         return 1

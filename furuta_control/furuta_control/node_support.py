@@ -42,7 +42,13 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
+from furuta_core.params import (
+    NODE_SPECS,
+    ParamSpec,
+    ParamValue,
+    check_params_file,
+    paper_defaults,
+)
 from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
 
 #: Control path: best effort, keep last, small depth (design: drops are counted, not hidden).
@@ -404,6 +410,7 @@ def split_args(args: Sequence[str] | None, description: str,
     """Parse this stack's own options (before --ros-args); ROS arguments pass through."""
     import sys
     argv = list(sys.argv if args is None else args)
+    exit_on_bad_params_files(argv)
     parser = argparse.ArgumentParser(prog=argv[0] if argv else None, description=description)
     parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                         help='rclpy executor (default: %(default)s)')
@@ -411,6 +418,35 @@ def split_args(args: Sequence[str] | None, description: str,
         add_arguments(parser)
     options = parser.parse_args(remove_ros_args(argv)[1:])
     return options, argv
+
+
+def ros_params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths among the ROS arguments (``--ros-args ... [--]``)."""
+    files: list[str] = []
+    inside = False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--':
+            inside = False
+        elif inside and arg == '--params-file' and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def exit_on_bad_params_files(argv: Sequence[str]) -> None:
+    """Check every parameter file of the ROS arguments before rclpy reads them.
+
+    rclpy ignores unknown nodes and parameters, and fails on bad YAML with a traceback;
+    here either is one line on stderr (naming file, node, parameter and what is allowed)
+    and exit code 2 (as for a bad option), before anything starts.
+    """
+    try:
+        for path in ros_params_files(argv):
+            check_params_file(path)
+    except ParameterError as exc:
+        _startup_error(exc)
+        raise SystemExit(2) from None
 
 
 def freeze_startup_objects() -> None:

@@ -8,8 +8,10 @@ the one place the paper's values are written. The ROS wrappers turn specs into
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
@@ -362,33 +364,131 @@ def flatten(tree: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
     return out
 
 
+class _RosYamlLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading numbers as the ROS 2 parameter parser does: ``1e3`` is a
+    double there (PyYAML alone reads it as a string), ``100`` an integer."""
+
+
+_RosYamlLoader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r'^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$'),
+    list('-+0123456789.'))
+
+#: what stands for every node in a parameter file's node key (as ``/**``)
+ALL_NODES = '/**'
+
+#: parameters rclpy declares on every node itself, with their kinds
+ROS_OWNED = {'use_sim_time': 'bool', 'start_type_description_service': 'bool'}
+ROS_OWNED_PREFIX = 'qos_overrides.'
+
+
+def _load_params_yaml(path: str | Path) -> Mapping[Any, Any]:
+    """The YAML document of a parameter file; ParameterError (one line) if unreadable."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ParameterError(f'cannot read parameter file {path}: {exc.strerror}') from None
+    try:
+        doc = yaml.load(text, Loader=_RosYamlLoader) or {}  # noqa: S506 - a SafeLoader
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark else ''
+        problem = getattr(exc, 'problem', None) or type(exc).__name__
+        raise ParameterError(f'parameter file {path} is not valid YAML{where}: '
+                             f'{problem}') from None
+    if not isinstance(doc, Mapping):
+        raise ParameterError(f'parameter file {path} must map node names to ros__parameters')
+    return doc
+
+
+def node_of_key(key: Any) -> str:
+    """A parameter file's node key -> the node name it addresses, or ALL_NODES.
+
+    The namespace is dropped (``/rig1/controller``, ``rig1/sub/controller``); ``/**``,
+    ``**`` and a last part ``*`` or ``**`` (``/rig1/*``) address every node.
+    """
+    parts = [p for p in str(key).split('/') if p]
+    if not parts or parts[-1] in ('*', '**'):
+        return ALL_NODES
+    return parts[-1]
+
+
+def _entries(path: str | Path, doc: Mapping[Any, Any]
+             ) -> list[tuple[Any, str, dict[str, Any]]]:
+    """(node key, node name or ALL_NODES, flattened values) of every entry of ``doc``."""
+    out = []
+    for key, body in doc.items():
+        if (not isinstance(body, Mapping) or set(body) != {'ros__parameters'}
+                or not isinstance(body['ros__parameters'] or {}, Mapping)):
+            raise ParameterError(f'{path}: node {key!r} must hold exactly one mapping, '
+                                 'ros__parameters')
+        out.append((key, node_of_key(key), flatten(body['ros__parameters'] or {})))
+    return out
+
+
 def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     """A ROS 2 parameter file -> {node name: {dotted name: value}}.
 
     ``/**`` (all nodes) entries are merged under each node's own entries.
     Node keys may carry a namespace (``/rig1/controller``); only the last part is kept.
     """
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ParameterError(f'cannot read parameter file {path}: {exc.strerror}') from None
-    try:
-        doc = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise ParameterError(f'parameter file {path} is not valid YAML: {exc}') from None
-    if not isinstance(doc, Mapping):
-        raise ParameterError(f'parameter file {path} must map node names to ros__parameters')
     common: dict[str, Any] = {}
     nodes: dict[str, dict[str, Any]] = {}
-    for key, body in doc.items():
-        if not isinstance(body, Mapping) or 'ros__parameters' not in body:
-            raise ParameterError(f'{path}: entry {key!r} has no ros__parameters mapping')
-        values = flatten(body['ros__parameters'] or {})
-        if key in ('/**', '**'):
+    for _key, node, values in _entries(path, _load_params_yaml(path)):
+        if node == ALL_NODES:
             common.update(values)
         else:
-            nodes.setdefault(str(key).rstrip('/').split('/')[-1], {}).update(values)
-    return {name: {**common, **values} for name, values in nodes.items()} | {'/**': common}
+            nodes.setdefault(node, {}).update(values)
+    return {name: {**common, **values} for name, values in nodes.items()} | {ALL_NODES: common}
+
+
+def check_params_file(path: str | Path) -> None:
+    """Refuse a parameter file a node would misread or silently ignore.
+
+    ParameterError (one line naming the file, the node and the parameter, and what is
+    allowed) for YAML the ROS parser rejects, an unknown node, a parameter the node does
+    not declare (``/**``: that no node declares), or a value of the wrong type or out of
+    range, including an integer where ROS needs a double (``100`` for ``100.0``).
+    """
+    for key, node, values in _entries(path, _load_params_yaml(path)):
+        if node != ALL_NODES and node not in NODE_SPECS:
+            raise ParameterError(f'{path}: unknown node {key!r}; the nodes are '
+                                 f'{", ".join(NODE_SPECS)} (any namespace), or /** for all')
+        specs = [s for n, group in NODE_SPECS.items() if node in (ALL_NODES, n)
+                 for s in group]
+        for name, value in values.items():
+            where = f'{path}: node {key!r}'
+            matching = [s for s in specs if s.name == name]
+            if not matching and name in ROS_OWNED:
+                matching = [ParamSpec(name, ROS_OWNED[name], 'rclpy')]
+            if not matching and not name.startswith(ROS_OWNED_PREFIX):
+                known = sorted({s.name for s in specs} | ROS_OWNED.keys())
+                close = difflib.get_close_matches(name, known, n=1)
+                hint = f' (did you mean {close[0]!r}?)' if close else ''
+                raise ParameterError(f'{where} has no parameter {name!r}{hint}; its parameters '
+                                     f'are {", ".join(known)}')
+            for spec in matching:
+                check_file_value(spec, value, where)
+
+
+def check_file_value(spec: ParamSpec, value: Any, where: str) -> ParamValue:
+    """``spec.validate(value)`` with the ROS parser's typing: no integer for a double, no
+    double for an integer. ParameterError names ``where``, the parameter and what is allowed."""
+    unit = f' {spec.unit}' if spec.unit else ''
+    allowed = f'; allowed: {spec.range_text()}{unit}'
+    items = value if isinstance(value, list) else [value]
+    ints = [v for v in items if isinstance(v, int) and not isinstance(v, bool)]
+    if spec.kind in ('float', 'float_array') and ints:
+        raise ParameterError(f'{where}: parameter {spec.name!r}={value!r} is an integer; a '
+                             f'double parameter needs a decimal point (e.g. '
+                             f'{float(ints[0])!r}){allowed}')
+    if spec.kind == 'int' and isinstance(value, float):
+        raise ParameterError(f'{where}: parameter {spec.name!r}={value!r} must be an integer '
+                             f'(no decimal point){allowed}')
+    try:
+        return spec.validate(value)
+    except ParameterError as exc:
+        raise ParameterError(f'{where}: {exc}{allowed}') from None
 
 
 @cache

@@ -258,11 +258,13 @@ def drops_from(reports: Mapping[str, Any]) -> dict[str, int]:
     for node, key, topic in DROP_COUNTERS:
         report = reports.get(node)
         if report is not None and key in report.values:
-            drops[f'{topic}@{node}'] = int(_num(report.values[key]))
+            count = _num(report.values[key])
+            if math.isfinite(count):
+                drops[f'{topic}@{node}'] = int(count)
     recorder = reports.get('recorder')
     if recorder is not None:
         for key, value in recorder.values.items():
-            if key.endswith('.gaps'):
+            if key.endswith('.gaps') and math.isfinite(_num(value)):
                 drops[f'{key[:-5].rsplit("/", 1)[-1]}@recorder'] = int(_num(value))
     return drops
 

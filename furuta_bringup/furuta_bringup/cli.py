@@ -258,6 +258,10 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
         text = ', '.join(f'{f}={report.values.get(f, "?")}' for f in fields
                          if report.values.get(f, '') != '')
         print(f'  {node:<21} [{report.message}] {text}')
+    rejected = result.rejected_statuses
+    if rejected:   # someone else on the domain publishes statuses: say so, never trust them
+        reasons = ', '.join(f'{why}: {n}' for why, n in sorted(rejected.items()))
+        print(f'  /diagnostics: refused {sum(rejected.values())} statuses ({reasons})')
     arrays = loop_arrays(result)
     if not arrays:
         print('  no loop samples were seen by the monitor')

@@ -8,8 +8,10 @@ process it started (SIGINT, then SIGKILL after a grace period), also on error.
 
 from __future__ import annotations
 
+import hmac
 import math
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -22,12 +24,20 @@ from typing import Any
 
 import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import JointSample, joint_state_subscription, make_executor
+from furuta_control.node_support import (
+    RUN_TOKEN_ENV,
+    STATUS_MAC_KEY,
+    STATUS_SEQ_KEY,
+    JointSample,
+    joint_state_subscription,
+    make_executor,
+    status_mac,
+)
 from furuta_core.errors import ParameterError
 from furuta_core.params import check_params_file, paper_yaml_path
 
@@ -225,13 +235,30 @@ class NodeReport:
     values: dict[str, str] = field(default_factory=dict)
 
 
+#: the largest status the monitor reads: more values, or longer texts, are refused unread
+MAX_STATUS_VALUES = 512
+MAX_STATUS_TEXT = 4096
+
+
 class Monitor(Node):
-    """The bringup's own node: graph checks, /diagnostics, and the loop signals."""
+    """The bringup's own node: graph checks, /diagnostics, and the loop signals.
+
+    /diagnostics is open to anyone on the domain: a status counts only if it names one of
+    ``nodes`` (under the run's namespace), carries a MAC under the run's ``token`` and a
+    sequence number above the last one of that node (no replay); every other status is
+    counted in ``rejected`` by reason, and never read further.
+    """
 
     def __init__(self, namespace: str, context: rclpy.context.Context,
-                 watch_loop: bool = True) -> None:
+                 watch_loop: bool = True, token: bytes = b'',
+                 nodes: Sequence[str] = (*NODE_MODULES, 'recorder')) -> None:
         super().__init__('furuta_run', namespace=namespace or None, context=context)
         self.reports: dict[str, NodeReport] = {}
+        self.rejected: dict[str, int] = {}
+        self._token = token
+        prefix = self.get_namespace().rstrip('/')
+        self._nodes = {f'{prefix}/{n}': n for n in nodes}
+        self._last_seq: dict[str, int] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
         self.supervisor_states: list[tuple[int, str]] = []
@@ -245,10 +272,36 @@ class Monitor(Node):
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            name = status.name.rsplit('/', 1)[-1]
-            self.reports[name] = NodeReport(name, status.level[0] if status.level else -1,
-                                            status.message,
-                                            {kv.key: kv.value for kv in status.values})
+            refusal = self._refusal(status)
+            if refusal is not None:
+                self.rejected[refusal] = self.rejected.get(refusal, 0) + 1
+                self.get_logger().warn(f'/diagnostics: refused a status ({refusal})',
+                                       throttle_duration_sec=5.0)
+
+    def _refusal(self, status: DiagnosticStatus) -> str | None:
+        """Why ``status`` is refused, or None after storing it in ``reports``."""
+        name = self._nodes.get(status.name)
+        if name is None:
+            return 'not a node of this run'
+        if (len(status.values) > MAX_STATUS_VALUES or len(status.message) > MAX_STATUS_TEXT
+                or any(len(kv.key) > MAX_STATUS_TEXT or len(kv.value) > MAX_STATUS_TEXT
+                       for kv in status.values)):
+            return 'too large'
+        if len(status.level) != 1 or status.level[0] > DiagnosticStatus.STALE[0]:
+            return 'bad level'
+        pairs = [(kv.key, kv.value) for kv in status.values]
+        values = dict(pairs)
+        given = values.pop(STATUS_MAC_KEY, '')
+        expected = status_mac(self._token, status.name, status.level[0], status.message,
+                              pairs)
+        if not self._token or not hmac.compare_digest(given, expected):
+            return 'bad or missing MAC'
+        seq = count_value(values.pop(STATUS_SEQ_KEY, None))
+        if seq is None or seq <= self._last_seq.get(name, 0):
+            return 'replayed or bad sequence number'
+        self._last_seq[name] = seq
+        self.reports[name] = NodeReport(name, status.level[0], status.message, values)
+        return None
 
     def _recorder(self, topic: str) -> Any:
         store = self.samples[topic]
@@ -298,10 +351,27 @@ class Monitor(Node):
                 topic = key.removesuffix('.matched')
                 if topic != key and topic in loop:
                     readers = self.count_subscribers(topic)
-                    if int(value) < readers:
+                    have = count_value(value)
+                    if have is None or have < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
         return missing
+
+
+def count_value(text: str | None) -> int | None:
+    """A diagnostics value that should be a count (a non-negative integer), else None."""
+    if text is None or not 0 < len(text) <= 20 or not text.isdigit() or not text.isascii():
+        return None
+    return int(text)
+
+
+def number_value(text: str | None, default: float = math.nan) -> float:
+    """A diagnostics value as a finite float, else ``default``."""
+    try:
+        value = float(text) if text is not None and len(text) <= 64 else default
+    except ValueError:
+        return default
+    return value if math.isfinite(value) else default
 
 
 def _file_size_limit(limit: int) -> Callable[[], None]:
@@ -347,6 +417,7 @@ class RunResult:
     log_dir: Path
     cpu_percent: dict[str, float] = field(default_factory=dict)   # of one core, while running
     rss_mb: dict[str, float] = field(default_factory=dict)        # at the end of the run
+    rejected_statuses: dict[str, int] = field(default_factory=dict)  # /diagnostics, by reason
 
     @property
     def ok(self) -> bool:
@@ -364,6 +435,9 @@ class GraphRun:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[Any] = []
+        # the nodes' diagnostics are authenticated with it (Monitor); it reaches them in
+        # their environment, which other users cannot read (/proc/PID/environ is 0400)
+        self.token = secrets.token_hex(32)
 
     def __enter__(self) -> GraphRun:
         return self
@@ -371,6 +445,14 @@ class GraphRun:
     def __exit__(self, *exc: object) -> None:
         self.stop()
         self._tmp.cleanup()
+
+    def node_names(self) -> list[str]:
+        """The nodes this run starts (whatever process hosts them)."""
+        return [source_node(self.opts), *SIM_TIME_NODES, *(['recorder'] if self.opts.bag else [])]
+
+    def child_env(self) -> dict[str, str]:
+        """The environment of the node processes: this one's, and the run token."""
+        return {**os.environ, RUN_TOKEN_ENV: self.token}
 
     def ros_args(self) -> list[str]:
         """The ROS arguments every process of this run gets."""
@@ -410,6 +492,7 @@ class GraphRun:
             limit = self.opts.file_size_limits.get(name)
             self.procs[name] = subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                env=self.child_env(),
                 preexec_fn=None if limit is None else _file_size_limit(limit))
 
     def dead(self) -> list[str]:
@@ -449,7 +532,8 @@ class GraphRun:
         rclpy.init(context=context, args=['furuta_run'])
         monitor: Monitor | None = None
         try:
-            monitor = Monitor(opts.namespace, context, opts.watch_loop)
+            monitor = Monitor(opts.namespace, context, opts.watch_loop,
+                              self.token.encode(), self.node_names())
             executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:
@@ -513,7 +597,7 @@ class GraphRun:
                     break
                 if sim is not None and opts.progress is not None and sim is not last_report:
                     last_report = sim
-                    opts.progress(float(sim.values.get('sim_time', 0.0)))
+                    opts.progress(number_value(sim.values.get('sim_time'), 0.0))
         except KeyboardInterrupt:
             problems.append('interrupted (Ctrl-C)')
         dead = self.dead()
@@ -550,7 +634,8 @@ class GraphRun:
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,
-                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss)
+                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss,
+                         rejected_statuses=dict(monitor.rejected))
 
     def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
         names = [name] if name else self.dead()

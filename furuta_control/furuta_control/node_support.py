@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
+import hmac
+import json
 import math
 import struct
 import time
@@ -346,15 +349,40 @@ def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> Real
 
 # --- diagnostics --------------------------------------------------------------------
 
+#: The per-run secret ``furuta run`` gives the nodes it starts, in their environment (not a
+#: parameter: any process on the domain can read parameters through the parameter services).
+RUN_TOKEN_ENV = 'FURUTA_RUN_TOKEN'
+#: DiagnosticStatus keys of the run's authentication: a per-node sequence number and
+#: the HMAC-SHA256 (keyed by the run token) of the status's name, level, message and values
+STATUS_SEQ_KEY = 'run.seq'
+STATUS_MAC_KEY = 'run.mac'
+
+
+def status_mac(token: bytes, name: str, level: int, message: str,
+               values: Sequence[tuple[str, str]]) -> str:
+    """The hex HMAC-SHA256 of one status (every field but the MAC itself) under ``token``."""
+    body = json.dumps([name, level, message, [[k, v] for k, v in values if k != STATUS_MAC_KEY]],
+                      separators=(',', ':'))
+    return hmac.new(token, body.encode(), hashlib.sha256).hexdigest()
+
+
 class Diagnostics:
-    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock)."""
+    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock).
+
+    Under ``furuta run`` (RUN_TOKEN_ENV set) each status carries a sequence number and the
+    MAC of its content, so the launcher can tell its own nodes from anyone else on the
+    domain: a copied status cannot be altered or replayed, and the token is never sent.
+    """
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0) -> None:
+        import os
         self._node = node
         self._report = report
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._name = node.get_fully_qualified_name()
+        self._token = os.environ.get(RUN_TOKEN_ENV, '').encode()
+        self._seq = 0
         self._timer = node.create_timer(period, self.publish,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -366,10 +394,15 @@ class Diagnostics:
         # the first samples of a writer that had not matched it yet
         matched = {f'{pub.topic_name}.matched': pub.get_subscription_count()
                    for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+        pairs = [(k, _fmt(v)) for k, v in {**values, **matched}.items()]
+        if self._token:
+            self._seq += 1
+            pairs.append((STATUS_SEQ_KEY, str(self._seq)))
+            pairs.append((STATUS_MAC_KEY,
+                          status_mac(self._token, self._name, level, message, pairs)))
         status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
                                   hardware_id=self._name,
-                                  values=[KeyValue(key=k, value=_fmt(v))
-                                          for k, v in {**values, **matched}.items()])
+                                  values=[KeyValue(key=k, value=v) for k, v in pairs])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)

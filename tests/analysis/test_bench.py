@@ -113,3 +113,10 @@ def test_controller_state_after_the_end_and_the_driver_summary() -> None:
         'hw', 5000, 50, 10)
     assert row['batched_samples'] == 30 and row['latency_p99_ratio'] == 4.0
     assert row['drops']['command@driver'] == 12
+
+
+def test_drops_skip_values_that_are_not_counts() -> None:
+    reports = {'controller': report('controller', dropped='many'),
+               'theta_filter': report('theta_filter', dropped='nan'),
+               'recorder': report('recorder', **{'/state.gaps': 'x', '/command.gaps': 3})}
+    assert bench.drops_from(reports) == {'command@recorder': 3}

@@ -23,6 +23,9 @@ Per bag (see furuta_core.analysis for the maths):
   (lost_samples on the driver), the sampling period p1/p50/p99, watchdog_zeroed,
   dropped_commands, ...
 * unknowns: what the bag does not say (no run_info: compensator, mode, parameters).
+* undecodable: per topic, messages that are not valid CDR of the topic's type (anyone on
+  the domain can publish; the recorder stores what arrives). They are skipped and counted,
+  and the rest of the bag is analysed.
 
 ``--json`` prints a JSON array with one object per bag (always an array, also for one
 bag, like ``furuta simulate --json``); NaN values are null. ``--plots DIR`` writes
@@ -210,6 +213,7 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
         'timing': timing, 'diagnostics': last,
         'run_info': run.run_info is not None,
         'recorder_summary': run.recorder_summary,
+        'undecodable': dict(run.undecodable),
         'unknowns': notes,
         'error': error,
     }
@@ -282,6 +286,9 @@ def print_row(row: Mapping[str, Any], out: Any = None) -> None:
         t = row['timing']
         print(f'  timing ({t["node"]}): ' + ', '.join(
             f'{k} {"-" if t[k] is None else t[k]}' for k in TIMING_KEYS if k in t), file=out)
+    if row['undecodable']:
+        print('  undecodable messages skipped: ' + ', '.join(
+            f'{topic} {n}' for topic, n in sorted(row['undecodable'].items())), file=out)
     for note in row['unknowns']:
         print(f'  note: {note}', file=out)
     for name, path in (row.get('plots') or {}).items():

@@ -123,6 +123,7 @@ class RunData:
     compensator: str | None
     unknowns: list[str] = field(default_factory=list)
     recorder_summary: dict[str, Any] | None = None     # the recorder's own tally, if any
+    undecodable: dict[str, int] = field(default_factory=dict)  # topic -> messages skipped
 
     @property
     def samples(self) -> int:
@@ -295,17 +296,24 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
     clock_count = 0
     run_info_text = _custom_data(meta, RUN_INFO_KEY)
     run_info_topic_text: str | None = None
+    undecodable: dict[str, int] = {}
     conns = [c for c in reader.connections if c.topic in wanted]
     try:
         for conn, timestamp, raw in reader.messages(connections=conns):
             name = wanted[conn.topic]
-            if name in data:
-                js = decode_joint_state(raw) if fast_cdr else None
+            try:
+                js = decode_joint_state(raw) if fast_cdr and name in data else None
                 if js is None:
-                    js = _joint_fields(reader.deserialize(raw, conn.msgtype))
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    if name in data:
+                        js = _joint_fields(msg)
+            except Exception:  # noqa: BLE001 - anyone on the domain may publish garbage
+                # the recorder stores what arrived, undecodable or not: skipped, counted
+                undecodable[conn.topic] = undecodable.get(conn.topic, 0) + 1
+                continue
+            if js is not None:
                 _append(data[name], name, js, int(timestamp))
                 continue
-            msg = reader.deserialize(raw, conn.msgtype)
             if name == 'diagnostics':
                 stamp = _stamp_ns(msg.header)
                 for st in msg.status:
@@ -431,7 +439,7 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
         topics={t: (typ, counts.get(t, 0)) for t, typ in sorted(topics.items())},
         period_ns=period_ns, drops=drops, dropped=dropped, diagnostics=diagnostics,
         run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns,
-        recorder_summary=_summary(meta))
+        recorder_summary=_summary(meta), undecodable=undecodable)
 
 
 def _summary(meta: Path | None) -> dict[str, Any] | None:
@@ -586,7 +594,9 @@ def write_trajectory_bag(traj: Any, path: str | Path, storage: str = 'mcap', *,
                          wall_start_ns: int | None = None,
                          omit_topics: Iterable[str] = (),
                          drop: Mapping[str, Iterable[int]] | None = None,
-                         diagnostics: bool = True, fault_reason: str = '') -> Path:
+                         diagnostics: bool = True, fault_reason: str = '',
+                         inject: Mapping[str, Iterable[tuple[int, bytes]]] | None = None
+                         ) -> Path:
     """Write a furuta_core Trajectory as a bag with the node graph's schema; returns the path.
 
     Per sample k (stamp t_k = 1 s + t[k] in lockstep, wall_start + t[k] in realtime):
@@ -603,6 +613,8 @@ def write_trajectory_bag(traj: Any, path: str | Path, storage: str = 'mcap', *,
     minus stamp (scalar or per sample; earlier hops get fractions of it). omit_topics:
     relative names not to write. drop: {relative topic: sample indices} not to write.
     fault_reason: the controller's diagnostics fault_reason while the trajectory is in FAULT.
+    inject: {relative topic: [(k, raw bytes), ...]}: messages written as they are after
+    sample k's (malformed CDR, as a hostile publisher's would be recorded).
     """
     from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
@@ -622,6 +634,10 @@ def write_trajectory_bag(traj: Any, path: str | Path, storage: str = 'mcap', *,
     if unknown:
         raise BagError(f'omit_topics {sorted(unknown)} are not topics of the schema')
     drops = {k: set(v) for k, v in (drop or {}).items()}
+    injected: dict[int, list[tuple[str, bytes]]] = {}
+    for name, items in (inject or {}).items():
+        for k, raw in items:
+            injected.setdefault(int(k), []).append((name, bytes(raw)))
     n = int(traj.t.shape[0])
     lat = np.broadcast_to(np.asarray(latency_ns, dtype=np.int64), (n,))
     wall0 = time.time_ns() if wall_start_ns is None else int(wall_start_ns)
@@ -724,6 +740,8 @@ def write_trajectory_bag(traj: Any, path: str | Path, storage: str = 'mcap', *,
             put('friction_estimate', k, wall[k] + lk,
                 joint(s, '', ['arm'], (), (), (traj.f_hat[k],)))
             put('command', k, wall[k] + lk, joint(s, state, ['arm'], (), (), (traj.u[k],)))
+            for name, raw in injected.get(k, ()):
+                writer.write(conns[name], int(wall[k]) + lk, raw)
             if 'diagnostics' in conns and (k + 1) % diag_every == 0:
                 _write_diagnostics(writer, conns['diagnostics'], ts, hdr(s), int(wall[k]) + lk,
                                    ns, k + 1, state, fault_reason, mode)

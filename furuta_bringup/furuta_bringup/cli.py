@@ -202,18 +202,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 1
     print_summary(result, args.compensator, args.settle)
     if args.bag:
-        _finish_bag(args.bag, 'recorder' in result.dead or 'composed' in result.dead)
+        _finish_bag(args.bag, result.bag_repaired)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     return 0 if result.ok else 1
 
 
-def _finish_bag(bag: str, recorder_died: bool) -> None:
-    from furuta_bringup.recorder_node import repair_bag
-
-    if recorder_died and Path(bag).is_dir():
-        recovered = repair_bag(bag)
-        print(f'bag: {bag} (the recorder died; repaired, {recovered} messages recovered)')
+def _finish_bag(bag: str, repaired: int | None) -> None:
+    if repaired is not None:   # the recorder died, or could not close it (disk full)
+        print(f'bag: {bag} (not closed by the recorder; repaired, {repaired} messages '
+              'recovered)')
     else:
         print(f'bag: {bag}')
 

@@ -38,7 +38,7 @@ from furuta_control.node_support import (
     make_executor,
     status_mac,
 )
-from furuta_core.errors import ParameterError
+from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file, paper_yaml_path
 
 #: node name -> python module of its executable
@@ -418,6 +418,7 @@ class RunResult:
     cpu_percent: dict[str, float] = field(default_factory=dict)   # of one core, while running
     rss_mb: dict[str, float] = field(default_factory=dict)        # at the end of the run
     rejected_statuses: dict[str, int] = field(default_factory=dict)  # /diagnostics, by reason
+    bag_repaired: int | None = None     # messages recovered into a bag left unreadable
 
     @property
     def ok(self) -> bool:
@@ -611,6 +612,7 @@ class GraphRun:
         while time.monotonic() < final_wait:
             executor.spin_once(timeout_sec=0.05)
         codes = self.stop()
+        bag_repaired = self._repair_bag(problems)
         if not finished and not dead and not problems and not hardware:
             problems.append(f'the run did not finish within {timeout:g} s')
         driver = monitor.reports.get('driver')
@@ -635,7 +637,21 @@ class GraphRun:
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,
                          log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss,
-                         rejected_statuses=dict(monitor.rejected))
+                         rejected_statuses=dict(monitor.rejected), bag_repaired=bag_repaired)
+
+    def _repair_bag(self, problems: list[str]) -> int | None:
+        """Make the run's bag readable if the recorder could not close it (killed, or its
+        disk full); the messages recovered, None if it needed nothing."""
+        from furuta_bringup.recorder_node import repair_bag
+
+        bag = Path(self.opts.bag) if self.opts.bag else None
+        if bag is None or not bag.is_dir() or (bag / 'metadata.yaml').exists():
+            return None
+        try:
+            return repair_bag(bag)
+        except (FurutaError, OSError) as exc:
+            problems.append(f'the bag {bag} was not closed and cannot be repaired: {exc}')
+            return None
 
     def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
         names = [name] if name else self.dead()

@@ -18,7 +18,7 @@ import struct
 import sys
 import time
 from collections import defaultdict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from io import BytesIO
 from itertools import chain
 from pathlib import Path
@@ -28,6 +28,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
@@ -39,6 +40,7 @@ from furuta_control.node_support import (
     WARN,
     Diagnostics,
     ParameterBinding,
+    decode_joint_state,
     run_nodes,
 )
 from furuta_core.errors import FurutaError
@@ -73,15 +75,16 @@ class RecorderError(FurutaError):
 
 
 class TopicTally:
-    """Messages and sample gaps of one recorded topic."""
+    """Messages, sample gaps and undecodable messages of one recorded topic."""
 
-    __slots__ = ('count', 'gaps', 'last_ns', 'period_ns')
+    __slots__ = ('count', 'gaps', 'last_ns', 'period_ns', 'undecodable')
 
     def __init__(self, period_ns_: int) -> None:
         self.period_ns = period_ns_
         self.count = 0
         self.gaps = 0
         self.last_ns = -1
+        self.undecodable = 0
 
     def add(self, data: bytes) -> None:
         self.count += 1
@@ -95,6 +98,31 @@ class TopicTally:
                 self.gaps += step - 1
         if stamp > self.last_ns:
             self.last_ns = stamp
+
+
+def decodable(msg_type: Any) -> Callable[[bytes], bool]:
+    """A check that serialized bytes are a ``msg_type`` message (the recorder stores what
+    arrives, and counts what is not). JointState: the loop nodes' decoder (~2 us), rclpy's
+    for another encoding; Clock: its fixed 12 bytes; anything else: rclpy's deserializer."""
+    def by_rclpy(data: bytes) -> bool:
+        try:
+            deserialize_message(data, msg_type)
+        except Exception:  # noqa: BLE001 - rclpy raises RMWError and others for garbage
+            return False
+        return True
+
+    if msg_type is JointState:
+        def joint_state(data: bytes) -> bool:
+            try:
+                decode_joint_state(data)
+            except (ValueError, struct.error, UnicodeDecodeError):
+                return by_rclpy(data)
+            return True
+        return joint_state
+    if msg_type is Clock:
+        return lambda data: (len(data) == 12 and data[:2] in (b'\x00\x01', b'\x00\x00')
+                             ) or by_rclpy(data)
+    return by_rclpy
 
 
 def open_writer(path: Path, storage: str, overwrite: bool) -> Writer:
@@ -267,9 +295,15 @@ class RecorderNode(Node):
         tally = TopicTally(period)
         self.tallies[name] = tally
         self._connections[name] = conn
+        check = decodable(msg_type)
 
         def on_raw(data: bytes) -> None:
-            tally.add(data)
+            if check(data):
+                tally.add(data)
+            else:   # recorded as it came (the bag is the record of the wire), not tallied
+                tally.undecodable += 1
+                self.get_logger().warn(f'{name}: a message that is not valid '
+                                       f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
             self._write(conn, data)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
@@ -319,7 +353,8 @@ class RecorderNode(Node):
         """Flush and close the bag (idempotent)."""
         writer, self.writer = self.writer, None
         if writer is not None:
-            summary = {name: {'messages': t.count, 'sample_gaps': t.gaps}
+            summary = {name: {'messages': t.count, 'sample_gaps': t.gaps,
+                              'undecodable': t.undecodable}
                        for name, t in self.tallies.items()}
             writer.set_custom_data(SUMMARY_KEY, json.dumps(summary))
             writer.close()
@@ -343,9 +378,12 @@ class RecorderNode(Node):
         level = ERROR if self.failure else (WARN if self.gaps() else OK)
         values: dict[str, object] = {'state': state, 'bag': str(self.path),
                                      'written': self.written, 'gaps': self.gaps(),
+                                     'undecodable': sum(t.undecodable
+                                                        for t in self.tallies.values()),
                                      'failure': self.failure, 'reliable': self.reliable}
         for name, tally in self.tallies.items():
             values[f'{name}.count'] = tally.count
+            values[f'{name}.undecodable'] = tally.undecodable
             if tally.period_ns:
                 values[f'{name}.gaps'] = tally.gaps
         return level, state, values

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from rosbags.highlevel import AnyReader
 
+from furuta_bringup.bagio import load_run
 from furuta_bringup.graph import GraphRun, RunOptions, RunResult
 
 pytestmark = pytest.mark.graph
@@ -185,6 +186,11 @@ def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
     assert sim['state'] == 'finished' and int(sim['samples']) == 8000
     assert result.reports['controller'].message == 'balancing'
     assert 'recorder' not in result.dead
+    # the recorder could not close it (no room for the summary): the run repaired it
+    assert result.bag_repaired is not None and result.bag_repaired > 0
+    assert (bag / 'metadata.yaml').exists()
+    assert len(read(bag, '/state')) > 1000
+    assert load_run(bag).samples > 1000        # furuta analyze reads it
 
 
 @pytest.fixture

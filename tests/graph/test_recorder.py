@@ -130,9 +130,10 @@ def test_sigkill_mid_run_leaves_what_was_flushed_readable(tmp_path: Path) -> Non
     result = run_with_bag(bag, 'mcap', 20.0, kill=signal.SIGKILL,
                           kill_at_bytes=5 * 2**20 // 2)
     assert 'recorder' in result.dead
-    assert not (bag / 'metadata.yaml').exists()
-    recovered = repair_bag(bag)
-    assert recovered > 0
+    # the run repaired it (repair_bag): the killed recorder wrote no metadata.yaml
+    assert result.bag_repaired is not None and result.bag_repaired > 0
+    assert (bag / 'metadata.yaml').exists() and list(bag.glob('*.mcap.damaged'))
+    assert repair_bag(bag) == 0                 # nothing left to repair
     states = read_topic(bag, '/state')
     assert len(states) > 0
     ks = sorted(states)

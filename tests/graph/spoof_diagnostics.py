@@ -12,6 +12,9 @@ import copy
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation
+
+RCLError = rclpy_implementation.RCLError
 
 
 def forged() -> list[DiagnosticStatus]:
@@ -51,9 +54,10 @@ def main() -> None:
     node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
     node.create_timer(0.05, flood)
     try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException, RCLError):
+        pass   # SIGINT: the context may go down inside spin_once
     finally:
         node.destroy_node()
         rclpy.try_shutdown()

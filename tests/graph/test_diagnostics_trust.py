@@ -17,7 +17,7 @@ pytestmark = pytest.mark.graph
 def test_spoofed_statuses_are_refused_and_the_run_completes() -> None:
     duration = 4.0
     spoofer = subprocess.Popen([sys.executable, str(Path(__file__).with_name(
-        'spoof_diagnostics.py'))], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        'spoof_diagnostics.py'))], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         opts = RunOptions(compensator='none', duration=duration, timeout=180.0,
                           sets={'simulator': {'lockstep_timeout': 10.0}})

@@ -102,8 +102,10 @@ class TopicTally:
 
 def decodable(msg_type: Any) -> Callable[[bytes], bool]:
     """A check that serialized bytes are a ``msg_type`` message (the recorder stores what
-    arrives, and counts what is not). JointState: the loop nodes' decoder (~2 us), rclpy's
-    for another encoding; Clock: its fixed 12 bytes; anything else: rclpy's deserializer."""
+    arrives, and counts what is not). JointState: the loop nodes' decoder (~2 us), exact for
+    little-endian CDR, rclpy's only for big-endian CDR (its failure costs ~80 us: a flood of
+    garbage must not starve the recorder); Clock: its fixed 12 bytes; anything else (the
+    low-rate /diagnostics): rclpy's deserializer."""
     def by_rclpy(data: bytes) -> bool:
         try:
             deserialize_message(data, msg_type)
@@ -116,7 +118,7 @@ def decodable(msg_type: Any) -> Callable[[bytes], bool]:
             try:
                 decode_joint_state(data)
             except (ValueError, struct.error, UnicodeDecodeError):
-                return by_rclpy(data)
+                return data[:2] == b'\x00\x00' and by_rclpy(data)
             return True
         return joint_state
     if msg_type is Clock:

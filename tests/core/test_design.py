@@ -323,7 +323,7 @@ def test_design_with_explicit_gains() -> None:
     assert design.as_dict()['spr_min_real'] == design.spr.min_real
 
 
-# --- degenerate inputs inside the documented ranges (issue: ValueError escaped) --------------
+# --- degenerate inputs inside the documented ranges (numpy raised ValueError) -------------
 
 def _constant_numerator_k(model: LinearModel, gain_l: np.ndarray) -> np.ndarray:
     """K whose K adj(sI - A + B L) B is the constant 1: with sigma1 = 0, G(s) has degree 0."""

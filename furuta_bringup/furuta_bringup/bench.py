@@ -258,11 +258,13 @@ def drops_from(reports: Mapping[str, Any]) -> dict[str, int]:
     for node, key, topic in DROP_COUNTERS:
         report = reports.get(node)
         if report is not None and key in report.values:
-            drops[f'{topic}@{node}'] = int(_num(report.values[key]))
+            count = _num(report.values[key])
+            if math.isfinite(count):
+                drops[f'{topic}@{node}'] = int(count)
     recorder = reports.get('recorder')
     if recorder is not None:
         for key, value in recorder.values.items():
-            if key.endswith('.gaps'):
+            if key.endswith('.gaps') and math.isfinite(_num(value)):
                 drops[f'{key[:-5].rsplit("/", 1)[-1]}@recorder'] = int(_num(value))
     return drops
 
@@ -644,12 +646,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """The ``furuta bench`` command."""
     from furuta_bringup.cli import choose_domain
-    from furuta_bringup.graph import BringupError
+    from furuta_bringup.graph import BringupError, check_params_files, parse_sets
     from furuta_core.errors import FurutaError
 
     if args.duration < 3.0:
         print('furuta bench: --duration must be at least 3 s', file=sys.stderr)
         return 2
+    # refused before anything starts (FurutaError: exit 2, one line)
+    check_params_files(args.params or ())
+    parse_sets(args.set or [])
     choose_domain(args.domain_id)
     deploys = _choices(args.deploy, DEPLOYS)
     executors = _choices(args.executor, EXECUTORS)

@@ -49,10 +49,11 @@ def cmd_design(args: argparse.Namespace) -> int:
 
 
 def _file_overrides(paths: Sequence[str] | None) -> dict[str, dict[str, Any]]:
-    from furuta_core.params import read_params_file
+    from furuta_core.params import check_params_file, read_params_file
 
     merged: dict[str, dict[str, Any]] = {}
     for path in paths or ():
+        check_params_file(path)
         for node, values in read_params_file(path).items():
             if node == '/**':
                 for name in ('simulator', 'theta_filter', 'controller', 'friction_compensator'):
@@ -165,8 +166,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Start the graph, run it, stop it, print the per-node summary."""
     args.mode_given = args.mode is not None
     args.mode = args.mode or 'lockstep'
-    from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
+    from furuta_bringup.graph import (
+        BringupError,
+        GraphRun,
+        RunOptions,
+        check_params_files,
+        parse_sets,
+    )
 
+    # refused before anything starts: exit 2, one line naming file, node and parameter
+    check_params_files(args.params or ())
+    sets = parse_sets(args.set or [])
     if args.driver == 'hw':
         if not args.port:
             raise CliError('--driver hw needs --port PATH (the board, or a board emulator '
@@ -175,7 +185,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             raise CliError('--driver hw runs in realtime only (a real rig has no lockstep)')
         args.mode = 'realtime'
     choose_domain(args.domain_id)
-    sets = parse_sets(args.set or [])
     if args.excitation:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
@@ -193,18 +202,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         return 1
     print_summary(result, args.compensator, args.settle)
     if args.bag:
-        _finish_bag(args.bag, 'recorder' in result.dead or 'composed' in result.dead)
+        _finish_bag(args.bag, result.bag_repaired)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     return 0 if result.ok else 1
 
 
-def _finish_bag(bag: str, recorder_died: bool) -> None:
-    from furuta_bringup.recorder_node import repair_bag
-
-    if recorder_died and Path(bag).is_dir():
-        recovered = repair_bag(bag)
-        print(f'bag: {bag} (the recorder died; repaired, {recovered} messages recovered)')
+def _finish_bag(bag: str, repaired: int | None) -> None:
+    if repaired is not None:   # the recorder died, or could not close it (disk full)
+        print(f'bag: {bag} (not closed by the recorder; repaired, {repaired} messages '
+              'recovered)')
     else:
         print(f'bag: {bag}')
 
@@ -249,6 +256,10 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
         text = ', '.join(f'{f}={report.values.get(f, "?")}' for f in fields
                          if report.values.get(f, '') != '')
         print(f'  {node:<21} [{report.message}] {text}')
+    rejected = result.rejected_statuses
+    if rejected:   # someone else on the domain publishes statuses: say so, never trust them
+        reasons = ', '.join(f'{why}: {n}' for why, n in sorted(rejected.items()))
+        print(f'  /diagnostics: refused {sum(rejected.values())} statuses ({reasons})')
     arrays = loop_arrays(result)
     if not arrays:
         print('  no loop samples were seen by the monitor')

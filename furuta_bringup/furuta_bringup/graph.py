@@ -8,8 +8,10 @@ process it started (SIGINT, then SIGKILL after a grace period), also on error.
 
 from __future__ import annotations
 
+import hmac
 import math
 import os
+import secrets
 import signal
 import subprocess
 import sys
@@ -22,13 +24,22 @@ from typing import Any
 
 import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import JointSample, joint_state_subscription, make_executor
-from furuta_core.params import paper_yaml_path
+from furuta_control.node_support import (
+    RUN_TOKEN_ENV,
+    STATUS_MAC_KEY,
+    STATUS_SEQ_KEY,
+    JointSample,
+    joint_state_subscription,
+    make_executor,
+    status_mac,
+)
+from furuta_core.errors import FurutaError, ParameterError
+from furuta_core.params import check_params_file, paper_yaml_path
 
 #: node name -> python module of its executable
 NODE_MODULES = {
@@ -88,19 +99,46 @@ class RunOptions:
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """['controller.arm_hold=0.1', ...] -> {'controller': {'arm_hold': 0.1}} (YAML-typed)."""
+    """['controller.arm_hold=0.1', ...] -> {'controller': {'arm_hold': 0.1}}.
+
+    Values are YAML-typed, then checked and converted by the parameter's spec (``1`` for a
+    double becomes 1.0). ParameterError (one line) for a malformed item, an unknown node or
+    parameter, or a value the parameter does not allow.
+    """
+    from furuta_core.params import NODE_SPECS, ROS_OWNED, ParamSpec
+
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         key, sep, text = item.partition('=')
         node, dot, name = key.partition('.')
+        where = f'--set {item!r}'
         if not sep or not dot or not name:
-            raise BringupError(f'--set {item!r}: expected node.param=value, e.g. '
-                               'controller.arm_hold=0.1')
-        if node not in NODE_MODULES:
-            raise BringupError(f'--set {item!r}: unknown node {node!r}; nodes are '
-                               f'{", ".join(NODE_MODULES)}')
-        out.setdefault(node, {})[name] = yaml.safe_load(text)
+            raise ParameterError(f'{where}: expected node.param=value, e.g. '
+                                 'controller.arm_hold=0.1')
+        if node not in NODE_SPECS:
+            raise ParameterError(f'{where}: unknown node {node!r}; the nodes are '
+                                 f'{", ".join(NODE_SPECS)}')
+        specs = {s.name: s for s in NODE_SPECS[node]}
+        specs |= {n: ParamSpec(n, kind, 'rclpy') for n, kind in ROS_OWNED.items()}
+        if name not in specs:
+            raise ParameterError(f'{where}: node {node!r} has no parameter {name!r}; its '
+                                 f'parameters are {", ".join(sorted(specs))}')
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ParameterError(f'{where}: the value is not valid YAML') from None
+        try:
+            out.setdefault(node, {})[name] = specs[name].validate(value)
+        except ParameterError as exc:
+            raise ParameterError(f'{where}: {exc}; allowed: {specs[name].range_text()}'
+                                 ) from None
     return out
+
+
+def check_params_files(paths: Sequence[str]) -> None:
+    """Every ``--params`` file of a run checked before anything starts (ParameterError)."""
+    for path in paths:
+        check_params_file(path)
 
 
 def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
@@ -197,13 +235,30 @@ class NodeReport:
     values: dict[str, str] = field(default_factory=dict)
 
 
+#: the largest status the monitor reads: more values, or longer texts, are refused unread
+MAX_STATUS_VALUES = 512
+MAX_STATUS_TEXT = 4096
+
+
 class Monitor(Node):
-    """The bringup's own node: graph checks, /diagnostics, and the loop signals."""
+    """The bringup's own node: graph checks, /diagnostics, and the loop signals.
+
+    /diagnostics is open to anyone on the domain: a status counts only if it names one of
+    ``nodes`` (under the run's namespace), carries a MAC under the run's ``token`` and a
+    sequence number above the last one of that node (no replay); every other status is
+    counted in ``rejected`` by reason, and never read further.
+    """
 
     def __init__(self, namespace: str, context: rclpy.context.Context,
-                 watch_loop: bool = True) -> None:
+                 watch_loop: bool = True, token: bytes = b'',
+                 nodes: Sequence[str] = (*NODE_MODULES, 'recorder')) -> None:
         super().__init__('furuta_run', namespace=namespace or None, context=context)
         self.reports: dict[str, NodeReport] = {}
+        self.rejected: dict[str, int] = {}
+        self._token = token
+        prefix = self.get_namespace().rstrip('/')
+        self._nodes = {f'{prefix}/{n}': n for n in nodes}
+        self._last_seq: dict[str, int] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
         self.supervisor_states: list[tuple[int, str]] = []
@@ -217,10 +272,36 @@ class Monitor(Node):
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for status in msg.status:
-            name = status.name.rsplit('/', 1)[-1]
-            self.reports[name] = NodeReport(name, status.level[0] if status.level else -1,
-                                            status.message,
-                                            {kv.key: kv.value for kv in status.values})
+            refusal = self._refusal(status)
+            if refusal is not None:
+                self.rejected[refusal] = self.rejected.get(refusal, 0) + 1
+                self.get_logger().warn(f'/diagnostics: refused a status ({refusal})',
+                                       throttle_duration_sec=5.0)
+
+    def _refusal(self, status: DiagnosticStatus) -> str | None:
+        """Why ``status`` is refused, or None after storing it in ``reports``."""
+        name = self._nodes.get(status.name)
+        if name is None:
+            return 'not a node of this run'
+        if (len(status.values) > MAX_STATUS_VALUES or len(status.message) > MAX_STATUS_TEXT
+                or any(len(kv.key) > MAX_STATUS_TEXT or len(kv.value) > MAX_STATUS_TEXT
+                       for kv in status.values)):
+            return 'too large'
+        if len(status.level) != 1 or status.level[0] > DiagnosticStatus.STALE[0]:
+            return 'bad level'
+        pairs = [(kv.key, kv.value) for kv in status.values]
+        values = dict(pairs)
+        given = values.pop(STATUS_MAC_KEY, '')
+        expected = status_mac(self._token, status.name, status.level[0], status.message,
+                              pairs)
+        if not self._token or not hmac.compare_digest(given, expected):
+            return 'bad or missing MAC'
+        seq = count_value(values.pop(STATUS_SEQ_KEY, None))
+        if seq is None or seq <= self._last_seq.get(name, 0):
+            return 'replayed or bad sequence number'
+        self._last_seq[name] = seq
+        self.reports[name] = NodeReport(name, status.level[0], status.message, values)
+        return None
 
     def _recorder(self, topic: str) -> Any:
         store = self.samples[topic]
@@ -270,10 +351,27 @@ class Monitor(Node):
                 topic = key.removesuffix('.matched')
                 if topic != key and topic in loop:
                     readers = self.count_subscribers(topic)
-                    if int(value) < readers:
+                    have = count_value(value)
+                    if have is None or have < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
         return missing
+
+
+def count_value(text: str | None) -> int | None:
+    """A diagnostics value that should be a count (a non-negative integer), else None."""
+    if text is None or not 0 < len(text) <= 20 or not text.isdigit() or not text.isascii():
+        return None
+    return int(text)
+
+
+def number_value(text: str | None, default: float = math.nan) -> float:
+    """A diagnostics value as a finite float, else ``default``."""
+    try:
+        value = float(text) if text is not None and len(text) <= 64 else default
+    except ValueError:
+        return default
+    return value if math.isfinite(value) else default
 
 
 def _file_size_limit(limit: int) -> Callable[[], None]:
@@ -319,6 +417,8 @@ class RunResult:
     log_dir: Path
     cpu_percent: dict[str, float] = field(default_factory=dict)   # of one core, while running
     rss_mb: dict[str, float] = field(default_factory=dict)        # at the end of the run
+    rejected_statuses: dict[str, int] = field(default_factory=dict)  # /diagnostics, by reason
+    bag_repaired: int | None = None     # messages recovered into a bag left unreadable
 
     @property
     def ok(self) -> bool:
@@ -336,6 +436,9 @@ class GraphRun:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[Any] = []
+        # the nodes' diagnostics are authenticated with it (Monitor); it reaches them in
+        # their environment, which other users cannot read (/proc/PID/environ is 0400)
+        self.token = secrets.token_hex(32)
 
     def __enter__(self) -> GraphRun:
         return self
@@ -344,14 +447,21 @@ class GraphRun:
         self.stop()
         self._tmp.cleanup()
 
+    def node_names(self) -> list[str]:
+        """The nodes this run starts (whatever process hosts them)."""
+        return [source_node(self.opts), *SIM_TIME_NODES, *(['recorder'] if self.opts.bag else [])]
+
+    def child_env(self) -> dict[str, str]:
+        """The environment of the node processes: this one's, and the run token."""
+        return {**os.environ, RUN_TOKEN_ENV: self.token}
+
     def ros_args(self) -> list[str]:
         """The ROS arguments every process of this run gets."""
+        check_params_files(self.opts.params)
         overrides = Path(self._tmp.name) / 'run_overrides.yaml'
         write_params_file(overrides, run_overrides(self.opts))
         args = ['--ros-args', '--params-file', str(paper_yaml_path())]
         for f in self.opts.params:
-            if not Path(f).is_file():
-                raise BringupError(f'parameter file {f} does not exist')
             args += ['--params-file', str(f)]
         args += ['--params-file', str(overrides)]
         if self.opts.namespace:
@@ -383,6 +493,7 @@ class GraphRun:
             limit = self.opts.file_size_limits.get(name)
             self.procs[name] = subprocess.Popen(
                 cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                env=self.child_env(),
                 preexec_fn=None if limit is None else _file_size_limit(limit))
 
     def dead(self) -> list[str]:
@@ -422,7 +533,8 @@ class GraphRun:
         rclpy.init(context=context, args=['furuta_run'])
         monitor: Monitor | None = None
         try:
-            monitor = Monitor(opts.namespace, context, opts.watch_loop)
+            monitor = Monitor(opts.namespace, context, opts.watch_loop,
+                              self.token.encode(), self.node_names())
             executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:
@@ -486,7 +598,7 @@ class GraphRun:
                     break
                 if sim is not None and opts.progress is not None and sim is not last_report:
                     last_report = sim
-                    opts.progress(float(sim.values.get('sim_time', 0.0)))
+                    opts.progress(number_value(sim.values.get('sim_time'), 0.0))
         except KeyboardInterrupt:
             problems.append('interrupted (Ctrl-C)')
         dead = self.dead()
@@ -500,6 +612,7 @@ class GraphRun:
         while time.monotonic() < final_wait:
             executor.spin_once(timeout_sec=0.05)
         codes = self.stop()
+        bag_repaired = self._repair_bag(problems)
         if not finished and not dead and not problems and not hardware:
             problems.append(f'the run did not finish within {timeout:g} s')
         driver = monitor.reports.get('driver')
@@ -523,7 +636,22 @@ class GraphRun:
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,
-                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss)
+                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss,
+                         rejected_statuses=dict(monitor.rejected), bag_repaired=bag_repaired)
+
+    def _repair_bag(self, problems: list[str]) -> int | None:
+        """Make the run's bag readable if the recorder could not close it (killed, or its
+        disk full); the messages recovered, None if it needed nothing."""
+        from furuta_bringup.recorder_node import repair_bag
+
+        bag = Path(self.opts.bag) if self.opts.bag else None
+        if bag is None or not bag.is_dir() or (bag / 'metadata.yaml').exists():
+            return None
+        try:
+            return repair_bag(bag)
+        except (FurutaError, OSError) as exc:
+            problems.append(f'the bag {bag} was not closed and cannot be repaired: {exc}')
+            return None
 
     def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
         names = [name] if name else self.dead()

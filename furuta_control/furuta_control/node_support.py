@@ -12,9 +12,13 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
+import hmac
+import json
 import math
 import struct
 import time
+import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -41,7 +45,13 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.params import NODE_SPECS, ParamSpec, ParamValue, paper_defaults
+from furuta_core.params import (
+    NODE_SPECS,
+    ParamSpec,
+    ParamValue,
+    check_params_file,
+    paper_defaults,
+)
 from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
 
 #: Control path: best effort, keep last, small depth (design: drops are counted, not hidden).
@@ -126,8 +136,20 @@ class ParameterBinding:
             raw = declared.value
             values[name] = spec.validate([] if raw is None else _plain(raw))
         self.values: Mapping[str, ParamValue] = values
-        self.config = build(values)
+        self.config = self._checked_build(values)
         node.add_on_set_parameters_callback(self._on_set)
+
+    def _checked_build(self, values: Mapping[str, ParamValue]) -> Any:
+        """``build(values)``; any exception other than a FurutaError (a defect of the core:
+        numpy on a degenerate input, say) is raised as a ParameterError, so a start exits 2
+        with one line and a runtime change is refused, with the reason."""
+        try:
+            return self._build(values)
+        except FurutaError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - every failure to build is a refusal
+            raise ParameterError(f'these values cannot be used together: building the '
+                                 f'configuration failed ({type(exc).__name__}: {exc})') from exc
 
     def publisher_qos(self) -> QoSProfile:
         """The QoS of the node's loop publishers: CONTROL_QOS, or reliable with
@@ -142,8 +164,16 @@ class ParameterBinding:
                 if spec is None:
                     continue  # use_sim_time and other rclpy-owned parameters
                 candidate[p.name] = spec.validate(_plain(p.value))
-            config = self._build(candidate)
+            config = self._checked_build(candidate)
         except FurutaError as exc:
+            cause = exc.__cause__
+            if cause is not None and not isinstance(cause, FurutaError):
+                # a defect of the core, refused all the same: keep where it came from
+                self._node.get_logger().error(
+                    f'parameter change refused: {exc}\n' + ''.join(
+                        traceback.format_exception(cause)))
+            else:
+                self._node.get_logger().warn(f'parameter change refused: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         self.values = candidate
         self.config = config
@@ -319,15 +349,40 @@ def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> Real
 
 # --- diagnostics --------------------------------------------------------------------
 
+#: The per-run secret ``furuta run`` gives the nodes it starts, in their environment (not a
+#: parameter: any process on the domain can read parameters through the parameter services).
+RUN_TOKEN_ENV = 'FURUTA_RUN_TOKEN'
+#: DiagnosticStatus keys of the run's authentication: a per-node sequence number and
+#: the HMAC-SHA256 (keyed by the run token) of the status's name, level, message and values
+STATUS_SEQ_KEY = 'run.seq'
+STATUS_MAC_KEY = 'run.mac'
+
+
+def status_mac(token: bytes, name: str, level: int, message: str,
+               values: Sequence[tuple[str, str]]) -> str:
+    """The hex HMAC-SHA256 of one status (every field but the MAC itself) under ``token``."""
+    body = json.dumps([name, level, message, [[k, v] for k, v in values if k != STATUS_MAC_KEY]],
+                      separators=(',', ':'))
+    return hmac.new(token, body.encode(), hashlib.sha256).hexdigest()
+
+
 class Diagnostics:
-    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock)."""
+    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock).
+
+    Under ``furuta run`` (RUN_TOKEN_ENV set) each status carries a sequence number and the
+    MAC of its content, so the launcher can tell its own nodes from anyone else on the
+    domain: a copied status cannot be altered or replayed, and the token is never sent.
+    """
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0) -> None:
+        import os
         self._node = node
         self._report = report
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._name = node.get_fully_qualified_name()
+        self._token = os.environ.get(RUN_TOKEN_ENV, '').encode()
+        self._seq = 0
         self._timer = node.create_timer(period, self.publish,
                                         clock=Clock(clock_type=ClockType.STEADY_TIME))
 
@@ -339,10 +394,15 @@ class Diagnostics:
         # the first samples of a writer that had not matched it yet
         matched = {f'{pub.topic_name}.matched': pub.get_subscription_count()
                    for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+        pairs = [(k, _fmt(v)) for k, v in {**values, **matched}.items()]
+        if self._token:
+            self._seq += 1
+            pairs.append((STATUS_SEQ_KEY, str(self._seq)))
+            pairs.append((STATUS_MAC_KEY,
+                          status_mac(self._token, self._name, level, message, pairs)))
         status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
                                   hardware_id=self._name,
-                                  values=[KeyValue(key=k, value=_fmt(v))
-                                          for k, v in {**values, **matched}.items()])
+                                  values=[KeyValue(key=k, value=v) for k, v in pairs])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)
@@ -383,6 +443,7 @@ def split_args(args: Sequence[str] | None, description: str,
     """Parse this stack's own options (before --ros-args); ROS arguments pass through."""
     import sys
     argv = list(sys.argv if args is None else args)
+    exit_on_bad_params_files(argv)
     parser = argparse.ArgumentParser(prog=argv[0] if argv else None, description=description)
     parser.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                         help='rclpy executor (default: %(default)s)')
@@ -390,6 +451,35 @@ def split_args(args: Sequence[str] | None, description: str,
         add_arguments(parser)
     options = parser.parse_args(remove_ros_args(argv)[1:])
     return options, argv
+
+
+def ros_params_files(argv: Sequence[str]) -> list[str]:
+    """The ``--params-file`` paths among the ROS arguments (``--ros-args ... [--]``)."""
+    files: list[str] = []
+    inside = False
+    for i, arg in enumerate(argv):
+        if arg == '--ros-args':
+            inside = True
+        elif arg == '--':
+            inside = False
+        elif inside and arg == '--params-file' and i + 1 < len(argv):
+            files.append(argv[i + 1])
+    return files
+
+
+def exit_on_bad_params_files(argv: Sequence[str]) -> None:
+    """Check every parameter file of the ROS arguments before rclpy reads them.
+
+    rclpy ignores unknown nodes and parameters, and fails on bad YAML with a traceback;
+    here either is one line on stderr (naming file, node, parameter and what is allowed)
+    and exit code 2 (as for a bad option), before anything starts.
+    """
+    try:
+        for path in ros_params_files(argv):
+            check_params_file(path)
+    except ParameterError as exc:
+        _startup_error(exc)
+        raise SystemExit(2) from None
 
 
 def freeze_startup_objects() -> None:

@@ -33,6 +33,7 @@ setup(
             'furuta = furuta_bringup.cli:main',
             'recorder = furuta_bringup.recorder_node:main',
             'composed = furuta_bringup.composed:main',
+            'relay_chain = furuta_bringup.relay_chain:main',
         ],
     },
 )

@@ -16,7 +16,12 @@ runs in realtime mode on the simulator (with the recorder, into a temporary bag,
 * the sampling period p1/p50/p99 (us) of the simulator's timer;
 * CPU per node process and in total, % of one core, between the start and the end of
   sampling (and the benchmark's own monitor process apart); RSS per process (MiB);
-* the floor: the wake-up lateness (us) of a bare Python 1 kHz loop (absolute deadlines,
+* the chain floor: the same topology, executor, QoS and deployment with nodes that do no
+  work (:mod:`furuta_bringup.relay_chain`: a 1 kHz source, three relays, a sink in the
+  recorder's place), run right after each configuration; its latency, misses and CPU us
+  per sample stand beside the graph's (``chain`` in ``--json``), and the graph's CPU per
+  sample is also given as a ratio to the chain's;
+* the timer floor: the wake-up lateness (us) of a bare Python 1 kHz loop (absolute deadlines,
   ``time.sleep``) in its own process, run while each configuration runs (``--floor
   concurrent``, the default: the same load at the same moment; this machine's noise
   swings within seconds) or for 3 s right before it (``--floor before``); every latency
@@ -74,7 +79,13 @@ BUDGETS = (
      'composed, default executor: whole graph with recorder, % of one core'),
     ('processes', None, 'latency_p99_us', 900.0, 'one process per node: latency p99'),
     ('processes', None, 'miss_fraction', 0.01, 'one process per node: misses'),
+    ('composed', None, 'cpu_ratio_to_chain', 1.5,
+     'composed, default executor: CPU per sample, x the bare chain'),
+    ('processes', None, 'cpu_ratio_to_chain', 1.5,
+     'one process per node: CPU per sample, x the bare chain'),
 )
+#: the chain's figures reported beside each configuration's
+CHAIN_KEYS = ('latency_p50_us', 'latency_p99_us', 'miss_fraction', 'cpu_us_per_sample')
 LOCKSTEP_BUDGET = 3.0                # x real time, whole graph with recording
 
 #: (node, diagnostics key, topic) of the stamp-gap counters
@@ -300,6 +311,8 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     row['drops_net'] = {k: max(0, v - skipped) for k, v in drops.items()}
     row['cpu_percent'] = dict(result.cpu_percent)
     row['cpu_total_percent'] = sum(result.cpu_percent.values()) if result.cpu_percent else math.nan
+    # realtime: one sample per period, so % of a core over the sampling -> us per sample
+    row['cpu_us_per_sample'] = row['cpu_total_percent'] / 100.0 * PERIOD_S * 1e6
     row['monitor_cpu_percent'] = monitor_cpu
     row['rss_mb'] = dict(result.rss_mb)
     row.update({k: floor.get(k, math.nan) for k in
@@ -365,6 +378,7 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
                  ) -> dict[str, Any]:
     """Run one configuration in realtime and return its figures."""
     from furuta_bringup.graph import GraphRun, RunOptions
+    from furuta_bringup.relay_chain import run_chain
 
     name = f'{deploy}-{executor}'
     record = not args.no_record
@@ -410,6 +424,12 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
     row = summarise(deploy, executor, record, result, floor, monitor_cpu, args.driver)
     if hardware:
         row['emulator_cpu_percent'] = emulator_cpu
+    chain = run_chain(deploy, executor, args.duration)
+    row['chain'] = {k: float(chain.get(k, math.nan)) for k in CHAIN_KEYS}
+    if 'problem' in chain:
+        row['problems'].append(f'bare chain: {chain["problem"]}')
+    row['cpu_ratio_to_chain'] = _ratio(row['cpu_us_per_sample'],
+                                       row['chain']['cpu_us_per_sample'])
     row['floor_mode'] = args.floor
     row['compensator'] = args.compensator
     row['duration_s'] = args.duration
@@ -489,7 +509,7 @@ def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[
     for deploy, executor, key, limit, what in BUDGETS:
         ex = executor or DEFAULT_EXECUTOR
         row = next((r for r in rows if r['deploy'] == deploy and r['executor'] == ex), None)
-        value = math.nan if row is None else float(row[key])
+        value = math.nan if row is None else float(row.get(key, math.nan))
         if key == 'cpu_total_percent' and row is not None and not row['record']:
             value = math.nan            # the budget is for the graph *with* the recorder
         note = ''
@@ -566,6 +586,11 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
                      f'{_f(r["floor_p999_us"])}/{_f(r["floor_max_us"])} us, '
                      f'{_f(100 * r["floor_overrun_fraction"], ".1f")} % of its deadlines slept '
                      f'through; latency p99.9 {_f(r["latency_p999_ratio"], ".2g")} x floor p99')
+        c = r['chain']
+        lines.append(f'  bare chain: latency p50/p99 {_f(c["latency_p50_us"])}/'
+                     f'{_f(c["latency_p99_us"])} us, misses {_f(100 * c["miss_fraction"], ".2f")} '
+                     f'%, CPU {_f(c["cpu_us_per_sample"])} us per sample; the graph '
+                     f'{_f(r["cpu_us_per_sample"])} us = {_f(r["cpu_ratio_to_chain"], ".2f")} x')
         lost = {k: v for k, v in r['drops'].items() if v}
         lines.append(f'  drops {lost or "none"} (skipped samples {r["skipped_samples"]}); '
                      f'controller {r["controller_state"]}'
@@ -589,7 +614,8 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     lines.append('')
     for b in doc['budgets']:
         state = {True: 'MET', False: 'MISSED', None: 'not measured'}[b['met']]
-        fmt = '.2%' if b['key'] == 'miss_fraction' else '.2f' if b['key'] == 'speed' else '.0f'
+        fmt = ('.2%' if b['key'] == 'miss_fraction'
+               else '.2f' if b['key'] in ('speed', 'cpu_ratio_to_chain') else '.0f')
         op = '>=' if b['key'] == 'speed' else '<='
         lines.append(f'budget {b["budget"]}: {_f(b["value"], fmt)} {op} '
                      f'{format(b["limit"], fmt)}: {state}'

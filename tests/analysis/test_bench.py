@@ -54,6 +54,7 @@ def test_summary_of_one_configuration() -> None:
                             'command@simulator': 45, 'state@recorder': 40}
     assert row['drops_net']['command@simulator'] == 5     # minus the 40 skipped samples
     assert row['cpu_total_percent'] == 45.0
+    assert math.isclose(row['cpu_us_per_sample'], 450.0)   # 45 % of a core at 1 kHz
     assert row['realtime'] == {'sched': 'SCHED_FIFO 50'}
     for key in ('deploy', 'executor', 'latency_p50_us', 'latency_p99_us', 'latency_max_us',
                 'miss_fraction', 'drops', 'cpu_total_percent', 'floor_p99_us'):
@@ -71,6 +72,10 @@ def test_budgets_say_met_missed_or_not_measured() -> None:
     assert budgets['composed', 'miss_fraction']['met'] is False
     assert budgets['composed', 'cpu_total_percent']['met'] is True
     assert budgets['processes', 'latency_p99_us']['met'] is None
+    assert budgets['composed', 'cpu_ratio_to_chain']['met'] is None   # no chain was run
+    row['cpu_ratio_to_chain'] = 1.4
+    budgets = {(b['deploy'], b['key']): b for b in bench.check_budgets([row], lockstep)}
+    assert budgets['composed', 'cpu_ratio_to_chain']['met'] is True
     assert budgets['composed', 'speed']['met'] is False
     assert '400 us' in budgets['composed', 'speed']['note']
 

@@ -1,0 +1,32 @@
+"""The bare relay chain, furuta bench's floor: it runs the loop's topology and times it.
+
+Counts and relations only (the figures themselves are the machine's, reported by bench).
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from furuta_bringup.bench import CHAIN_KEYS
+from furuta_bringup.relay_chain import run_chain
+
+pytestmark = pytest.mark.graph
+
+
+@pytest.mark.parametrize('deploy', ['composed', 'processes'])
+def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(deploy: str
+                                                                           ) -> None:
+    chain = run_chain(deploy, 'events', 2.0, timeout=90.0)
+    print(f'\nbare chain {deploy}: {chain}')
+    assert 'problem' not in chain, chain
+    for key in CHAIN_KEYS:
+        assert key in chain
+    # every 1 ms grid point of the 2 s is either published or counted as slept through
+    assert chain['samples'] == 2000
+    assert chain['published'] + chain['overruns'] == chain['samples']
+    # the commands came back through all four hops (a loaded machine may answer few)
+    assert 0 < chain['latency_count'] <= chain['published']
+    assert 0.0 <= chain['miss_fraction'] <= 1.0
+    assert chain['misses'] >= chain['published'] - chain['latency_count']
+    assert chain['cpu_us_per_sample'] > 0.0
+    assert chain['processes'] == (1 if deploy == 'composed' else 5)

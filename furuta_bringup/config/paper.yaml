@@ -6,6 +6,11 @@
   ros__parameters:
     period: 0.001                 # h = 1 ms (5.1)
     reliable_recording: false     # loop publishers and recorder RELIABLE (README, Recording)
+    realtime:                     # every node's process; all off here: `furuta run --realtime`
+      sched_priority: 0           # SCHED_FIFO 1..99; 0 = normal scheduler
+      cpu_affinity: ''            # e.g. '1' or '0,2-3'; '' = all CPUs
+      timer_slack_ns: 0           # ns; 0 = kernel default (50 us)
+      lock_memory: false          # mlockall (MCL_ONFAULT)
     model:                        # linear model (2), identified in 5.1
       a23: -11.0
       a43: 33.0
@@ -51,11 +56,6 @@ simulator:
       tach_noise: 0.02             # rad/s: an analog tachometer on a brushed motor
       tach_gain: 1.0               # V per rad/s, read by a 12-bit ADC over +-10 V
       tach_offset: 0.0
-    realtime:                     # for a real rig; all off here (see furuta_core.realtime)
-      sched_priority: 0           # SCHED_FIFO 1..99; 0 = normal scheduler
-      cpu_affinity: ''            # e.g. '1' or '0,2-3'; '' = all CPUs
-      timer_slack_ns: 0           # ns; 0 = kernel default (50 us)
-      lock_memory: false          # mlockall (MCL_ONFAULT)
 
 theta_filter:
   ros__parameters:
@@ -129,8 +129,3 @@ driver:                           # furuta_hw driver node (the real rig); README
       u_max: 10.0                 # V
       phi_max: 3.5                # rad; above the controller's phi_limit (3.0)
       theta_max: 0.78             # rad; just inside the pot range (+-pi/4)
-    realtime:                     # off; on the rig PC e.g. sched_priority 80, lock_memory
-      sched_priority: 0           # SCHED_FIFO 1..99; 0 = normal scheduler
-      cpu_affinity: ''            # e.g. '1' or '0,2-3'; '' = all CPUs
-      timer_slack_ns: 0           # ns; 0 = kernel default (50 us)
-      lock_memory: false          # mlockall (MCL_ONFAULT)

@@ -397,7 +397,8 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
                           params=args.params or (), sets=_sets(args), log_dir=str(work / name),
                           timeout=args.duration + 120.0, watch_loop=False, progress=progress,
                           bag=str(work / f'{name}.bag') if record else None,
-                          driver=args.driver, port=str(emulator.link) if emulator else '')
+                          driver=args.driver, port=str(emulator.link) if emulator else '',
+                          realtime=args.realtime)
         run = GraphRun(opts)
         sampler = (RssSampler(lambda: run.procs, args.memory_trace) if args.memory_trace
                    else None)
@@ -424,7 +425,7 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
     row = summarise(deploy, executor, record, result, floor, monitor_cpu, args.driver)
     if hardware:
         row['emulator_cpu_percent'] = emulator_cpu
-    chain = run_chain(deploy, executor, args.duration)
+    chain = run_chain(deploy, executor, args.duration, realtime=args.realtime)
     row['chain'] = {k: float(chain.get(k, math.nan)) for k in CHAIN_KEYS}
     if 'problem' in chain:
         row['problems'].append(f'bare chain: {chain["problem"]}')
@@ -478,7 +479,8 @@ def bench_lockstep(deploy: str, executor: str, args: argparse.Namespace, work: P
                       executor=executor, duration=args.lockstep_duration,
                       params=args.params or (), sets=_sets(args),
                       timeout=60.0 + 30.0 * args.lockstep_duration, log_dir=str(work / name),
-                      watch_loop=False, bag=str(work / f'{name}.bag') if record else None)
+                      watch_loop=False, bag=str(work / f'{name}.bag') if record else None,
+                      realtime=args.realtime)
     with GraphRun(opts) as run:
         result = run.run()
         log = work / name / ('composed.log' if deploy == 'composed' else 'simulator.log')
@@ -557,7 +559,8 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     rows = doc['configurations']
     lines = [f'furuta bench: {doc["duration_s"]:g} s realtime per configuration, '
              f'compensator {doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
-             f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs'
+             f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs, '
+             f'{"realtime preset" if doc.get("realtime") else "default scheduling"}'
              + (f', --set {" ".join(doc["sets"])}' if doc['sets'] else ''), '',
              f'{"deploy":<10} {"executor":<8} {"latency p50/p99/p99.9/max us":>29} '
              f'{"x floor p99":>17} {"miss %":>7} {"ovr %":>6} {"period p1/p50/p99":>18} '
@@ -643,6 +646,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help='s of realtime sampling per configuration (default: %(default)s)')
     p.add_argument('--driver', choices=('sim', 'hw'), default='sim')
     p.add_argument('--no-record', action='store_true', help='run without the recorder')
+    p.add_argument('--realtime', action='store_true',
+                   help="every node (and the bare chain) with furuta run --realtime's "
+                   'scheduling preset')
     p.add_argument('--compensator', default='lugre',
                    choices=('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'),
                    help='friction compensator (default: %(default)s)')
@@ -704,7 +710,7 @@ def run(args: argparse.Namespace) -> int:
             print(f'furuta bench: {exc}', file=sys.stderr)
             return 1
     doc = {'duration_s': args.duration, 'compensator': args.compensator,
-           'record': not args.no_record, 'floor': args.floor,
+           'record': not args.no_record, 'floor': args.floor, 'realtime': args.realtime,
            'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
            'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,

@@ -184,7 +184,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
-                      port=args.port or '')
+                      port=args.port or '', realtime=args.realtime)
     try:
         with GraphRun(opts) as run:
             result = run.run()
@@ -311,6 +311,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help='loop publishers offer RELIABLE and the recorder subscribes '
                    'RELIABLE: the bag holds every sample (sets reliable_recording on every '
                    'node; default: the parameter files)')
+    p.add_argument('--realtime', action='store_true',
+                   help='real-time scheduling preset on every node: SCHED_FIFO priorities '
+                   'ordered along the loop (recorder below it), CPU affinity, mlockall, 1 us '
+                   'timer slack; what is not permitted is skipped with one line saying why')
     p.add_argument('--namespace', metavar='NS', help='run the graph under this namespace')
     p.add_argument('--domain-id', type=int, metavar='N',
                    help='ROS_DOMAIN_ID for this run (default: inherited)')

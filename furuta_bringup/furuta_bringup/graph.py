@@ -85,6 +85,9 @@ class RunOptions:
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
     driver: str = 'sim'         # 'sim' (simulator node) or 'hw' (driver node on ``port``)
     port: str = ''
+    # the documented realtime.* preset on every node (furuta_core.realtime.preset); --set
+    # still wins
+    realtime: bool = False
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -132,6 +135,11 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
         # on every node at once: a reliable recorder does not match a best-effort writer
         for node in (*NODE_MODULES, 'recorder'):
             nodes.setdefault(node, {})['reliable_recording'] = opts.reliable_recording
+    if opts.realtime:
+        from furuta_core.realtime import as_params, preset
+
+        for node in (source_node(opts), *SIM_TIME_NODES, *(('recorder',) if opts.bag else ())):
+            nodes.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
@@ -153,6 +161,9 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     out = {}
     for node in (*SIM_TIME_NODES, source_node(opts)):
         names = {s.name for s in NODE_SPECS[node]}
+        if opts.realtime:
+            from furuta_core.realtime import as_params, preset
+            base.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
         values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
         if opts.reliable_recording is not None:
             values['reliable_recording'] = opts.reliable_recording

@@ -39,6 +39,7 @@ from furuta_control.node_support import (
     WARN,
     Diagnostics,
     ParameterBinding,
+    apply_realtime_options,
     run_nodes,
 )
 from furuta_core.errors import FurutaError
@@ -257,7 +258,8 @@ class RecorderNode(Node):
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, self._report, realtime=apply_realtime_options(
+            self, self._params.values))
 
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)

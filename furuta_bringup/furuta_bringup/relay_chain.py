@@ -38,6 +38,7 @@ from furuta_control.node_support import (
     joint_state_subscription,
     run_nodes,
 )
+from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
 
 PERIOD_NS = 1_000_000
@@ -182,10 +183,22 @@ class SourceNode(Node):
             **self.latency.summary('latency')}))
 
 
+#: part -> the graph node whose place it takes (for the realtime preset)
+STANDS_FOR = {'source': 'simulator', 'all': 'simulator', 'filter': 'theta_filter',
+              'controller': 'controller', 'compensator': 'friction_compensator',
+              'sink': 'recorder'}
+
+
 def make_nodes(options: argparse.Namespace) -> list[Node]:
     """The nodes of ``--part`` (``all``: the whole chain in one process, sink first)."""
     def report(line: str) -> None:
         print(line, flush=True)
+
+    if options.realtime:
+        deploy = 'composed' if options.part == 'all' else 'processes'
+        outcome = apply_realtime(preset(STANDS_FOR[options.part], deploy))
+        for warning in outcome.warnings:
+            print(f'realtime: {warning}', file=sys.stderr, flush=True)
 
     parts = ['sink', *PARTS, 'source'] if options.part == 'all' else [options.part]
     nodes: list[Node] = []
@@ -204,6 +217,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='which part of the chain this process runs (default: all)')
     parser.add_argument('--duration', type=float, default=10.0, metavar='S',
                         help='s of 1 kHz sampling (default: %(default)s)')
+    parser.add_argument('--realtime', action='store_true',
+                        help="the graph's --realtime scheduling preset for this part")
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -214,12 +229,12 @@ def main(args: Sequence[str] | None = None) -> int:
 
 # --- the runner (furuta bench) ------------------------------------------------------------
 
-def run_chain(deploy: str, executor: str, duration: float, ros_args: Sequence[str] = (),
+def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,
               timeout: float = 60.0) -> dict[str, Any]:
     """Run the chain composed or one process per part; its figures, CPU us per sample too.
 
-    ``ros_args`` (e.g. ``-p realtime.sched_priority:=...``) go to every process. CPU is
-    every chain process's user + system time between the source's start and its report.
+    ``realtime``: each part with the preset of the node it stands for. CPU is every chain
+    process's user + system time between the source's start and its report.
     """
     from furuta_bringup.graph import process_cpu_seconds
 
@@ -241,8 +256,8 @@ def run_chain(deploy: str, executor: str, duration: float, ros_args: Sequence[st
         for part in parts:
             cmd = [sys.executable, '-m', 'furuta_bringup.relay_chain', '--part', part,
                    '--duration', f'{duration:g}', '--executor', executor]
-            if ros_args:
-                cmd += ['--ros-args', *ros_args]
+            if realtime:
+                cmd.append('--realtime')
             procs[part] = subprocess.Popen(cmd, stdout=subprocess.PIPE,
                                            stderr=subprocess.DEVNULL, text=True)
         source = procs['all' if deploy == 'composed' else 'source']

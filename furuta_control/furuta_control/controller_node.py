@@ -35,6 +35,7 @@ from .node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     joint_state_subscription,
     run_nodes,
 )
@@ -85,7 +86,8 @@ class ControllerNode(Node):
         self.create_service(Trigger, '~/arm', self._on_arm)
         self.create_service(Trigger, '~/disarm', self._on_disarm)
         self.create_timer(config.supervisor.stale_after, self._check_stale)
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, self._report, realtime=apply_realtime_options(
+            self, self._params.values))
 
     def _on_params(self, config: ControllerConfig, values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor

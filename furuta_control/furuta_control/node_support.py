@@ -323,9 +323,11 @@ class Diagnostics:
     """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock)."""
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
-                 period: float = 1.0) -> None:
+                 period: float = 1.0, realtime: RealtimeReport | None = None) -> None:
         self._node = node
         self._report = report
+        # the process's realtime.* outcome, reported with every status
+        self._static = realtime.diagnostics() if realtime is not None else {}
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self._name = node.get_fully_qualified_name()
         self._timer = node.create_timer(period, self.publish,
@@ -342,7 +344,8 @@ class Diagnostics:
         status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
                                   hardware_id=self._name,
                                   values=[KeyValue(key=k, value=_fmt(v))
-                                          for k, v in {**values, **matched}.items()])
+                                          for k, v in {**values, **self._static,
+                                                       **matched}.items()])
         msg = DiagnosticArray(status=[status])
         msg.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(msg)

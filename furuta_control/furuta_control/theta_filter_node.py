@@ -20,6 +20,7 @@ from .node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     joint_state_subscription,
     run_nodes,
 )
@@ -43,7 +44,8 @@ class ThetaFilterNode(Node):
         self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
         joint_state_subscription(self, 'joint_states', self._on_joint_states, CONTROL_QOS)
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, self._report, realtime=apply_realtime_options(
+            self, self._params.values))
 
     def _on_joint_states(self, msg: JointSample) -> None:
         try:

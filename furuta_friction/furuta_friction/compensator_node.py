@@ -28,6 +28,7 @@ from furuta_control.node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     joint_state_subscription,
     run_nodes,
 )
@@ -73,7 +74,8 @@ class FrictionCompensatorNode(Node):
                                               self._params.publisher_qos())
         joint_state_subscription(self, 'state', self._on_state, CONTROL_QOS)
         joint_state_subscription(self, 'linear_control', self._on_control, CONTROL_QOS)
-        self._diag = Diagnostics(self, self._report)
+        self._diag = Diagnostics(self, self._report, realtime=apply_realtime_options(
+            self, self._params.values))
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator

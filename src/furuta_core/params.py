@@ -141,8 +141,10 @@ RELIABLE_RECORDER = ParamSpec(
     'also when this process falls behind); needs reliable_recording on every publishing '
     'node, else nothing matches and the recorder reports failed', read_only=True)
 
-#: Real-time settings of the process that samples the rig (furuta_core.realtime); all off
-#: by default, applied to every thread of the process, skipped with a warning if refused.
+#: Real-time settings of a node's process (furuta_core.realtime), on every loop node and the
+#: recorder; all off by default, applied to every thread of the process, skipped with a
+#: warning if refused. Composed, the process takes the settings of the node built last
+#: (the simulator or driver). ``furuta run --realtime`` sets them from realtime.preset().
 REALTIME = (
     ParamSpec('realtime.sched_priority', 'int', 'SCHED_FIFO priority of the process (0: off, '
               'the normal scheduler; needs CAP_SYS_NICE or an rtprio limit)', low=0, high=99,
@@ -216,6 +218,7 @@ THETA_FILTER = (
        True),
     _f('damping', 'damping ratio of the theta low-pass', '', 0.1, 2.0, True),
     RELIABLE_PUBLISHER,
+    *REALTIME,
 )
 
 SUPERVISOR = (
@@ -242,7 +245,7 @@ CONTROLLER = (PERIOD, *MODEL, *DESIGN,
               *SUPERVISOR, *EXCITATION,
               _f('inject_delay', 'fault injection for tests: sleep this long in every state '
                  'callback (0: off)', 's', 0.0, 0.1),
-              RELIABLE_PUBLISHER)
+              RELIABLE_PUBLISHER, *REALTIME)
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,
@@ -266,6 +269,7 @@ COMPENSATOR = (
     _f('lugre.spr_gain', 'designed K: K B, the high-frequency gain of G / sigma1', '', 1e-9,
        1e6),
     RELIABLE_PUBLISHER,
+    *REALTIME,
 )
 
 RECORDER = (
@@ -277,6 +281,7 @@ RECORDER = (
     ParamSpec('run_info', 'str', 'JSON description of the run, stored in the bag',
               read_only=True),
     RELIABLE_RECORDER,
+    *REALTIME,
 )
 
 DRIVER = (

@@ -204,3 +204,39 @@ def _lock(report: RealtimeReport) -> None:
         report.warnings.append(f'memory locking (mlockall) not applied: {exc}')
         return
     report.applied['memory_locked'] = 'mlockall(CURRENT|FUTURE|ONFAULT)'
+
+
+#: ``--realtime``: SCHED_FIFO priorities ordered along the loop (a sample wakes each next
+#: node at a priority below the one that sent it; the command wakes the source above all),
+#: the recorder below every loop node, so recording can only use time the loop leaves.
+PRESET_PRIORITY = {'simulator': 80, 'driver': 80, 'theta_filter': 79, 'controller': 78,
+                   'friction_compensator': 77, 'recorder': 50}
+PRESET_TIMER_SLACK_NS = 1000
+
+
+def preset(node: str, deploy: str, cpus: int | None = None) -> RealtimeSettings:
+    """The documented ``--realtime`` settings of ``node`` in a ``deploy`` deployment.
+
+    One process per node, on a machine with two or more CPUs: the loop nodes share the
+    last CPU (the chain is sequential: one sample is in one node at a time) and the
+    recorder runs on the others. Composed, one process holds them all: no affinity.
+    Every node locks its memory and asks for 1 us timer slack. ValueError for a node the
+    preset does not know.
+    """
+    if node not in PRESET_PRIORITY:
+        raise ValueError(f'no realtime preset for node {node!r}: one of '
+                         f'{", ".join(PRESET_PRIORITY)}')
+    n = os.cpu_count() if cpus is None else cpus
+    affinity: frozenset[int] = frozenset()
+    if deploy == 'processes' and n is not None and n >= 2:
+        last = n - 1
+        affinity = frozenset(range(last)) if node == 'recorder' else frozenset((last,))
+    return RealtimeSettings(PRESET_PRIORITY[node], affinity, PRESET_TIMER_SLACK_NS, True)
+
+
+def as_params(settings: RealtimeSettings) -> dict[str, int | str | bool]:
+    """The ``realtime.*`` parameter values that stand for ``settings``."""
+    return {'realtime.sched_priority': settings.sched_priority,
+            'realtime.cpu_affinity': ','.join(str(c) for c in sorted(settings.cpu_affinity)),
+            'realtime.timer_slack_ns': settings.timer_slack_ns,
+            'realtime.lock_memory': settings.lock_memory}

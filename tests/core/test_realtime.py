@@ -8,7 +8,13 @@ import pytest
 
 from furuta_core.errors import ParameterError
 from furuta_core.params import resolve
-from furuta_core.realtime import RealtimeSettings, apply_realtime, parse_cpu_list
+from furuta_core.realtime import (
+    RealtimeSettings,
+    apply_realtime,
+    as_params,
+    parse_cpu_list,
+    preset,
+)
 
 
 def test_cpu_lists() -> None:
@@ -50,3 +56,26 @@ def test_a_refused_setting_is_a_warning_and_changes_nothing() -> None:
     assert os.sched_getaffinity(0) == before
     assert report.diagnostics() == {'realtime_warnings': report.warnings[0]}
     assert apply_realtime(RealtimeSettings()).diagnostics() == {}
+
+
+def test_the_preset_orders_priorities_along_the_loop_and_the_recorder_below() -> None:
+    chain = ['simulator', 'theta_filter', 'controller', 'friction_compensator']
+    priorities = [preset(n, 'processes', 2).sched_priority for n in chain]
+    assert priorities == sorted(priorities, reverse=True) and len(set(priorities)) == 4
+    assert preset('driver', 'processes', 2).sched_priority == priorities[0]
+    assert preset('recorder', 'processes', 2).sched_priority < min(priorities)
+    for node in (*chain, 'recorder'):
+        s = preset(node, 'processes', 2)
+        assert s.lock_memory and s.timer_slack_ns > 0 and 1 <= s.sched_priority <= 99
+        # what the preset sets is what the node's realtime.* parameters read back
+        assert RealtimeSettings.from_params(resolve('controller', as_params(s))) == s
+
+
+def test_the_preset_keeps_the_recorder_off_the_loops_cpu() -> None:
+    loop = preset('controller', 'processes', 2).cpu_affinity
+    recorder = preset('recorder', 'processes', 2).cpu_affinity
+    assert loop and recorder and not loop & recorder
+    assert preset('controller', 'processes', 1).cpu_affinity == frozenset()
+    assert preset('simulator', 'composed', 2).cpu_affinity == frozenset()   # one process
+    with pytest.raises(ValueError, match='no realtime preset'):
+        preset('viewer', 'processes', 2)

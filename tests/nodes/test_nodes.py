@@ -233,3 +233,28 @@ def test_friction_node_never_emits_nan(harness: Harness) -> None:
         assert out is not None
         assert out.effort[0] == 0.0
     assert node.rejected >= 2
+
+
+def test_every_loop_node_applies_and_reports_its_realtime_settings(harness: Harness) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.parameter import Parameter
+
+    from furuta_control.controller_node import ControllerNode
+    from furuta_control.theta_filter_node import ThetaFilterNode
+    from furuta_friction.compensator_node import FrictionCompensatorNode
+
+    statuses: dict[str, dict[str, str]] = {}
+    harness.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: statuses.update({s.name: {kv.key: kv.value for kv in s.values}
+                                   for s in m.status}), 50)
+    # 50 us is the kernel's default slack: applied for real, and nothing changes for the
+    # rest of the test process
+    slack = [Parameter('realtime.timer_slack_ns', value=50_000)]
+    nodes = [harness.add(cls, parameter_overrides=slack)
+             for cls in (ThetaFilterNode, ControllerNode, FrictionCompensatorNode)]
+    for node in nodes:
+        node._diag.publish()
+    assert harness.spin_until(lambda: len(statuses) >= 3)
+    for node in nodes:
+        assert statuses[node.get_fully_qualified_name()]['realtime_timer_slack_ns'] == '50000'

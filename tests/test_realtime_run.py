@@ -1,0 +1,24 @@
+"""``furuta run --realtime``: the preset reaches every node of the run, --set still wins."""
+
+from __future__ import annotations
+
+from furuta_bringup.graph import RunOptions, run_overrides
+from furuta_core.realtime import preset
+
+
+def test_the_preset_is_set_on_every_node_of_the_run_and_set_overrides_it() -> None:
+    opts = RunOptions(deploy='processes', bag='/tmp/never-written', realtime=True,
+                      sets={'controller': {'realtime.sched_priority': 10}})
+    nodes = run_overrides(opts)
+    for node in ('simulator', 'theta_filter', 'friction_compensator', 'recorder'):
+        assert nodes[node]['realtime.sched_priority'] == preset(node, 'processes').sched_priority
+        assert nodes[node]['realtime.lock_memory'] is True
+    assert nodes['controller']['realtime.sched_priority'] == 10
+    hw = run_overrides(RunOptions(driver='hw', port='/dev/null', realtime=True))
+    assert hw['driver']['realtime.sched_priority'] == preset('driver', 'processes').sched_priority
+    assert 'simulator' not in hw and 'recorder' not in hw
+
+
+def test_without_the_flag_nothing_realtime_is_set() -> None:
+    nodes = run_overrides(RunOptions(bag='/tmp/never-written'))
+    assert not any(k.startswith('realtime.') for values in nodes.values() for k in values)

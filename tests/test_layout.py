@@ -43,7 +43,7 @@ EXECUTABLES = {
     'furuta_sim': ['simulator'],
     'furuta_friction': ['friction_compensator'],
     'furuta_hw': ['driver', 'board_emulator'],
-    'furuta_bringup': ['furuta', 'recorder', 'composed'],
+    'furuta_bringup': ['furuta', 'recorder', 'composed', 'relay_chain'],
 }
 
 #: rclpy itself, and our ROS packages (they all import rclpy).

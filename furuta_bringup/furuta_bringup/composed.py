@@ -34,7 +34,9 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--record', action='store_true',
-                        help='also run the recorder node (parameters: recorder.*)')
+                        help="also run the recorder node (parameters: recorder.*) on the "
+                        "loop's executor (furuta run does so in lockstep only; in realtime "
+                        'it records in a process of its own)')
     parser.add_argument('--driver', choices=('sim', 'hw'), default='sim',
                         help='the simulator node, or the hardware driver node (driver.*)')
 

@@ -373,16 +373,22 @@ class GraphRun:
         """Start the node processes (stdout/stderr to log files in log_dir)."""
         ros_args = self.ros_args()
         extra: dict[str, list[str]] = {}
+        # Realtime, the recorder runs in a process of its own in both deployments, so it
+        # never holds up the loop's executor thread (composed, it cost ~60 % of that
+        # thread's CPU). Lockstep, composed, it stays on the loop's executor: the loop then
+        # waits for it, and a reliable bag is complete however far ahead a separate
+        # recorder would fall (930 of 5000 samples lost at load 17 with 2000 in history).
+        record_inside = self.opts.deploy == 'composed' and self.opts.mode == 'lockstep'
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]
-            if self.opts.bag:
+            if self.opts.bag and record_inside:
                 extra['composed'].append('--record')
         else:
             unused = 'simulator' if self.opts.driver == 'hw' else 'driver'
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
-            if self.opts.bag:
-                targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.bag and not record_inside:
+            targets['recorder'] = 'furuta_bringup.recorder_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')

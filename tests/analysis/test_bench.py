@@ -30,7 +30,7 @@ def fake_result() -> SimpleNamespace:
         'recorder': report('recorder', 'recording', **{'/state.gaps': 40, '/state.count': 9960,
                                                       '/diagnostics.count': 50}),
     }
-    return SimpleNamespace(reports=reports, cpu_percent={'composed': 45.0},
+    return SimpleNamespace(reports=reports, cpu_percent={'composed': 35.0, 'recorder': 10.0},
                            rss_mb={'composed': 190.0}, problems=[])
 
 
@@ -55,6 +55,7 @@ def test_summary_of_one_configuration() -> None:
     assert row['drops_net']['command@simulator'] == 5     # minus the 40 skipped samples
     assert row['cpu_total_percent'] == 45.0
     assert math.isclose(row['cpu_us_per_sample'], 450.0)   # 45 % of a core at 1 kHz
+    assert math.isclose(row['recorder_cpu_us_per_sample'], 100.0)
     assert row['realtime'] == {'sched': 'SCHED_FIFO 50'}
     for key in ('deploy', 'executor', 'latency_p50_us', 'latency_p99_us', 'latency_max_us',
                 'miss_fraction', 'drops', 'cpu_total_percent', 'floor_p99_us'):

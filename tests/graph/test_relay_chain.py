@@ -5,9 +5,13 @@ Counts and relations only (the figures themselves are the machine's, reported by
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+from rosbags.highlevel import AnyReader
 
 from furuta_bringup.bench import CHAIN_KEYS
+from furuta_bringup.graph import GraphRun, RunOptions
 from furuta_bringup.relay_chain import run_chain
 
 pytestmark = pytest.mark.graph
@@ -30,3 +34,18 @@ def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(depl
     assert chain['misses'] >= chain['published'] - chain['latency_count']
     assert chain['cpu_us_per_sample'] > 0.0
     assert chain['processes'] == (1 if deploy == 'composed' else 5)
+
+
+def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path) -> None:
+    bag = tmp_path / 'bag'
+    opts = RunOptions(mode='realtime', deploy='composed', duration=3.0, bag=str(bag),
+                      watch_loop=False, timeout=90.0, sets={'controller': {'stale_after': 1.0}})
+    with GraphRun(opts) as run:
+        result = run.run()
+        processes = set(run.procs)
+    assert not result.dead, result.problems
+    assert processes == {'composed', 'recorder'}
+    assert 'recorder' in result.cpu_percent       # its cost is measured apart
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts.get('/joint_states', 0) > 0 and counts.get('/command', 0) > 0

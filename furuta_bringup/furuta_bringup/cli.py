@@ -161,6 +161,10 @@ def choose_domain(domain_id: int | None) -> int:
     return domain_id
 
 
+#: furuta run shows a progress line on a terminal for runs longer than this (s of samples)
+PROGRESS_AFTER_S = 3.0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """Start the graph, run it, stop it, print the per-node summary."""
     args.mode_given = args.mode is not None
@@ -185,12 +189,23 @@ def cmd_run(args: argparse.Namespace) -> int:
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
                       port=args.port or '', realtime=args.realtime)
+    progress = None
+    if sys.stderr.isatty() and args.duration > PROGRESS_AFTER_S:
+        from furuta_bringup.paper import Progress
+
+        progress = Progress(1, args.duration)
+        progress.begin(args.compensator)
+        opts.progress = progress.update
     try:
         with GraphRun(opts) as run:
             result = run.run()
     except BringupError as exc:
+        if progress is not None:
+            progress.end('FAILED')
         print(f'furuta run: {exc}', file=sys.stderr)
         return 1
+    if progress is not None:
+        progress.end('ok' if result.ok else 'with problems (below)')
     print_summary(result, args.compensator, args.settle)
     if args.bag:
         _finish_bag(args.bag, 'recorder' in result.dead or 'composed' in result.dead)
@@ -294,7 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--port', metavar='PATH', help='--driver hw: the serial port of the board')
     p.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
                    help='time mode (default: lockstep; realtime with --driver hw)')
-    p.add_argument('--deploy', choices=('processes', 'composed'), default='processes')
+    p.add_argument('--deploy', choices=('processes', 'composed'), default='composed',
+                   help='composed (default): the loop in one process, the one that keeps the '
+                   '1 ms deadline on a small machine; processes: one process per node')
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--duration', type=float, default=10.0, help='s of sample time')
     p.add_argument('--params', action='append', metavar='FILE',

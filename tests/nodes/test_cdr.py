@@ -5,12 +5,22 @@ from __future__ import annotations
 import math
 import random
 import struct
+from types import SimpleNamespace
 
 import pytest
-from rclpy.serialization import serialize_message
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from furuta_control.node_support import JointSample, as_sample, decode_joint_state
+from furuta_control.node_support import (
+    JointSample,
+    JointStateWriter,
+    as_sample,
+    decode_joint_state,
+)
+
+_finite = st.floats(allow_nan=False)
 
 
 def random_joint_state(rnd: random.Random) -> JointState:
@@ -61,3 +71,40 @@ def test_as_sample_accepts_both_forms() -> None:
     sample = as_sample(msg)
     assert isinstance(sample, JointSample) and sample.effort == (2.5,)
     assert as_sample(sample) is sample
+
+
+@settings(max_examples=300, deadline=None)
+@given(frame_id=st.text(max_size=12), names=st.lists(st.text(max_size=9), max_size=3),
+       position=st.lists(_finite, max_size=4), velocity=st.lists(st.floats(), max_size=3),
+       effort=st.lists(_finite, max_size=3), sec=st.integers(-2**31, 2**31 - 1),
+       nanosec=st.integers(0, 2**32 - 1))
+def test_the_writer_encodes_what_rclpy_reads_back_as_the_same_message(
+        frame_id: str, names: list[str], position: list[float], velocity: list[float],
+        effort: list[float], sec: int, nanosec: int) -> None:
+    frame_id = frame_id.replace('\x00', '')
+    names = [n.replace('\x00', '') for n in names]
+    writer = JointStateWriter(None, names, len(position), len(velocity), len(effort))
+    data = writer.encode(sec, nanosec, frame_id, position, velocity, effort)
+    # rclpy's own serializer leaves its padding bytes unset (heap garbage), so its bytes
+    # are no reference; its deserializer is
+    msg = deserialize_message(data, JointState)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (sec, nanosec)
+    assert (msg.header.frame_id, list(msg.name)) == (frame_id, names)
+    assert list(msg.position) == position and list(msg.effort) == effort
+    assert [struct.pack('<d', v) for v in msg.velocity] == [struct.pack('<d', v)
+                                                            for v in velocity]  # NaN too
+    back = decode_joint_state(data)
+    assert (back.sec, back.nanosec, back.frame_id) == (sec, nanosec, frame_id)
+    assert back.effort == tuple(effort)
+
+
+def test_the_writer_publishes_bytes_and_republishes_the_last() -> None:
+    sent: list[bytes] = []
+    writer = JointStateWriter(SimpleNamespace(publish=sent.append), ['arm'], 0, 0, 1)
+    writer.republish()                 # nothing published yet: nothing to repeat
+    writer.publish(1, 2, 'balancing', effort=(0.5,))
+    writer.publish(1, 3, 'fault', effort=(0.0,))
+    writer.republish()
+    assert [decode_joint_state(d).frame_id for d in sent] == ['balancing', 'fault', 'fault']
+    with pytest.raises(struct.error):
+        writer.encode(1, 2, 'balancing', effort=(0.5, 0.6))   # not the declared length

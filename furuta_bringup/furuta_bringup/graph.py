@@ -96,6 +96,9 @@ class RunOptions:
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
     driver: str = 'sim'         # 'sim' (simulator node) or 'hw' (driver node on ``port``)
     port: str = ''
+    # the documented realtime.* preset on every node (furuta_core.realtime.preset); --set
+    # still wins
+    realtime: bool = False
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -170,6 +173,11 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
         # on every node at once: a reliable recorder does not match a best-effort writer
         for node in (*NODE_MODULES, 'recorder'):
             nodes.setdefault(node, {})['reliable_recording'] = opts.reliable_recording
+    if opts.realtime:
+        from furuta_core.realtime import as_params, preset
+
+        for node in (source_node(opts), *SIM_TIME_NODES, *(('recorder',) if opts.bag else ())):
+            nodes.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
@@ -191,6 +199,9 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     out = {}
     for node in (*SIM_TIME_NODES, source_node(opts)):
         names = {s.name for s in NODE_SPECS[node]}
+        if opts.realtime:
+            from furuta_core.realtime import as_params, preset
+            base.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
         values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
         if opts.reliable_recording is not None:
             values['reliable_recording'] = opts.reliable_recording
@@ -472,16 +483,22 @@ class GraphRun:
         """Start the node processes (stdout/stderr to log files in log_dir)."""
         ros_args = self.ros_args()
         extra: dict[str, list[str]] = {}
+        # Realtime, the recorder runs in a process of its own in both deployments, so it
+        # never holds up the loop's executor thread (composed, it cost ~60 % of that
+        # thread's CPU). Lockstep, composed, it stays on the loop's executor: the loop then
+        # waits for it, and a reliable bag is complete however far ahead a separate
+        # recorder would fall (930 of 5000 samples lost at load 17 with 2000 in history).
+        record_inside = self.opts.deploy == 'composed' and self.opts.mode == 'lockstep'
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]
-            if self.opts.bag:
+            if self.opts.bag and record_inside:
                 extra['composed'].append('--record')
         else:
             unused = 'simulator' if self.opts.driver == 'hw' else 'driver'
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
-            if self.opts.bag:
-                targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.bag and not record_inside:
+            targets['recorder'] = 'furuta_bringup.recorder_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')

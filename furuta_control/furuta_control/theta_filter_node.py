@@ -28,6 +28,7 @@ from .node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     joint_state_subscription,
     run_nodes,
 )
@@ -57,7 +58,9 @@ class ThetaFilterNode(Node):
         self._guard = CallbackGuard(self, lambda: self.filter.reset())
         joint_state_subscription(self, 'joint_states', self._guard(self._on_joint_states),
                                  CONTROL_QOS)
-        self._diag = Diagnostics(self, self._guard.report(self._report))
+        self._diag = Diagnostics(
+            self, self._guard.report(self._report),
+            realtime=apply_realtime_options(self, self._params.values))
 
     def _on_joint_states(self, msg: JointSample) -> None:
         try:

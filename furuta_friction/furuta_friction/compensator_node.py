@@ -32,6 +32,7 @@ from furuta_control.node_support import (
     JointSample,
     ParameterBinding,
     StampCounter,
+    apply_realtime_options,
     joint_state_subscription,
     run_nodes,
 )
@@ -79,7 +80,9 @@ class FrictionCompensatorNode(Node):
         self._guard = guard = CallbackGuard(self)
         joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
         joint_state_subscription(self, 'linear_control', guard(self._on_control), CONTROL_QOS)
-        self._diag = Diagnostics(self, guard.report(self._report))
+        self._diag = Diagnostics(
+            self, guard.report(self._report),
+            realtime=apply_realtime_options(self, self._params.values))
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator

@@ -6,11 +6,12 @@ Same topics, types, units, QoS and stamps as the driver. Per sample k it publish
 command whose header.frame_id is not ``balancing`` (the supervisor's state, carried with
 every command) is applied as 0: only the controller's supervisor can enable the actuator.
 Like the driver, it takes a command only for a sample it issued that is still current (at
-most ``command_timeout`` older than the newest sample): any other stamp (in the future,
-never issued, too old) is counted as ``rejected_stamps`` and can neither be held nor shadow
-the commands after it. Disturbances beyond furuta_core.rig's bounds are refused
-(``rejected_disturbances``); an exception in any callback is counted (``callback_errors``),
-drops the held command to 0 V, and the node goes on.
+most ``command_timeout`` older than the newest sample): a stamp it never issued (in the
+future, unknown) is counted as ``rejected_stamps``, a too old one as ``stale_commands``
+(its latency still counts); neither is held, nor can it shadow the commands after it.
+Disturbances beyond furuta_core.rig's bounds are refused (``rejected_disturbances``); an
+exception in any callback is counted (``callback_errors``), drops the held command to 0 V,
+and the node goes on.
 
 ``mode=lockstep``: publishes /clock (t_0 while waiting to start, so every node's clock has
 reached t_0 before sample 0 goes out), waits for the command stamped t_k before it
@@ -93,6 +94,7 @@ class SimulatorNode(Node):
         self.watchdog_zeroed = 0
         self.rejected = 0
         self.rejected_stamps = 0
+        self.stale_commands = 0
         self.rejected_disturbances = 0
         self.disabled_commands = 0
         self.overruns = 0
@@ -284,7 +286,11 @@ class SimulatorNode(Node):
                                    'future or unknown stamp) ignored', throttle_duration_sec=1.0)
             return
         if self._sample_ns - stamp_ns > self._command_timeout_ns:
-            self.rejected_stamps += 1          # too old to apply: the watchdog holds 0 V
+            # too old to apply (the watchdog holds 0 V), but an answer all the same: its
+            # lateness is the tail of the latency, as the driver's stale commands
+            self.stale_commands += 1
+            if not self.lockstep and self.state == 'running':
+                self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
             return
         self.commands.add(stamp_ns)
         if msg.frame_id != BALANCING:
@@ -408,6 +414,7 @@ class SimulatorNode(Node):
             'retransmits': self.retransmits,
             'overruns': self.overruns, 'watchdog_zeroed': self.watchdog_zeroed,
             'rejected_non_finite': self.rejected, 'rejected_stamps': self.rejected_stamps,
+            'stale_commands': self.stale_commands,
             'rejected_disturbances': self.rejected_disturbances,
             'ignored_not_enabled': self.disabled_commands,
             **self.latency.summary('latency'),

@@ -206,7 +206,7 @@ def test_lockstep_simulator_applies_only_commands_for_samples_it_issued(
         assert rig.applied_u == pytest.approx(1.0, abs=0.005)
     node._on_command(command(node._sample_ns - PERIOD_NS // 2, 10.0))   # never issued
     node._on_command(command(node._sample_ns - 8 * PERIOD_NS, 10.0))    # issued, too old
-    assert node.rejected_stamps == 3
+    assert node.rejected_stamps == 2 and node.stale_commands == 1
     assert node.commands.last_ns == node._sample_ns - PERIOD_NS
     node._on_command(command(node._sample_ns, -2.0))
     assert rig.applied_u == pytest.approx(-2.0, abs=0.005)

@@ -16,6 +16,7 @@ import hashlib
 import hmac
 import json
 import math
+import os
 import struct
 import time
 import traceback
@@ -376,7 +377,6 @@ class Diagnostics:
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0) -> None:
-        import os
         self._node = node
         self._report = report
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)

@@ -16,6 +16,7 @@ import hashlib
 import hmac
 import json
 import math
+import os
 import struct
 import time
 import traceback
@@ -472,7 +473,6 @@ class Diagnostics:
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0, realtime: RealtimeReport | None = None) -> None:
-        import os
         self._node = node
         self._report = report
         # the process's realtime.* outcome, reported with every status

@@ -22,7 +22,8 @@
   <exec_depend>furuta_friction</exec_depend>
   <exec_depend>furuta_hw</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
-  <!-- pip only (requirements.txt), no rosdep keys: rosbags, mcap, mcap-ros2-support -->
+  <!-- pip only (requirements.txt), no rosdep keys: rosbags, mcap, mcap-ros2-support,
+       foxglove-sdk (the viewer node) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

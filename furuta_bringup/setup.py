@@ -17,7 +17,8 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{package_name}']),
         (f'share/{package_name}', ['package.xml']),
-        (f'share/{package_name}/config', sorted(glob('config/*.yaml'))),
+        (f'share/{package_name}/config', sorted(glob('config/*.yaml') + glob('config/*.json'))),
+        (f'share/{package_name}/urdf', sorted(glob('urdf/*.urdf'))),
     ],
     # Runtime dependencies are declared in package.xml (rosdep) and pinned in the
     # top-level requirements.txt (pip); keep setuptools' own resolver out of it.
@@ -33,6 +34,7 @@ setup(
             'furuta = furuta_bringup.cli:main',
             'recorder = furuta_bringup.recorder_node:main',
             'composed = furuta_bringup.composed:main',
+            'viewer = furuta_bringup.viewer_node:main',
         ],
     },
 )

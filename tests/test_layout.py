@@ -43,7 +43,7 @@ EXECUTABLES = {
     'furuta_sim': ['simulator'],
     'furuta_friction': ['friction_compensator'],
     'furuta_hw': ['driver', 'board_emulator'],
-    'furuta_bringup': ['furuta', 'recorder', 'composed'],
+    'furuta_bringup': ['furuta', 'recorder', 'composed', 'viewer'],
 }
 
 #: rclpy itself, and our ROS packages (they all import rclpy).
@@ -328,8 +328,10 @@ def test_colcon_build_installs_executables_and_registers_packages(colcon_install
                 missing.append(str(path))
         assert not (prefix / 'bin').exists(), f'{pkg} installed scripts to bin/, not lib/{pkg}/'
     config = colcon_install / 'furuta_bringup' / 'share' / 'furuta_bringup' / 'config'
-    if not (config / 'paper.yaml').is_file():
-        missing.append(str(config / 'paper.yaml'))
+    share = config.parent
+    for data in ('config/paper.yaml', 'config/foxglove_layout.json', 'urdf/furuta.urdf'):
+        if not (share / data).is_file():
+            missing.append(str(share / data))
     assert not missing, 'missing from the install tree:\n' + '\n'.join(missing)
 
 

@@ -134,3 +134,10 @@ driver:                           # furuta_hw driver node (the real rig); README
       cpu_affinity: ''            # e.g. '1' or '0,2-3'; '' = all CPUs
       timer_slack_ns: 0           # ns; 0 = kernel default (50 us)
       lock_memory: false          # mlockall (MCL_ONFAULT)
+
+viewer:                           # live Foxglove view (furuta run --foxglove); README 'Watch it live'
+  ros__parameters:
+    host: 127.0.0.1               # this host only; 0.0.0.0 serves every interface
+    port: 8765                    # Foxglove's default; 0 = any free port
+    rate: 100.0                   # Hz per loop topic (every 10th sample at 1 kHz)
+    urdf_path: ''                 # '' = furuta_bringup/urdf/furuta.urdf

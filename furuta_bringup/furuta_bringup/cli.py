@@ -174,6 +174,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         if args.mode == 'lockstep' and args.mode_given:
             raise CliError('--driver hw runs in realtime only (a real rig has no lockstep)')
         args.mode = 'realtime'
+    if args.foxglove:
+        if not 0 <= args.foxglove_port <= 65535:
+            raise CliError(f'--foxglove-port {args.foxglove_port}: a TCP port is 0..65535')
+        print(f'Foxglove: connect to ws://{args.foxglove_host}:{args.foxglove_port}, layout '
+              'furuta_bringup/config/foxglove_layout.json', file=sys.stderr)
     choose_domain(args.domain_id)
     sets = parse_sets(args.set or [])
     if args.excitation:
@@ -184,7 +189,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
-                      port=args.port or '')
+                      port=args.port or '', foxglove=args.foxglove,
+                      foxglove_port=args.foxglove_port, foxglove_host=args.foxglove_host)
     try:
         with GraphRun(opts) as run:
             result = run.run()
@@ -317,6 +323,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--timeout', type=float, help='wall-clock limit in s')
     p.add_argument('--settle', type=float, default=2.0, help='s cut after balancing starts')
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
+    p.add_argument('--foxglove', action='store_true',
+                   help='serve the running loop live to Foxglove (the viewer node; layout: '
+                   'furuta_bringup/config/foxglove_layout.json)')
+    p.add_argument('--foxglove-port', type=int, default=8765, metavar='P',
+                   help='--foxglove: WebSocket port (default: %(default)s; 0: any free one)')
+    p.add_argument('--foxglove-host', default='127.0.0.1', metavar='H',
+                   help="--foxglove: address to bind (default: %(default)s, this host only; "
+                   "'0.0.0.0': every interface)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser('board-emulator', add_help=False,

@@ -39,6 +39,8 @@ NODE_MODULES = {
     'friction_compensator': 'furuta_friction.compensator_node',
 }
 SIM_TIME_NODES = ('theta_filter', 'controller', 'friction_compensator')
+#: the live view (furuta run --foxglove): a process of the run, never waited for
+VIEWER = 'viewer'
 
 #: topic -> (publishers, subscribers) the loop needs before it may start
 LOOP_TOPICS = {
@@ -85,6 +87,10 @@ class RunOptions:
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
     driver: str = 'sim'         # 'sim' (simulator node) or 'hw' (driver node on ``port``)
     port: str = ''
+    # the viewer node (a Foxglove WebSocket server on foxglove_host:foxglove_port)
+    foxglove: bool = False
+    foxglove_port: int = 8765
+    foxglove_host: str = '127.0.0.1'
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -96,9 +102,9 @@ def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
         if not sep or not dot or not name:
             raise BringupError(f'--set {item!r}: expected node.param=value, e.g. '
                                'controller.arm_hold=0.1')
-        if node not in NODE_MODULES:
+        if node not in (*NODE_MODULES, VIEWER):
             raise BringupError(f'--set {item!r}: unknown node {node!r}; nodes are '
-                               f'{", ".join(NODE_MODULES)}')
+                               f'{", ".join((*NODE_MODULES, VIEWER))}')
         out.setdefault(node, {})[name] = yaml.safe_load(text)
     return out
 
@@ -128,6 +134,8 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     if opts.bag:
         nodes['recorder'] = {'bag_path': str(Path(opts.bag).resolve()), 'storage': opts.storage,
                              'overwrite': opts.overwrite, 'run_info': run_info(opts)}
+    if opts.foxglove:
+        nodes[VIEWER] = {'port': opts.foxglove_port, 'host': opts.foxglove_host}
     if opts.reliable_recording is not None:
         # on every node at once: a reliable recorder does not match a best-effort writer
         for node in (*NODE_MODULES, 'recorder'):
@@ -269,11 +277,20 @@ class Monitor(Node):
             for key, value in report.values.items():
                 topic = key.removesuffix('.matched')
                 if topic != key and topic in loop:
-                    readers = self.count_subscribers(topic)
+                    readers = self._loop_readers(topic)
                     if int(value) < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
         return missing
+
+
+    def _loop_readers(self, topic: str) -> int:
+        """Subscriptions of ``topic`` a writer must have matched: all but the viewer's.
+
+        The viewer only watches; the run does not wait for it (it may still be importing).
+        """
+        return sum(1 for info in self.get_subscriptions_info_by_topic(topic)
+                   if info.node_name != VIEWER)
 
 
 def _file_size_limit(limit: int) -> Callable[[], None]:
@@ -372,6 +389,8 @@ class GraphRun:
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
             if self.opts.bag:
                 targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.foxglove:   # its own process in both deployments: never in the loop's
+            targets[VIEWER] = 'furuta_bringup.viewer_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')

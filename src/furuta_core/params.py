@@ -322,6 +322,17 @@ DRIVER = (
     RELIABLE_PUBLISHER,
 )
 
+VIEWER = (
+    ParamSpec('host', 'str', "address the Foxglove WebSocket server binds to ('0.0.0.0': "
+              'every interface; the default keeps the view on this host)', read_only=True),
+    ParamSpec('port', 'int', 'TCP port of the Foxglove WebSocket server (0: any free port, '
+              'reported in the log and the diagnostics)', low=0, high=65535, read_only=True),
+    _f('rate', 'rate at which each loop topic and the transforms are forwarded, on the '
+       "samples' stamps (the loop runs at 1/period)", 'Hz', 1.0, 1000.0),
+    ParamSpec('urdf_path', 'str', "URDF served as robot_description ('': the rig's, "
+              'furuta_bringup/urdf/furuta.urdf)', read_only=True),
+)
+
 NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'simulator': SIMULATOR,
     'theta_filter': THETA_FILTER,
@@ -329,6 +340,7 @@ NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'friction_compensator': COMPENSATOR,
     'recorder': RECORDER,
     'driver': DRIVER,
+    'viewer': VIEWER,
 }
 
 

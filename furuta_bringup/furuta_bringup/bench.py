@@ -76,6 +76,8 @@ BUDGETS = (
     ('processes', None, 'miss_fraction', 0.01, 'one process per node: misses'),
 )
 LOCKSTEP_BUDGET = 3.0                # x real time, whole graph with recording
+#: --foxglove: the viewer off/on per run; 'both' alternates, twice, in one session
+VIEWER_RUNS = {'off': (False,), 'on': (True,), 'both': (False, True, False, True)}
 
 #: (node, diagnostics key, topic) of the stamp-gap counters
 DROP_COUNTERS = (
@@ -361,12 +363,16 @@ class BoardEmulator:
         self._log.close()
 
 
-def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Path
-                 ) -> dict[str, Any]:
-    """Run one configuration in realtime and return its figures."""
+def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Path,
+                 viewer: bool = False, tag: str = '') -> dict[str, Any]:
+    """Run one configuration in realtime and return its figures.
+
+    ``viewer``: with the viewer node serving Foxglove on a free port (``tag`` tells the
+    repeated runs' logs apart).
+    """
     from furuta_bringup.graph import GraphRun, RunOptions
 
-    name = f'{deploy}-{executor}'
+    name = f'{deploy}-{executor}{tag}'
     record = not args.no_record
     floor_before = Floor(floor_seconds(args)).result() if args.floor == 'before' else {}
     concurrent: list[Floor] = []
@@ -383,7 +389,8 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
                           params=args.params or (), sets=_sets(args), log_dir=str(work / name),
                           timeout=args.duration + 120.0, watch_loop=False, progress=progress,
                           bag=str(work / f'{name}.bag') if record else None,
-                          driver=args.driver, port=str(emulator.link) if emulator else '')
+                          driver=args.driver, port=str(emulator.link) if emulator else '',
+                          foxglove=viewer, foxglove_port=0)
         run = GraphRun(opts)
         sampler = (RssSampler(lambda: run.procs, args.memory_trace) if args.memory_trace
                    else None)
@@ -411,6 +418,7 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
     if hardware:
         row['emulator_cpu_percent'] = emulator_cpu
     row['floor_mode'] = args.floor
+    row['viewer'] = viewer
     row['compensator'] = args.compensator
     row['duration_s'] = args.duration
     bag = work / f'{name}.bag'
@@ -488,7 +496,8 @@ def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[
     out: list[dict[str, Any]] = []
     for deploy, executor, key, limit, what in BUDGETS:
         ex = executor or DEFAULT_EXECUTOR
-        row = next((r for r in rows if r['deploy'] == deploy and r['executor'] == ex), None)
+        row = next((r for r in rows if r['deploy'] == deploy and r['executor'] == ex
+                    and not r.get('viewer')), None)
         value = math.nan if row is None else float(row[key])
         if key == 'cpu_total_percent' and row is not None and not row['record']:
             value = math.nan            # the budget is for the graph *with* the recorder
@@ -532,6 +541,44 @@ def _f(value: Any, fmt: str = '.0f') -> str:
     return '-'
 
 
+#: figures compared with the viewer on and off (on / off, means over the repeated runs)
+VIEWER_KEYS = ('latency_p50_us', 'latency_p99_us', 'miss_fraction', 'overrun_fraction',
+               'cpu_total_percent')
+
+
+def viewer_ratios(rows: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:
+    """'deploy/executor' -> key -> mean with the viewer / mean without (``--foxglove both``)."""
+    out: dict[str, dict[str, float]] = {}
+    for deploy, executor in dict.fromkeys((r['deploy'], r['executor']) for r in rows):
+        same = [r for r in rows if r['deploy'] == deploy and r['executor'] == executor]
+        on = [r for r in same if r.get('viewer')]
+        off = [r for r in same if not r.get('viewer')]
+        if not on or not off:
+            continue
+        ratios = {}
+        for key in VIEWER_KEYS:
+            mean_on = sum(float(r[key]) for r in on) / len(on)
+            mean_off = sum(float(r[key]) for r in off) / len(off)
+            ratios[key] = mean_on / mean_off if mean_off > 0 else math.nan
+        ratios['viewer_cpu_percent'] = sum(r['cpu_percent'].get('viewer', math.nan)
+                                           for r in on) / len(on)
+        out[f'{deploy}/{executor}'] = ratios
+    return out
+
+
+def viewer_ratio_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The viewer's cost on the loop, as ratios with / without it."""
+    lines = []
+    for config, r in viewer_ratios(rows).items():
+        lines.append(f'viewer on / off, {config}: latency p50 {_f(r["latency_p50_us"], ".2f")}'
+                     f'x, p99 {_f(r["latency_p99_us"], ".2f")}x, misses '
+                     f'{_f(r["miss_fraction"], ".2f")}x, overruns '
+                     f'{_f(r["overrun_fraction"], ".2f")}x, CPU (whole graph, viewer included) '
+                     f'{_f(r["cpu_total_percent"], ".2f")}x; the viewer itself '
+                     f'{_f(r["viewer_cpu_percent"])} % of a core')
+    return [''] + lines if lines else []
+
+
 def report_lines(doc: Mapping[str, Any]) -> list[str]:
     """The human-readable report."""
     rows = doc['configurations']
@@ -543,16 +590,18 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
              f'{"x floor p99":>17} {"miss %":>7} {"ovr %":>6} {"period p1/p50/p99":>18} '
              f'{"drops":>6} {"CPU %":>6} {"tick late p50/p99":>17} {"floor p50/p99":>14}']
     for r in rows:
+        label = r['executor'] + ('+viewer' if r.get('viewer') else '')
         lat = '/'.join(_f(r[f'latency_{p}_us']) for p in ('p50', 'p99', 'p999', 'max'))
         ratio = '/'.join(_f(r[f'latency_{p}_ratio'], '.2g') for p in ('p50', 'p99', 'max'))
         period = '/'.join(_f(r[f'period_{p}_us']) for p in ('p1', 'p50', 'p99'))
         floor = f'{_f(r["floor_p50_us"])}/{_f(r["floor_p99_us"])}'
         wake = f'{_f(r["wake_p50_us"])}/{_f(r["wake_p99_us"])}'
-        lines.append(f'{r["deploy"]:<10} {r["executor"]:<8} {lat:>29} {ratio:>17} '
+        lines.append(f'{r["deploy"]:<10} {label:<8} {lat:>29} {ratio:>17} '
                      f'{_f(100 * r["miss_fraction"], ".2f"):>7} '
                      f'{_f(100 * r["overrun_fraction"], ".1f"):>6} {period:>18} '
                      f'{r["drops_total"]:>6} {_f(r["cpu_total_percent"]):>6} {wake:>17} '
                      f'{floor:>14}')
+    lines += viewer_ratio_lines(rows)
     lines.append('')
     for r in rows:
         procs = ', '.join(f'{n} {_f(c)} % / {_f(r["rss_mb"].get(n), ".0f")} MiB'
@@ -637,6 +686,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help='one parameter, e.g. simulator.realtime.sched_priority=50')
     p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID for the runs')
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
+    p.add_argument('--foxglove', choices=tuple(VIEWER_RUNS), default='off',
+                   help='run each configuration with the viewer node serving Foxglove (on a '
+                   'free port; --set viewer.port=P for a client), without it, or both: off, '
+                   'on, off, on, with the ratios on/off (default: %(default)s)')
     p.set_defaults(func=run)
     return p
 
@@ -661,9 +714,12 @@ def run(args: argparse.Namespace) -> int:
         try:
             for deploy in deploys:
                 for executor in executors:
-                    print(f'furuta bench: {deploy}/{executor}, {args.duration:g} s realtime ...',
-                          file=sys.stderr, flush=True)
-                    rows.append(bench_config(deploy, executor, args, work))
+                    for i, viewer in enumerate(VIEWER_RUNS[args.foxglove]):
+                        print(f'furuta bench: {deploy}/{executor}'
+                              f'{" with the viewer" if viewer else ""}, {args.duration:g} s '
+                              'realtime ...', file=sys.stderr, flush=True)
+                        rows.append(bench_config(deploy, executor, args, work, viewer,
+                                                 f'-{i}' if args.foxglove == 'both' else ''))
             if args.driver == 'hw' and args.lockstep_duration > 0:
                 print('furuta bench: --driver hw: no lockstep runs (a rig has no lockstep)',
                       file=sys.stderr)
@@ -682,7 +738,7 @@ def run(args: argparse.Namespace) -> int:
            'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
            'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,
-           'budgets': check_budgets(rows, lockstep)}
+           'budgets': check_budgets(rows, lockstep), 'viewer_ratios': viewer_ratios(rows)}
     if args.json:
         print(json.dumps(_jsonable(doc), indent=2))
     else:

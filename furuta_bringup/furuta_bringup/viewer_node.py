@@ -13,6 +13,7 @@ port:=8765`` watches a graph started by hand.
 
 from __future__ import annotations
 
+import os
 import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -52,6 +53,9 @@ DESCRIPTION_TOPIC = 'robot_description'
 TRANSFORMS_TOPIC = 'tf'
 #: a late client gets robot_description within this (s), or at once when it subscribes
 DESCRIPTION_PERIOD = 1.0
+#: niceness the viewer process adds to its own: when the CPU is short, the loop's
+#: processes (nice 0) run first and the viewer, best effort, loses samples instead
+VIEWER_NICE = 10
 
 #: the loop's publishers are best effort: a shallow best-effort reader, nothing queued up
 VIEW_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -298,7 +302,8 @@ class ViewerNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    """Run the viewer node."""
+    """Run the viewer node (at a lower CPU priority than the loop)."""
+    os.nice(VIEWER_NICE)
     return run_nodes(lambda: [ViewerNode()], args,
                      'live Foxglove view of the Furuta loop (foxglove-sdk WebSocket server)')
 

@@ -309,3 +309,16 @@ def test_layout_panels_exist_and_read_served_topics() -> None:
     assert urdf_layer['layerId'] == 'foxglove.Urdf'
     assert urdf_layer['topic'] == '/robot_description'
     assert configs['3D!furuta']['followTf'] == 'base_link'
+
+
+def test_run_options_reach_the_viewer_and_a_bad_port_is_refused(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from furuta_bringup.cli import main
+    from furuta_bringup.graph import parse_sets, run_overrides
+
+    opts = RunOptions(foxglove=True, foxglove_port=9100, foxglove_host='0.0.0.0',
+                      sets=parse_sets(['viewer.rate=50.0']))
+    assert run_overrides(opts)['viewer'] == {'port': 9100, 'host': '0.0.0.0', 'rate': 50.0}
+    assert 'viewer' not in run_overrides(RunOptions())
+    assert main(['run', '--foxglove', '--foxglove-port', '70000']) == 2
+    assert '--foxglove-port 70000' in capsys.readouterr().err

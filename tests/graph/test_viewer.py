@@ -284,6 +284,14 @@ def test_urdf_joints_are_the_joint_states_names_and_match_the_model() -> None:
     assert j0 * g / d == pytest.approx(33.0, rel=2e-3)            # a43
     assert -c / j1 == pytest.approx(-29.0 / 45.0, rel=2e-3)       # b41 / b21
 
+    # theta > 0 tilts the pendulum towards +phi (the model's c cos(theta) > 0), i.e. +y of
+    # the arm frame: the pendulum joint turns about -x
+    from furuta_core.viewer import joint_transform, urdf_joints
+    pendulum = {j.name: j for j in urdf_joints(URDF.read_text())}['pendulum']
+    _, (qx, _qy, _qz, qw) = joint_transform(pendulum, 0.1)
+    # rotation about x by angle a maps z to (0, -sin a, cos a); here a = 2 atan2(qx, qw)
+    assert -math.sin(2 * math.atan2(qx, qw)) == pytest.approx(math.sin(0.1))
+
 
 def test_layout_panels_exist_and_read_served_topics() -> None:
     layout = json.loads(LAYOUT.read_text())

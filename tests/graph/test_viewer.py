@@ -9,6 +9,7 @@ which one was chosen. Every process a test starts is stopped by it, also on fail
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -330,3 +331,41 @@ def test_run_options_reach_the_viewer_and_a_bad_port_is_refused(
     assert 'viewer' not in run_overrides(RunOptions())
     assert main(['run', '--foxglove', '--foxglove-port', '70000']) == 2
     assert '--foxglove-port 70000' in capsys.readouterr().err
+
+
+def _settings_keys(cls: type) -> set[str]:
+    """The JSON keys of a foxglove.layouts settings dataclass (camelCase of its fields)."""
+    def camel(name: str) -> str:
+        first, *rest = name.split('_')
+        return first + ''.join(part[:1].upper() + part[1:] for part in rest)
+    return {camel(f.name) for f in dataclasses.fields(cls)}
+
+
+def test_layout_uses_only_settings_foxglove_defines() -> None:
+    """Every key of the layout's panels is one foxglove-sdk's layout model knows (the
+    exported format adds only the panel title, foxglovePanelTitle)."""
+    import foxglove.layouts as fl
+
+    configs = json.loads(LAYOUT.read_text())['configById']
+    panel_settings = {'3D': fl.ThreeDeeConfig, 'Plot': fl.PlotConfig,
+                      'StateTransitions': fl.StateTransitionsConfig,
+                      'DiagnosticSummary': fl.DiagnosticsSummaryConfig}
+    series = {'Plot': fl.PlotSeries, 'StateTransitions': fl.StateTransitionsSeries}
+    unknown = []
+    for panel, config in configs.items():
+        kind = panel.split('!')[0]
+        unknown += [f'{panel}.{k}' for k in
+                    set(config) - _settings_keys(panel_settings[kind]) - {'foxglovePanelTitle'}]
+        for path in config.get('paths', []):
+            unknown += [f'{panel}.paths.{k}' for k in set(path) - _settings_keys(series[kind])]
+    scene = configs['3D!furuta']
+    nested = {'cameraState': fl.ThreeDeeCameraState, 'publish': fl.ThreeDeePublishSettings,
+              'scene': fl.BaseRendererSceneSettings}
+    for key, cls in nested.items():
+        unknown += [f'3D.{key}.{k}' for k in set(scene[key]) - _settings_keys(cls)]
+    layers = {'furuta-urdf': fl.BaseRendererUrdfLayerSettings,
+              'grid': fl.BaseRendererGridLayerSettings}
+    for name, cls in layers.items():
+        unknown += [f'3D.layers.{name}.{k}' for k in set(scene['layers'][name])
+                    - _settings_keys(cls)]
+    assert not unknown, unknown

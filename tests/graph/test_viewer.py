@@ -107,6 +107,15 @@ def urdf_joint_names(text: str) -> list[str]:
     return [j.get('name') for j in ET.fromstring(text).iter('joint')]
 
 
+def per_sample_second(arrivals: list[tuple[float, bytes]]) -> float:
+    """Messages per second of sample time (header stamps) of JointState arrivals."""
+    stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+              for m in (decode(p, 'sensor_msgs/msg/JointState') for _, p in arrivals)]
+    if len(stamps) < 2:
+        return 0.0
+    return (len(stamps) - 1) / max(max(stamps) - min(stamps), 1e-9)
+
+
 def rate(arrivals: list[tuple[float, bytes]]) -> float:
     if len(arrivals) < 2:
         return 0.0
@@ -187,10 +196,15 @@ def test_furuta_run_foxglove_serves_the_loop_to_an_independent_client() -> None:
     rates = {topic: rate(items) for topic, items in got.items()}
     print('\nviewer, lockstep composed: messages/s seen by the client over ~4 s: '
           + ', '.join(f'{t} {r:.0f}' for t, r in rates.items()))
-    # lockstep: the graph's speed is the limit (several x real time here, below 1x on a
-    # starved machine); 100 Hz of sample time is far more than this on any machine
-    for topic in ('/joint_states', '/state', '/tf'):
-        assert rates[topic] >= 20.0, (topic, rates)
+    # lockstep: the graph's speed sets the wall-clock rate (1.8x real time, 178/s, on a
+    # quiet moment here; 0.1x, 11/s, with both cores loaded), so the rate asserted is per
+    # second of *sample* time: 100 Hz when every 10 ms interval arrives, and the viewer
+    # (best effort, nice 10) must not lose more than half of them
+    for topic in ('/joint_states', '/state'):
+        sample_rate = per_sample_second(got[topic])
+        print(f'{topic}: {sample_rate:.0f} messages per second of sample time')
+        assert len(got[topic]) >= 10 and sample_rate >= 50.0, (topic, sample_rate, rates)
+    assert len(got['/tf']) >= 0.9 * len(got['/joint_states'])
     for topic in ('/linear_control', '/friction_estimate', '/command', '/ground_truth'):
         assert got[topic], topic
     assert got['/diagnostics']

@@ -25,6 +25,7 @@ import foxglove
 from diagnostic_msgs.msg import DiagnosticArray
 from foxglove.channels import FrameTransformsChannel
 from foxglove.messages import FrameTransform, FrameTransforms, Quaternion, Timestamp, Vector3
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -217,7 +218,8 @@ class ViewerNode(Node):
         self._description_sent_at = -DESCRIPTION_PERIOD
         self.descriptions_sent = 0
         self.create_publisher(String, DESCRIPTION_TOPIC, DESCRIPTION_QOS).publish(description)
-        self.create_timer(0.1, self._on_tick)   # wall clock: the view runs in any time mode
+        # steady clock: the view runs the same in either time mode (use_sim_time or not)
+        self.create_timer(0.1, self._on_tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._diag = Diagnostics(self, self._report)
 
     def _on_change(self, settings: ViewerSettings, values: Mapping[str, ParamValue]) -> None:

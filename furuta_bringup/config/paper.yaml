@@ -129,3 +129,9 @@ driver:                           # furuta_hw driver node (the real rig); README
       u_max: 10.0                 # V
       phi_max: 3.5                # rad; above the controller's phi_limit (3.0)
       theta_max: 0.78             # rad; just inside the pot range (+-pi/4)
+viewer:                           # live Foxglove view (furuta run --foxglove); README 'Watch it live'
+  ros__parameters:
+    host: 127.0.0.1               # this host only; 0.0.0.0 serves every interface
+    port: 8765                    # Foxglove's default; 0 = any free port
+    rate: 100.0                   # Hz per loop topic (every 10th sample at 1 kHz)
+    urdf_path: ''                 # '' = furuta_bringup/urdf/furuta.urdf

@@ -50,6 +50,8 @@ NODE_MODULES = {
     'friction_compensator': 'furuta_friction.compensator_node',
 }
 SIM_TIME_NODES = ('theta_filter', 'controller', 'friction_compensator')
+#: the live view (furuta run --foxglove): a process of the run, never waited for
+VIEWER = 'viewer'
 
 #: topic -> (publishers, subscribers) the loop needs before it may start
 LOOP_TOPICS = {
@@ -99,6 +101,10 @@ class RunOptions:
     # the documented realtime.* preset on every node (furuta_core.realtime.preset); --set
     # still wins
     realtime: bool = False
+    # the viewer node (a Foxglove WebSocket server on foxglove_host:foxglove_port)
+    foxglove: bool = False
+    foxglove_port: int = 8765
+    foxglove_host: str = '127.0.0.1'
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -169,6 +175,8 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     if opts.bag:
         nodes['recorder'] = {'bag_path': str(Path(opts.bag).resolve()), 'storage': opts.storage,
                              'overwrite': opts.overwrite, 'run_info': run_info(opts)}
+    if opts.foxglove:
+        nodes[VIEWER] = {'port': opts.foxglove_port, 'host': opts.foxglove_host}
     if opts.reliable_recording is not None:
         # on every node at once: a reliable recorder does not match a best-effort writer
         for node in (*NODE_MODULES, 'recorder'):
@@ -361,12 +369,20 @@ class Monitor(Node):
             for key, value in report.values.items():
                 topic = key.removesuffix('.matched')
                 if topic != key and topic in loop:
-                    readers = self.count_subscribers(topic)
+                    readers = self._loop_readers(topic)
                     have = count_value(value)
                     if have is None or have < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
         return missing
+
+    def _loop_readers(self, topic: str) -> int:
+        """Subscriptions of ``topic`` a writer must have matched: all but the viewer's.
+
+        The viewer only watches; the run does not wait for it (it may still be importing).
+        """
+        return sum(1 for info in self.get_subscriptions_info_by_topic(topic)
+                   if info.node_name != VIEWER)
 
 
 def count_value(text: str | None) -> int | None:
@@ -499,6 +515,8 @@ class GraphRun:
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
         if self.opts.bag and not record_inside:
             targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.foxglove:   # its own process in both deployments: never in the loop's
+            targets[VIEWER] = 'furuta_bringup.viewer_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')

@@ -38,6 +38,7 @@ from .node_support import (
     CallbackGuard,
     Diagnostics,
     JointSample,
+    JointStateWriter,
     ParameterBinding,
     StampCounter,
     apply_realtime_options,
@@ -85,9 +86,9 @@ class ControllerNode(Node):
         self.latency_max_us = 0.0
         self._last_state_ns: int | None = None
         self._last_reason = ''
-        self._out = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
         self._pub = self.create_publisher(JointState, 'linear_control',
                                           self._params.publisher_qos())
+        self._out = JointStateWriter(self._pub, ['arm'], 0, 0, 1)
         self._guard = guard = CallbackGuard(self)
         joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
         self.create_service(Trigger, '~/arm', guard(self._on_arm))
@@ -113,7 +114,7 @@ class ControllerNode(Node):
             return
         if stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
             self.repeats += 1
-            self._pub.publish(self._out)
+            self._out.republish()
             return
         now_ns = self.get_clock().now().nanoseconds
         if stamp_ahead(stamp_ns, now_ns, self.period_ns):
@@ -133,14 +134,9 @@ class ControllerNode(Node):
         state = self.supervisor.update(x, t)
         u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
                  if state is SupervisorState.BALANCING else 0.0)
-        out = self._out
-        stamp = out.header.stamp
-        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
-        out.header.frame_id = state.value
-        out.effort[0] = u_bar
         if self._inject_delay:
             time.sleep(self._inject_delay)   # deliberate: the instrumentation test's fault
-        self._pub.publish(out)
+        self._out.publish(msg.sec, msg.nanosec, state.value, effort=(u_bar,))
         self._log_transition()
         elapsed = time.perf_counter() - started
         if elapsed > self.period_ns * 1e-9:

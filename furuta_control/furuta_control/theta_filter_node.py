@@ -26,6 +26,7 @@ from .node_support import (
     CallbackGuard,
     Diagnostics,
     JointSample,
+    JointStateWriter,
     ParameterBinding,
     StampCounter,
     apply_realtime_options,
@@ -52,8 +53,8 @@ class ThetaFilterNode(Node):
         self.repeats = 0
         self._last_ns = -1
         # reused every sample, arrays filled in place
-        self._out = JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0])
         self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
+        self._out = JointStateWriter(self._pub, JOINTS, 2, 2, 0)
         # a step that raised leaves the filter state unknown: restart at the next input
         self._guard = CallbackGuard(self, lambda: self.filter.reset())
         joint_state_subscription(self, 'joint_states', self._guard(self._on_joint_states),
@@ -81,7 +82,7 @@ class ThetaFilterNode(Node):
             return
         if msg.stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
             self.repeats += 1
-            self._pub.publish(self._out)
+            self._out.republish()
             return
         if stamp_ahead(msg.stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
             self.rejected_future += 1
@@ -91,13 +92,7 @@ class ThetaFilterNode(Node):
         self._last_ns = msg.stamp_ns
         self.counter.add(msg.stamp_ns)
         theta_f, theta_f_dot = self.filter.step(theta)
-        out = self._out
-        stamp = out.header.stamp
-        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
-        position, velocity = out.position, out.velocity
-        position[0], position[1] = phi, theta_f
-        velocity[0], velocity[1] = phi_dot, theta_f_dot
-        self._pub.publish(out)
+        self._out.publish(msg.sec, msg.nanosec, '', (phi, theta_f), (phi_dot, theta_f_dot))
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
         c = self.counter

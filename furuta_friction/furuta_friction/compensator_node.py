@@ -30,6 +30,7 @@ from furuta_control.node_support import (
     CallbackGuard,
     Diagnostics,
     JointSample,
+    JointStateWriter,
     ParameterBinding,
     StampCounter,
     apply_realtime_options,
@@ -72,11 +73,11 @@ class FrictionCompensatorNode(Node):
         self.overruns = 0
         self._states: dict[int, list[float]] = {}
         self._controls: dict[int, tuple[float, str]] = {}
-        self._cmd = JointState(name=['arm'], effort=[0.0])   # reused, filled in place
-        self._est = JointState(name=['arm'], effort=[0.0])
         self._cmd_pub = self.create_publisher(JointState, 'command', self._params.publisher_qos())
         self._est_pub = self.create_publisher(JointState, 'friction_estimate',
                                               self._params.publisher_qos())
+        self._cmd = JointStateWriter(self._cmd_pub, ['arm'], 0, 0, 1)
+        self._est = JointStateWriter(self._est_pub, ['arm'], 0, 0, 1)
         self._guard = guard = CallbackGuard(self)
         joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
         joint_state_subscription(self, 'linear_control', guard(self._on_control), CONTROL_QOS)
@@ -93,8 +94,8 @@ class FrictionCompensatorNode(Node):
         if stamp_ns != self._last_ns:
             return False
         self.repeats += 1
-        self._cmd_pub.publish(self._cmd)
-        self._est_pub.publish(self._est)
+        self._cmd.republish()
+        self._est.republish()
         return True
 
     def _future(self, stamp_ns: int) -> bool:
@@ -172,17 +173,9 @@ class FrictionCompensatorNode(Node):
     def _publish(self, msg: JointSample, supervisor_state: str, u: float, f_hat: float
                  ) -> None:
         self._last_ns = msg.stamp_ns
-        cmd = self._cmd
-        stamp = cmd.header.stamp
-        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
-        cmd.header.frame_id = supervisor_state
-        cmd.effort[0] = u
-        self._cmd_pub.publish(cmd)
-        est = self._est
-        stamp = est.header.stamp
-        stamp.sec, stamp.nanosec = msg.sec, msg.nanosec
-        est.effort[0] = f_hat if math.isfinite(f_hat) else 0.0
-        self._est_pub.publish(est)
+        self._cmd.publish(msg.sec, msg.nanosec, supervisor_state, effort=(u,))
+        estimate = f_hat if math.isfinite(f_hat) else 0.0
+        self._est.publish(msg.sec, msg.nanosec, '', effort=(estimate,))
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
         level = WARN if self.rejected or self.rejected_future or self.unpaired else OK

@@ -51,6 +51,7 @@ from furuta_control.node_support import (
     CallbackGuard,
     Diagnostics,
     JointSample,
+    JointStateWriter,
     ParameterBinding,
     StampCounter,
     apply_realtime_options,
@@ -123,11 +124,10 @@ class SimulatorNode(Node):
         joint_state_subscription(self, 'command', guard(self._on_command), CONTROL_QOS)
         self.create_subscription(JointState, 'disturbance', guard(self._on_disturbance), 10)
         self.create_service(Trigger, '~/start', guard(self._on_start))
-        # reused every sample and filled in place (no per-sample message/array allocation)
-        self._joint_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
-                                     velocity=[0.0, math.nan])
-        self._truth_msg = JointState(name=list(JOINTS), position=[0.0, 0.0],
-                                     velocity=[0.0, 0.0], effort=[0.0, 0.0])
+        # published as CDR bytes: no Python message per sample
+        self._joint_out = JointStateWriter(self._joint_pub, JOINTS, 2, 2, 0)
+        self._truth_out = JointStateWriter(self._truth_pub, JOINTS, 2, 2, 2)
+        self.sample_stamp = (0, 0)     # sec, nanosec of the sample published last
         self._clock_msg = ClockMsg(clock=ns_to_stamp(self.rig.stamp_ns))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         # realtime: the tick timer runs from the start (idle ticks return at once), because
@@ -211,21 +211,12 @@ class SimulatorNode(Node):
             clock = self._clock_msg.clock
             clock.sec, clock.nanosec = sec, nanosec
             self._clock_pub.publish(self._clock_msg)
-        msg = self._joint_msg
-        stamp = msg.header.stamp
-        stamp.sec, stamp.nanosec = sec, nanosec
-        position, velocity = msg.position, msg.velocity
-        position[0], position[1] = m.phi, m.theta
-        velocity[0] = m.phi_dot                # [1] stays NaN: theta_dot is not measured
-        self._joint_pub.publish(msg)
-        t = self._truth_msg
-        stamp = t.header.stamp
-        stamp.sec, stamp.nanosec = sec, nanosec
-        position, velocity, effort = t.position, t.velocity, t.effort
-        position[0], position[1] = truth.phi, truth.theta
-        velocity[0], velocity[1] = truth.phi_dot, truth.theta_dot
-        effort[0], effort[1] = self.rig.plant.friction_force, self.rig.applied_u
-        self._truth_pub.publish(t)
+        # velocity[1] is NaN: theta_dot is not measured
+        self._joint_out.publish(sec, nanosec, '', (m.phi, m.theta), (m.phi_dot, math.nan))
+        self._truth_out.publish(sec, nanosec, '', (truth.phi, truth.theta),
+                                (truth.phi_dot, truth.theta_dot),
+                                (self.rig.plant.friction_force, self.rig.applied_u))
+        self.sample_stamp = (sec, nanosec)
         self._issued.add(stamp_ns)
         self._issued_order.append(stamp_ns)
         if len(self._issued_order) > ISSUED_MEMORY:
@@ -340,8 +331,8 @@ class SimulatorNode(Node):
             self._retried_wall = now
             if self._clock_pub is not None:
                 self._clock_pub.publish(self._clock_msg)
-            self._joint_pub.publish(self._joint_msg)
-            self._truth_pub.publish(self._truth_msg)
+            self._joint_out.republish()
+            self._truth_out.republish()
             return
         if now - self._published_wall > self._lockstep_timeout:
             self.misses += 1

@@ -221,7 +221,7 @@ def command_for_current_sample(node: Any, u: float, frame: str) -> Any:
     from sensor_msgs.msg import JointState
 
     msg = JointState(name=['arm'], effort=[u])
-    msg.header.stamp = node._joint_msg.header.stamp
+    msg.header.stamp.sec, msg.header.stamp.nanosec = node.sample_stamp
     msg.header.frame_id = frame
     return msg
 

@@ -326,6 +326,7 @@ class BoardEmulator:
 
     def __init__(self, link: Path, params: Sequence[str]) -> None:
         from furuta_bringup.graph import BringupError
+        from furuta_bringup.launcher import LauncherTie
 
         self.link = link
         self._log = open(link.with_suffix('.log'), 'wb')  # noqa: SIM115 - closed in stop()
@@ -333,8 +334,9 @@ class BoardEmulator:
                '--initial-theta', '0.02', '--seed', '1']
         if params:           # the emulator reads one file's simulator section: the last
             cmd += ['--params', str(params[-1])]
+        self._tie = LauncherTie()      # PR_SET_PDEATHSIG: it stops if the bench is killed
         self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=self._log,
-                                     start_new_session=True)
+                                     start_new_session=True, preexec_fn=self._tie.preexec())
         deadline = time.monotonic() + 20.0
         while not link.exists():
             if self.proc.poll() is not None or time.monotonic() > deadline:
@@ -359,12 +361,14 @@ class BoardEmulator:
                 self.proc.kill()
                 self.proc.wait()
         self._log.close()
+        self._tie.close()
 
 
 def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Path
                  ) -> dict[str, Any]:
     """Run one configuration in realtime and return its figures."""
     from furuta_bringup.graph import GraphRun, RunOptions
+    from furuta_bringup.launcher import Interrupted
 
     name = f'{deploy}-{executor}'
     record = not args.no_record
@@ -394,6 +398,8 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
                 if sampler is not None:
                     sampler.start()
                 result = run.run()
+            if result.interrupted:        # stopped like Ctrl-C: no further configuration
+                raise Interrupted(result.interrupted)
         finally:
             if sampler is not None:
                 sampler.stop()
@@ -451,6 +457,7 @@ def bench_lockstep(deploy: str, executor: str, args: argparse.Namespace, work: P
                    ) -> dict[str, Any]:
     """The whole graph with recording in lockstep: sample time / wall time."""
     from furuta_bringup.graph import GraphRun, RunOptions
+    from furuta_bringup.launcher import Interrupted
 
     name = f'lockstep-{deploy}-{executor}'
     record = not args.no_record
@@ -463,6 +470,8 @@ def bench_lockstep(deploy: str, executor: str, args: argparse.Namespace, work: P
         result = run.run()
         log = work / name / ('composed.log' if deploy == 'composed' else 'simulator.log')
         times = lockstep_times(log)
+    if result.interrupted:
+        raise Interrupted(result.interrupted)
     sim = result.reports.get('simulator')
     samples = _num(sim.values.get('samples')) if sim is not None else math.nan
     wall = times[1] - times[0] if times else math.nan

@@ -144,14 +144,17 @@ def _num(v: float) -> str:
 # --- run (the node graph) -------------------------------------------------------------
 
 def choose_domain(domain_id: int | None) -> int:
-    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a fresh one.
+    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a random one.
 
+    The random one comes from the OS's randomness, in 1..101 (never 0, everyone's default).
     Discovery is kept on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the
     environment already says otherwise.
     """
+    from furuta_bringup.launcher import random_domain_id
+
     if domain_id is None:
         env = os.environ.get('ROS_DOMAIN_ID', '')
-        domain_id = int(env) if env.isdigit() else 1 + os.getpid() % 100
+        domain_id = int(env) if env.isdigit() else random_domain_id()
     if not 0 <= domain_id <= 232:
         raise CliError(f'--domain-id {domain_id} is outside 0..232')
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
@@ -166,6 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     args.mode_given = args.mode is not None
     args.mode = args.mode or 'lockstep'
     from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
+    from furuta_bringup.launcher import Interrupted, signal_name
 
     if args.driver == 'hw':
         if not args.port:
@@ -190,23 +194,34 @@ def cmd_run(args: argparse.Namespace) -> int:
             result = run.run()
     except BringupError as exc:
         print(f'furuta run: {exc}', file=sys.stderr)
+        _finish_bag(args.bag)
         return 1
+    except Interrupted as exc:    # before the loop started: every process is stopped
+        print(f'furuta run: interrupted ({signal_name(exc.signum)}) before the loop started',
+              file=sys.stderr)
+        _finish_bag(args.bag)
+        return exc.exit_code
     print_summary(result, args.compensator, args.settle)
-    if args.bag:
-        _finish_bag(args.bag, 'recorder' in result.dead or 'composed' in result.dead)
+    _finish_bag(args.bag)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
+    if result.interrupted:
+        return 128 + result.interrupted
     return 0 if result.ok else 1
 
 
-def _finish_bag(bag: str, recorder_died: bool) -> None:
-    from furuta_bringup.recorder_node import repair_bag
+def _finish_bag(bag: str | None) -> None:
+    """Say where the bag is; repair it first if its recorder could not close it."""
+    from furuta_bringup.launcher import repair_if_unclosed
 
-    if recorder_died and Path(bag).is_dir():
-        recovered = repair_bag(bag)
-        print(f'bag: {bag} (the recorder died; repaired, {recovered} messages recovered)')
-    else:
+    if not bag:
+        return
+    recovered = repair_if_unclosed(bag)
+    if recovered is None:
         print(f'bag: {bag}')
+    else:
+        print(f'bag: {bag} (the recorder did not close it; repaired, {recovered} messages '
+              'recovered)')
 
 
 def loop_arrays(result: Any) -> dict[str, Any]:
@@ -313,7 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
                    'node; default: the parameter files)')
     p.add_argument('--namespace', metavar='NS', help='run the graph under this namespace')
     p.add_argument('--domain-id', type=int, metavar='N',
-                   help='ROS_DOMAIN_ID for this run (default: inherited)')
+                   help='ROS_DOMAIN_ID for this run (default: ROS_DOMAIN_ID, else random '
+                   'in 1..101)')
     p.add_argument('--timeout', type=float, help='wall-clock limit in s')
     p.add_argument('--settle', type=float, default=2.0, help='s cut after balancing starts')
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
@@ -339,13 +355,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         from furuta_hw.board_emulator import main as emulator_main
         return int(emulator_main(argv[1:]))
     args = build_parser().parse_args(argv)
+    from furuta_bringup.launcher import handle_stop_signals, interrupt_code
+
+    handle_stop_signals()      # SIGTERM and SIGHUP stop a command as Ctrl-C does
     try:
         return int(args.func(args))
     except (CliError, FurutaError) as exc:
         print(f'furuta {args.command}: {exc}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:
+        return interrupt_code(exc)
     except BrokenPipeError:   # e.g. `furuta params | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

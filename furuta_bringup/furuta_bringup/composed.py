@@ -20,16 +20,21 @@ from furuta_sim.simulator_node import SimulatorNode
 
 
 def make_graph(options: argparse.Namespace) -> list[Node]:
-    """The nodes of the loop (downstream first, so their subscriptions exist early)."""
-    nodes: list[Node] = []
-    if options.record:
-        nodes.append(RecorderNode())
+    """The nodes of the loop, the source (simulator or driver) first.
+
+    Built downstream first, so their subscriptions exist early; listed with the source
+    first because run_nodes destroys them in this order: on any stop (a signal, the
+    launcher's death) the driver commands 0 V before the recorder spends time closing
+    its bag.
+    """
+    downstream: list[Node] = [RecorderNode()] if options.record else []
+    downstream += [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode()]
     if options.driver == 'hw':
         from furuta_hw.driver_node import DriverNode
         source: Node = DriverNode()
     else:
         source = SimulatorNode()
-    return nodes + [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode(), source]
+    return [source, *downstream]
 
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -3,7 +3,9 @@
 ``GraphRun`` starts the nodes (one process each, or all composed in one), writes one
 parameter file with the run's overrides, waits until every loop topic has matched,
 starts the simulator, watches ``/diagnostics`` and the loop topics, and stops every
-process it started (SIGINT, then SIGKILL after a grace period), also on error.
+process it started (SIGINT, then SIGKILL after a grace period), also on error. Every
+process is tied to the launcher (:class:`furuta_bringup.launcher.LauncherTie`): if the
+launcher dies, by any signal, its nodes stop too.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
+from furuta_bringup.launcher import Interrupted, LauncherTie, signal_name
 from furuta_control.node_support import JointSample, joint_state_subscription, make_executor
 from furuta_core.params import paper_yaml_path
 
@@ -319,6 +322,7 @@ class RunResult:
     log_dir: Path
     cpu_percent: dict[str, float] = field(default_factory=dict)   # of one core, while running
     rss_mb: dict[str, float] = field(default_factory=dict)        # at the end of the run
+    interrupted: int = 0     # the stop signal (SIGINT, SIGTERM, SIGHUP) that ended it, or 0
 
     @property
     def ok(self) -> bool:
@@ -336,12 +340,16 @@ class GraphRun:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[Any] = []
+        self._tie: LauncherTie | None = None
 
     def __enter__(self) -> GraphRun:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+        if self._tie is not None:
+            self._tie.close()
+            self._tie = None
         self._tmp.cleanup()
 
     def ros_args(self) -> list[str]:
@@ -359,7 +367,10 @@ class GraphRun:
         return args
 
     def start_processes(self) -> None:
-        """Start the node processes (stdout/stderr to log files in log_dir)."""
+        """Start the node processes (stdout/stderr to log files in log_dir).
+
+        Call from the main thread: the children are tied to the thread that forks them.
+        """
         ros_args = self.ros_args()
         extra: dict[str, list[str]] = {}
         if self.opts.deploy == 'composed':
@@ -375,15 +386,20 @@ class GraphRun:
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')
+        tie = self._tie = self._tie or LauncherTie()
+        env = tie.child_env()
         for name, module in targets.items():
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
             cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,
                    *extra.get(name, []), *ros_args]
             limit = self.opts.file_size_limits.get(name)
+            # own session: a Ctrl-C in the terminal reaches only the launcher, which stops
+            # the nodes in order; the tie stops them if the launcher cannot
             self.procs[name] = subprocess.Popen(
-                cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                preexec_fn=None if limit is None else _file_size_limit(limit))
+                cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env,
+                pass_fds=(tie.read_fd,),
+                preexec_fn=tie.preexec(None if limit is None else _file_size_limit(limit)))
 
     def dead(self) -> list[str]:
         """Processes that have exited (while they should be running)."""
@@ -472,6 +488,7 @@ class GraphRun:
         cpu_start = {n: process_cpu_seconds(p.pid) for n, p in self.procs.items()}
         wall_start = time.monotonic()
         finished = False
+        interrupted = 0
         at_finish: NodeReport | None = None
         last_report: NodeReport | None = None
         try:
@@ -487,8 +504,9 @@ class GraphRun:
                 if sim is not None and opts.progress is not None and sim is not last_report:
                     last_report = sim
                     opts.progress(float(sim.values.get('sim_time', 0.0)))
-        except KeyboardInterrupt:
-            problems.append('interrupted (Ctrl-C)')
+        except KeyboardInterrupt as exc:
+            interrupted = exc.signum if isinstance(exc, Interrupted) else signal.SIGINT
+            problems.append(f'interrupted ({signal_name(interrupted)})')
         dead = self.dead()
         wall = max(time.monotonic() - wall_start, 1e-9)
         cpu = {n: 100.0 * (process_cpu_seconds(p.pid) - cpu_start[n]) / wall
@@ -523,7 +541,8 @@ class GraphRun:
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,
-                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss)
+                         log_dir=self.log_dir, cpu_percent=cpu, rss_mb=rss,
+                         interrupted=interrupted)
 
     def _death_text(self, when: str, name: str | None = None, code: int | None = None) -> str:
         names = [name] if name else self.dead()

@@ -21,6 +21,7 @@ from typing import Any
 from furuta_bringup.analyze import analyze_run, plot_overlay, plot_run
 from furuta_bringup.bagio import load_run
 from furuta_bringup.graph import BringupError, GraphRun, RunOptions, parse_sets
+from furuta_bringup.launcher import Interrupted, repair_if_unclosed
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
 from furuta_core.errors import FurutaError
 from furuta_core.params import paper_yaml_path
@@ -93,6 +94,9 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
                           progress=progress.update)
         with GraphRun(opts) as graph:
             result = graph.run()
+        if result.interrupted:           # stopped like Ctrl-C: keep what it recorded
+            repair_if_unclosed(bag)
+            raise Interrupted(result.interrupted)
         if not result.ok:
             progress.end('FAILED')
             raise BringupError(f'the {method} run failed: ' + '; '.join(result.problems))

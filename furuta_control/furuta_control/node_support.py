@@ -11,9 +11,15 @@ pitfalls). The loop nodes subscribe raw and decode JointState themselves
 from __future__ import annotations
 
 import argparse
+import atexit
 import gc
 import math
+import os
+import select
+import signal
 import struct
+import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
@@ -446,6 +452,68 @@ def spin(nodes: Iterable[Node], executor_kind: str) -> None:
         executor.shutdown(timeout_sec=1.0)
 
 
+#: A launcher sets this to the number of an inherited file descriptor: the read end of a
+#: pipe whose write end only the launcher holds. EOF on it means the launcher has gone,
+#: however it died (SIGKILL too).
+LAUNCHER_FD_ENV = 'FURUTA_LAUNCHER_FD'
+
+
+def stop_with_launcher(context: rclpy.context.Context) -> None:
+    """Stop this process as on SIGTERM when its launcher goes, or on SIGHUP.
+
+    SIGTERM is rclpy's clean shutdown: the spin loop ends and every node's destroy_node
+    runs (the recorder closes its bag, the driver commands 0 V with the amplifier off).
+    SIGHUP (a closed terminal) is turned into SIGTERM. With LAUNCHER_FD_ENV set, a thread
+    waits for EOF on that pipe, then sends SIGTERM; this also covers a launcher that died
+    before this process got this far. An orphan then exits with 0 as soon as its nodes are
+    destroyed. Call after rclpy.init (it installs the SIGTERM handler).
+    """
+    def hangup(_signum: int, _frame: object) -> None:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    signal.signal(signal.SIGHUP, hangup)
+    text = os.environ.pop(LAUNCHER_FD_ENV, '')
+    if not text:
+        return
+    try:
+        fd = int(text)
+        os.fstat(fd)
+    except (ValueError, OSError):
+        print(f'warning: {LAUNCHER_FD_ENV}={text!r} is not an open file descriptor: this '
+              'process does not stop with its launcher', file=sys.stderr)
+        return
+
+    def watch() -> None:
+        try:
+            while os.read(fd, 512):
+                pass
+        except OSError:
+            pass
+        if context.ok():
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    def exit_at_once_if_orphaned() -> None:
+        # atexit: every destroy_node has run (bag closed, driver at 0 V). Nobody waits for
+        # an orphan's exit code: skip the interpreter's teardown (module and DDS
+        # finalisers, about 0.2 s on a busy machine), so the process is gone at once.
+        if _at_eof(fd):
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
+
+    atexit.register(exit_at_once_if_orphaned)
+    threading.Thread(target=watch, name='furuta-launcher-watch', daemon=True).start()
+
+
+def _at_eof(fd: int) -> bool:
+    """Whether a pipe's writers have all gone (EOF now, without blocking)."""
+    try:
+        readable, _, _ = select.select([fd], [], [], 0.0)
+        return bool(readable) and not os.read(fd, 512)
+    except OSError:
+        return True
+
+
 def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None,
               description: str,
               add_arguments: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
@@ -457,6 +525,7 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
     """
     options, argv = split_args(args, description, add_arguments)
     rclpy.init(args=argv)
+    stop_with_launcher(rclpy.get_default_context())
     nodes: Sequence[Node] = ()
     code = 0
     try:

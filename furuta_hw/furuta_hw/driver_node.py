@@ -705,12 +705,23 @@ class DriverNode(Node):
         }
 
     def destroy_node(self) -> None:
-        """Stop the reader thread, tell the board 0 (amplifier off), close the port."""
+        """Tell the board 0 (amplifier off), stop the reader thread, close the port.
+
+        Every way out of the process runs this (SIGINT, SIGTERM, SIGHUP, the launcher's
+        death: node_support.stop_with_launcher), and the 0 V frame goes first: the reader
+        thread may take a read timeout to stop.
+        """
+        sent = False
+        if self.link.is_open and self._latest_idx >= 0:
+            try:
+                sent = self.link.send(Command.stop(self._latest_idx % SEQ_MODULUS))
+            except LinkLost:
+                pass
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=2.0)
-        if self.link.is_open and self._latest_idx >= 0:
-            try:
+        if not sent and self.link.is_open and self._latest_idx >= 0:
+            try:             # the write buffer was full: once more, now that nothing reads
                 self.link.send(Command.stop(self._latest_idx % SEQ_MODULUS))
             except LinkLost:
                 pass

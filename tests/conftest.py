@@ -6,19 +6,17 @@ of them; subprocesses started by tests inherit them.
 
 - RMW_IMPLEMENTATION: the one RMW the PyPI wheels ship (Fast DDS).
 - ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: the test graphs never leave the host.
-- ROS_DOMAIN_ID: unique per test run (derived from the pid, in 1..100, never 0), so two
-  runs on one machine (a developer's and CI's, or two worktrees) do not see each other.
+- ROS_DOMAIN_ID: one per test run, from the OS's randomness (in 1..101, never 0; the
+  same choice as `furuta run`), so two runs on one machine (a developer's and CI's, or two
+  worktrees) rarely see each other and no other process can predict it.
 """
 
 from __future__ import annotations
 
 import os
 
-
-def _domain_id_for(pid: int) -> int:
-    return 1 + pid % 100
-
+from furuta_bringup.launcher import random_domain_id
 
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-os.environ.setdefault('ROS_DOMAIN_ID', str(_domain_id_for(os.getpid())))
+os.environ.setdefault('ROS_DOMAIN_ID', str(random_domain_id()))

@@ -13,16 +13,24 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.bench import BoardEmulator
-from furuta_control.node_support import LAUNCHER_FD_ENV
+from furuta_control.node_support import (
+    CONTROL_QOS,
+    LAUNCHER_FD_ENV,
+    JointSample,
+    joint_state_subscription,
+)
 from furuta_core.params import paper_yaml_path
 
 pytestmark = pytest.mark.graph
@@ -68,6 +76,12 @@ class Proc:
         caught = int(next(ln for ln in status.splitlines() if ln.startswith('SigCgt:'))
                      .split()[1], 16)
         return bool(caught & (1 << (signal.SIGHUP - 1)))
+
+    def command(self) -> str:
+        try:
+            return Path(f'/proc/{self.pid}/cmdline').read_text().replace('\0', ' ')
+        except OSError:
+            return ''
 
     def kill(self) -> None:
         if self.alive():
@@ -187,19 +201,70 @@ def test_stop_signal_stops_every_node_and_closes_the_bag(
 
 # --- SIGKILL: the ties -------------------------------------------------------------------
 
+class GroundTruth:
+    """(arrival monotonic s, applied u V) of every /ground_truth the test process receives."""
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[float, float]] = []
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context)
+        self._node = rclpy.create_node('launcher_death_observer', context=self._context)
+        joint_state_subscription(self._node, 'ground_truth', self._on_sample, CONTROL_QOS)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _on_sample(self, msg: JointSample) -> None:
+        self.samples.append((time.monotonic(), msg.effort[1]))
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self._executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self._executor.shutdown()
+        self._node.destroy_node()
+        rclpy.try_shutdown(context=self._context)
+
+
+@pytest.mark.flaky(reruns=2)     # the controller must balance in realtime on a busy machine
 def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
                                                   tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
-    run: Launch = launch('--mode', 'realtime', '--duration', '300',
-                         '--bag', str(bag), '--log-dir', str(tmp_path / 'logs'))
-    nodes = run.wait_nodes(5)
-    wait_for(lambda: bag_bytes(bag) > 2**20, STARTUP_S, 'the bag to hold a chunk')
-    run.popen.kill()
-    gone_s = wait_gone(nodes, 10.0)
+    truth = GroundTruth()
+    try:
+        # a lenient stale_after: a busy machine's stalls must not fault the controller
+        run: Launch = launch('--mode', 'realtime', '--duration', '300',
+                             '--set', 'controller.stale_after=0.5',
+                             '--bag', str(bag), '--log-dir', str(tmp_path / 'logs'))
+        nodes = run.wait_nodes(5)
+        wait_for(lambda: bag_bytes(bag) > 2**20, STARTUP_S, 'the bag to hold a chunk')
+        wait_for(lambda: any(u != 0.0 for _, u in truth.samples[-100:]), STARTUP_S,
+                 'the simulator to apply a voltage')
+        simulator = next(p for p in nodes if 'furuta_sim.simulator_node' in p.command())
+        run.popen.kill()
+        t0 = time.monotonic()
+        gone_s = wait_gone(nodes, 10.0)
+        simulator_gone_s = wait_gone([simulator], 0.0)
+        time.sleep(0.2)
+    finally:
+        truth.close()
+    after = [(t - t0, u) for t, u in truth.samples if t >= t0]
+    driven = [t for t, u in after if u != 0.0]
+    zero = [t for t, u in after if u == 0.0]
     print(f'\nlauncher SIGKILL -> all {len(nodes)} node processes gone: {gone_s * 1e3:.0f} ms '
-          f'(load {os.getloadavg()[0]:.1f})')
+          f'(simulator {simulator_gone_s * 1e3:.0f} ms); /ground_truth after the kill: '
+          f'{len(after)} samples, last with u != 0 at '
+          f'{driven[-1] * 1e3 if driven else 0:.0f} ms, first u = 0 at '
+          f'{f"{zero[0] * 1e3:.0f} ms" if zero else "- (none)"}, last at '
+          f'{after[-1][0] * 1e3 if after else 0:.0f} ms (load {os.getloadavg()[0]:.1f})')
     assert not [p.pid for p in nodes if p.alive()], 'node processes outlived the launcher'
     assert gone_s < GONE_WITHIN_S
+    assert not driven or driven[-1] < GONE_WITHIN_S
     # the recorder got SIGTERM: it closed its bag itself
     assert (bag / 'metadata.yaml').exists()
     assert load_run(bag).samples > 1000

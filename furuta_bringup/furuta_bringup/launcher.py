@@ -21,6 +21,7 @@ import os
 import secrets
 import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -61,7 +62,12 @@ def signal_name(signum: int) -> str:
 
 
 def handle_stop_signals() -> None:
-    """SIGINT, SIGTERM, SIGHUP raise Interrupted once; later ones are ignored (main thread)."""
+    """SIGINT, SIGTERM, SIGHUP raise Interrupted once; later ones are ignored.
+
+    Only from the main thread (where Python runs signal handlers); elsewhere a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
     for signum in STOP_SIGNALS:
         signal.signal(signum, _interrupt)
 

@@ -231,16 +231,14 @@ class GroundTruth:
         rclpy.try_shutdown(context=self._context)
 
 
-@pytest.mark.flaky(reruns=2)     # the controller must balance in realtime on a busy machine
 def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
                                                   tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     truth = GroundTruth()
     try:
-        # a lenient stale_after: a busy machine's stalls must not fault the controller
-        run: Launch = launch('--mode', 'realtime', '--duration', '300',
-                             '--set', 'controller.stale_after=0.5',
-                             '--bag', str(bag), '--log-dir', str(tmp_path / 'logs'))
+        # lockstep: the loop balances (u != 0) however busy the machine is
+        run: Launch = launch('--duration', '300', '--bag', str(bag),
+                             '--log-dir', str(tmp_path / 'logs'))
         nodes = run.wait_nodes(5)
         wait_for(lambda: bag_bytes(bag) > 2**20, STARTUP_S, 'the bag to hold a chunk')
         wait_for(lambda: any(u != 0.0 for _, u in truth.samples[-100:]), STARTUP_S,
@@ -248,8 +246,8 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
         simulator = next(p for p in nodes if 'furuta_sim.simulator_node' in p.command())
         run.popen.kill()
         t0 = time.monotonic()
-        gone_s = wait_gone(nodes, 10.0)
-        simulator_gone_s = wait_gone([simulator], 0.0)
+        simulator_gone_s = wait_gone([simulator], 10.0)
+        gone_s = simulator_gone_s + wait_gone(nodes, 10.0)      # since the kill
         time.sleep(0.2)
     finally:
         truth.close()
@@ -294,7 +292,7 @@ def test_sigkill_of_the_launcher_zeroes_the_board_first(
                 + events.read_text()[-2000:])
             time.sleep(0.0005)
         zeroed_s = time.monotonic() - t0
-        gone_s = wait_gone(nodes, 10.0)
+        gone_s = zeroed_s + wait_gone(nodes, 10.0)      # since the kill
         print(f'\nlauncher SIGKILL -> board amplifier disabled, output 0: {zeroed_s * 1e3:.0f} '
               f'ms; all nodes gone: {gone_s * 1e3:.0f} ms (load {os.getloadavg()[0]:.1f})')
         text = events.read_text()

@@ -145,14 +145,17 @@ def _num(v: float) -> str:
 # --- run (the node graph) -------------------------------------------------------------
 
 def choose_domain(domain_id: int | None) -> int:
-    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a fresh one.
+    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a random one.
 
+    The random one comes from the OS's randomness, in 1..101 (never 0, everyone's default).
     Discovery is kept on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the
     environment already says otherwise.
     """
+    from furuta_bringup.launcher import random_domain_id
+
     if domain_id is None:
         env = os.environ.get('ROS_DOMAIN_ID', '')
-        domain_id = int(env) if env.isdigit() else 1 + os.getpid() % 100
+        domain_id = int(env) if env.isdigit() else random_domain_id()
     if not 0 <= domain_id <= 232:
         raise CliError(f'--domain-id {domain_id} is outside 0..232')
     os.environ['ROS_DOMAIN_ID'] = str(domain_id)
@@ -177,6 +180,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_params_files,
         parse_sets,
     )
+    from furuta_bringup.launcher import Interrupted, signal_name
 
     # refused before anything starts: exit 2, one line naming file, node and parameter
     check_params_files(args.params or ())
@@ -218,23 +222,42 @@ def cmd_run(args: argparse.Namespace) -> int:
         if progress is not None:
             progress.end('FAILED')
         print(f'furuta run: {exc}', file=sys.stderr)
+        _finish_bag(args.bag)
         return 1
+    except Interrupted as exc:    # before the loop started: every process is stopped
+        if progress is not None:
+            progress.end('interrupted')
+        print(f'furuta run: interrupted ({signal_name(exc.signum)}) before the loop started',
+              file=sys.stderr)
+        _finish_bag(args.bag)
+        return exc.exit_code
     if progress is not None:
         progress.end('ok' if result.ok else 'with problems (below)')
     print_summary(result, args.compensator, args.settle)
-    if args.bag:
-        _finish_bag(args.bag, result.bag_repaired)
+    _finish_bag(args.bag, result.bag_repaired)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
+    if result.interrupted:
+        return 128 + result.interrupted
     return 0 if result.ok else 1
 
 
-def _finish_bag(bag: str, repaired: int | None) -> None:
-    if repaired is not None:   # the recorder died, or could not close it (disk full)
-        print(f'bag: {bag} (not closed by the recorder; repaired, {repaired} messages '
-              'recovered)')
-    else:
+def _finish_bag(bag: str | None, repaired: int | None = None) -> None:
+    """Say where the bag is; repair it first if its recorder could not close it.
+
+    ``repaired``: the messages the run already recovered into it (recorder killed, disk
+    full); otherwise a bag left without metadata (an interrupted start) is repaired here.
+    """
+    from furuta_bringup.launcher import repair_if_unclosed
+
+    if not bag:
+        return
+    recovered = repaired if repaired is not None else repair_if_unclosed(bag)
+    if recovered is None:
         print(f'bag: {bag}')
+    else:
+        print(f'bag: {bag} (the recorder did not close it; repaired, {recovered} messages '
+              'recovered)')
 
 
 def loop_arrays(result: Any) -> dict[str, Any]:
@@ -351,7 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
                    'timer slack; what is not permitted is skipped with one line saying why')
     p.add_argument('--namespace', metavar='NS', help='run the graph under this namespace')
     p.add_argument('--domain-id', type=int, metavar='N',
-                   help='ROS_DOMAIN_ID for this run (default: inherited)')
+                   help='ROS_DOMAIN_ID for this run (default: ROS_DOMAIN_ID, else random '
+                   'in 1..101)')
     p.add_argument('--timeout', type=float, help='wall-clock limit in s')
     p.add_argument('--settle', type=float, default=2.0, help='s cut after balancing starts')
     p.add_argument('--log-dir', metavar='DIR', help='keep the node logs here')
@@ -385,13 +409,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         from furuta_hw.board_emulator import main as emulator_main
         return int(emulator_main(argv[1:]))
     args = build_parser().parse_args(argv)
+    from furuta_bringup.launcher import handle_stop_signals, interrupt_code
+
+    handle_stop_signals()      # SIGTERM and SIGHUP stop a command as Ctrl-C does
     try:
         return int(args.func(args))
     except (CliError, FurutaError) as exc:
         print(f'furuta {args.command}: {exc}', file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:
+        return interrupt_code(exc)
     except BrokenPipeError:   # e.g. `furuta params | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

@@ -27,6 +27,7 @@ from furuta_bringup.graph import (
     check_params_files,
     parse_sets,
 )
+from furuta_bringup.launcher import Interrupted, repair_if_unclosed
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import paper_yaml_path
@@ -99,6 +100,9 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
                           progress=progress.update)
         with GraphRun(opts) as graph:
             result = graph.run()
+        if result.interrupted:           # stopped like Ctrl-C: keep what it recorded
+            repair_if_unclosed(bag)
+            raise Interrupted(result.interrupted)
         if not result.ok:
             progress.end('FAILED')
             raise BringupError(f'the {method} run failed: ' + '; '.join(result.problems))

@@ -22,6 +22,19 @@ simulator node in realtime mode.
 The operator holds the pendulum at its initial state (``--initial-theta``) until the first
 COMMAND that enables the amplifier (``--no-hold``: the plant runs from the first handshake).
 
+``--lockstep``: no wall-clock timer while a session streams. Sample k + 1 is taken (the plant
+advanced over [t_k, t_k + h] with the output in force, the watchdog ticked) when the COMMAND
+for sample k has arrived, or ``--lockstep-timeout`` s of wall time after sample k was sent
+(counted as a lockstep miss), so a run does not depend on how fast the PC answers. A sample
+the emulator itself dropped or corrupted cannot be answered: the next follows one period
+later. While the link is down (stalled, unplugged) the timer runs the board as in realtime.
+While the operator holds the pendulum the board samples at most once per period and repeats
+the measurement it took first (noise included), so however long the PC's start-up takes, the
+run from the release on is the simulator's lockstep run from its sample 0 (same seed, same
+noise). The driver needs ``sample_timeout`` above the lockstep timeout (else it takes a slow
+answer for a stalled board and sends a new HELLO). ``--trace FILE`` writes, per sample after
+the release, the applied output and the true plant state (CSV), to compare with the simulator.
+
 Fault injection (times in s of board time since the first HELLO_ACK): ``--corrupt`` and
 ``--drop`` a fraction of the SAMPLE frames on the wire, ``--stall-at/--stall-for`` (the link
 stops both ways, the board's timer and watchdog keep running), ``--disconnect-at/
@@ -52,6 +65,7 @@ import yaml
 from furuta_core.errors import FurutaError
 from furuta_core.params import NODE_SPECS, read_params_file, resolve
 from furuta_core.rig import RigSimulation
+from furuta_core.sensors import RawSample
 
 from .protocol import (
     ADC_BITS,
@@ -81,6 +95,11 @@ MAX_BURST = 20
 FIRMWARE = 'furuta-emu 1.0'
 #: Board watchdogs v1 firmware accepts (ms).
 WATCHDOG_RANGE = (2, 1000)
+#: --lockstep: wall time (s) to wait for the command of a sample before going on (a miss).
+LOCKSTEP_TIMEOUT = 1.0
+#: --trace: the CSV header (sample index since the release; u in V over the sample before,
+#: applied through the DAC; the true state at the sample: rad, rad/s).
+TRACE_HEADER = 'k,u,phi,phi_dot,theta,theta_dot'
 
 
 @dataclass
@@ -150,8 +169,9 @@ class BoardEmulator:
     def __init__(self, rig: RigSimulation, plan: FaultPlan, *, link: Path | None = None,
                  watchdog_ms: int = DEFAULT_WATCHDOG_MS, firmware: str = FIRMWARE,
                  protocol_version: int = PROTOCOL_VERSION, hold: bool = True,
-                 seed: int = 0, out: TextIO = sys.stdout, log: TextIO | None = sys.stderr
-                 ) -> None:
+                 seed: int = 0, out: TextIO = sys.stdout, log: TextIO | None = sys.stderr,
+                 lockstep: bool = False, lockstep_timeout: float = LOCKSTEP_TIMEOUT,
+                 trace: TextIO | None = None) -> None:
         self.rig = rig
         self.plan = plan
         self.link = link
@@ -190,6 +210,17 @@ class BoardEmulator:
         self.late_ticks = 0
         self.skipped_ticks = 0
         self._late_logged = 0
+        # lockstep (see the module docstring)
+        self.lockstep = lockstep
+        self.lockstep_timeout_ns = round(lockstep_timeout * 1e9)
+        self.lockstep_misses = 0
+        self._sent_ns = 0             # wall time the last sample was taken
+        self._await_seq = -1          # seq of that sample, while its command is awaited
+        self._answered = True
+        self._unanswerable = False    # that sample never reached the PC intact
+        self._held_raw: RawSample | None = None
+        self._trace = trace
+        self._released_k = 0          # samples since the release (--trace)
 
     # --- log ------------------------------------------------------------------------
 
@@ -225,6 +256,14 @@ class BoardEmulator:
         try:
             while not self._stop:
                 now = time.monotonic_ns()
+                if self.lockstep and self._streaming():
+                    wait_ns = self._lockstep_wait_ns(now)
+                    if wait_ns <= 0:
+                        self._lockstep_tick()
+                        next_ns = time.monotonic_ns() + period   # the timer takes over here
+                    else:
+                        self._wait(min(wait_ns * 1e-9, 0.1))
+                    continue
                 if now >= next_ns:
                     due = (now - next_ns) // period + 1
                     next_ns += due * period
@@ -249,8 +288,32 @@ class BoardEmulator:
                        f'{self.corrupted} corrupted, {self.commands} commands, '
                        f'{self.decoder.stats().errors} bad frames received, '
                        f'{self.watchdog_trips} watchdog trips, {self.late_ticks} late ticks, '
-                       f'{self.skipped_ticks} skipped')
+                       f'{self.skipped_ticks} skipped'
+                       + (f', {self.lockstep_misses} lockstep misses' if self.lockstep else ''))
         return 0
+
+    def _streaming(self) -> bool:
+        """A session is on and the link is up: the PC can answer samples."""
+        return self.session is not None and self.pty is not None and not self.stalled
+
+    def _lockstep_wait_ns(self, now: int) -> int:
+        """ns until the next lockstep sample is due (<= 0: now)."""
+        if self._unanswerable or (self.held and self._answered):
+            return self._sent_ns + self.period_ns - now
+        if self._answered:
+            return 0
+        return self._sent_ns + self.lockstep_timeout_ns - now
+
+    def _lockstep_tick(self) -> None:
+        if not (self._answered or self._unanswerable):
+            self.lockstep_misses += 1
+            now = time.monotonic_ns()
+            if now - self._late_logged > 1_000_000_000:
+                self._late_logged = now
+                self.event(f'lockstep: no command for seq {self._await_seq} within '
+                           f'{self.lockstep_timeout_ns * 1e-9:g} s: going on with the output '
+                           f'held ({self.lockstep_misses} misses)')
+        self._tick()
 
     def _plug(self) -> None:
         self.pty = Pty(self.link)
@@ -355,10 +418,13 @@ class BoardEmulator:
             return
         self.session = Session(watchdog_ticks=max(1, round(wd * 1e6 / self.period_ns)),
                                last_cmd_tick=self.tick)
+        self._answered, self._unanswerable = True, False   # lockstep: sample 0 is due
+        self._sent_ns = time.monotonic_ns()
         self.sessions += 1
         if self.t0_tick is None:
             self.t0_tick = self.tick
-        self.event(f'session {self.sessions} started: {self.period_us} us, watchdog {wd} ms')
+        self.event(f'session {self.sessions} started: {self.period_us} us, watchdog {wd} ms'
+                   + (', lockstep' if self.lockstep else ''))
 
     def _on_command(self, cmd: Command) -> None:
         s = self.session
@@ -367,6 +433,8 @@ class BoardEmulator:
         self.commands += 1
         s.last_cmd_tick = self.tick
         s.cmd_seq = cmd.seq
+        if cmd.seq == self._await_seq:
+            self._answered = True     # lockstep: the next sample may be taken
         if not cmd.enable:
             self._set_output(False, 0)
             if s.tripped:
@@ -439,10 +507,19 @@ class BoardEmulator:
         u = s.dac * DAC_LSB_V if s is not None and s.amp else 0.0
         if not self.held:
             self.rig.advance(u)
+            if self._trace is not None:
+                self._released_k += 1
+                x = self.rig.truth
+                self._trace.write(f'{self._released_k},{self.rig.applied_u!r},{x.phi!r},'
+                                  f'{x.phi_dot!r},{x.theta!r},{x.theta_dot!r}\n')
         if s is None:
             return
-        m = self.rig.measure()
-        raw = m.raw
+        if self.lockstep and self.held:
+            if self._held_raw is None:       # the one measurement of the held pendulum
+                self._held_raw = self.rig.measure().raw
+            raw = self._held_raw
+        else:
+            raw = self.rig.measure().raw
         flags = 0
         if s.amp:
             flags |= SampleFlag.AMP_ENABLED
@@ -460,6 +537,8 @@ class BoardEmulator:
                         flags=int(flags), dac_out=s.dac if s.amp else 0, cmd_seq=s.cmd_seq)
         s.seq = (s.seq + 1) % SEQ_MODULUS
         data = encode(sample)
+        self._sent_ns = time.monotonic_ns()
+        self._await_seq, self._answered, self._unanswerable = sample.seq, False, True
         if self.pty is None or self.stalled:
             s.tx_missed = True
             self.samples_unsent += 1
@@ -469,12 +548,14 @@ class BoardEmulator:
             self.dropped += 1          # lost on the wire: the board does not know
             self._rx_error = False
             return
+        self._unanswerable = False
         if plan.corrupt and self._rng.random() < plan.corrupt:
             buf = bytearray(data)
             i = self._rng.randrange(len(buf) - 1)      # never the delimiter
             buf[i] ^= 1 << self._rng.randrange(8)
             data = bytes(buf)
             self.corrupted += 1
+            self._unanswerable = True
         if self._write(data):
             self.samples_sent += 1
             s.tx_missed = False
@@ -482,6 +563,7 @@ class BoardEmulator:
         else:
             s.tx_missed = True
             self.samples_unsent += 1
+            self._unanswerable = True
 
     def _faults(self) -> None:
         t = self.board_time()
@@ -581,6 +663,17 @@ def build_parser() -> argparse.ArgumentParser:
                      help='let the plant run from the first handshake instead of holding '
                           'the pendulum until the first enabled command')
     board = parser.add_argument_group('the board')
+    board.add_argument('--lockstep', action='store_true',
+                       help='take sample k + 1 when the command for sample k has arrived, not '
+                            'on the 1 kHz timer (deterministic tests; run the driver with '
+                            'sample_timeout above --lockstep-timeout)')
+    board.add_argument('--lockstep-timeout', type=_seconds, default=LOCKSTEP_TIMEOUT,
+                       metavar='S',
+                       help='--lockstep: wall time to wait for a command before going on '
+                            'without it, a lockstep miss (default: %(default)s s)')
+    board.add_argument('--trace', type=Path, metavar='FILE',
+                       help='write the applied output and the true plant state of every '
+                            f'sample after the release to FILE (CSV: {TRACE_HEADER})')
     board.add_argument('--watchdog-ms', type=int, default=DEFAULT_WATCHDOG_MS, metavar='MS',
                        help='board watchdog when the HELLO asks for the default '
                             '(default: %(default)s)')
@@ -668,19 +761,32 @@ def main(argv: Sequence[str] | None = None) -> int:
                      stall_for=opts.stall_for, disconnect_at=opts.disconnect_at,
                      disconnect_for=opts.disconnect_for, fault_at=opts.fault_at,
                      fault_for=opts.fault_for)
+    if opts.lockstep_timeout <= 0.0:
+        parser.error('--lockstep-timeout must be > 0 s')
     seed = opts.seed if opts.seed is not None else 0
+    try:
+        trace = None if opts.trace is None else open(opts.trace, 'w')  # noqa: SIM115
+    except OSError as exc:
+        print(f'furuta board-emulator: error: --trace {opts.trace}: {exc}', file=sys.stderr)
+        return 2
     emulator = BoardEmulator(rig, plan, link=opts.link, watchdog_ms=opts.watchdog_ms,
                              firmware=opts.firmware, protocol_version=opts.protocol_version,
                              hold=not opts.no_hold, seed=seed + 1,
-                             log=None if opts.quiet else sys.stderr)
+                             log=None if opts.quiet else sys.stderr, lockstep=opts.lockstep,
+                             lockstep_timeout=opts.lockstep_timeout, trace=trace)
     signal.signal(signal.SIGINT, emulator.stop)
     signal.signal(signal.SIGTERM, emulator.stop)
     signal.signal(signal.SIGUSR1, emulator.unplug_now)
     try:
+        if trace is not None:
+            print(TRACE_HEADER, file=trace)
         return emulator.run()
     except OSError as exc:
         print(f'furuta board-emulator: error: {exc}', file=sys.stderr)
         return 1
+    finally:
+        if trace is not None:
+            trace.close()
 
 
 if __name__ == '__main__':

@@ -24,9 +24,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
+from furuta_core.sensors import Dac
 from furuta_hw import protocol as p
 from furuta_hw.link import BoardLink, BoardRefused
 from furuta_hw.sample_clock import SampleClock
@@ -402,103 +404,149 @@ def test_port_busy_silent_or_mismatched_exits_nonzero(tmp_path: Path) -> None:
 # --- whole graph on the emulator -----------------------------------------------------------
 
 
-def graph_overrides(tmp: Path, link: Path, **driver: Any) -> Path:
-    return write_overrides(tmp, {
-        'controller': {'stale_after': 0.5},          # this machine stalls processes
-        # LuGre compensation keeps the arm near 0 (Table 1); with none it wanders
-        # (sigma_phi 0.26 rad) and the stalls push it past phi_limit now and then
-        'friction_compensator': {'method': 'lugre'},
-        # ride out process stalls: board watchdog 0.5 s, hold a command for 0.1 s instead of
-        # toggling the amplifier, a new HELLO only after 2 s without samples
-        'driver': {'port': str(link), 'board_watchdog_ms': 500, 'command_timeout': 0.1,
-                   'sample_timeout': 1.0, **driver},
-    })
+#: The lockstep driver graph's parameters. The loop nodes use sim time, as in every lockstep
+#: graph: nothing publishes /clock here, so their clocks stay at 0 and the stale-state check
+#: (wall-clock age of a sample) never fires; in lockstep a sample has no wall-clock deadline.
+#: The driver waits longer than the board's lockstep timeout (1 s) before it calls the board
+#: stalled (sample_timeout 2 s, a new HELLO after 4 s), and holds a command for 0.1 s, so the
+#: graph's first commands, a few samples late while the board runs free at start-up, are
+#: taken (the board watchdog, 200 samples in lockstep, must be longer than that). arm_hold 0:
+#: the controller balances from its first sample, as the reference does.
+LOCKSTEP_NODES: dict[str, dict[str, Any]] = {
+    'theta_filter': {'use_sim_time': True},
+    'controller': {'use_sim_time': True, 'arm_hold': 0.0},
+    'friction_compensator': {'use_sim_time': True},
+    'driver': {'command_timeout': 0.1, 'board_watchdog_ms': 200, 'sample_timeout': 2.0},
+}
+SEED = 1
+THETA0 = 0.02
 
 
-def run_balancing(tmp: Path, *emulator_args: str, seconds: float = 5.0
-                  ) -> tuple[Observer, list[tuple[float, str, dict[str, str]]]]:
-    """Emulator + theta_filter, controller, friction_compensator + driver; balance a while.
+def trace_rows(path: Path) -> int:
+    """Samples the emulator has traced so far (lines after the header)."""
+    try:
+        with open(path, 'rb') as f:
+            return max(0, sum(chunk.count(b'\n') for chunk in iter(lambda: f.read(65536), b''))
+                       - 1)
+    except FileNotFoundError:
+        return 0
 
-    Returns the observer (closed) and the controller's reports of the balancing period
-    (from 1 s before it); fails with the reason if the controller faulted at any time.
+
+def run_lockstep(tmp: Path, method: str, samples: int, *emulator_args: str
+                 ) -> tuple[Observer, np.ndarray, str]:
+    """Lockstep emulator + driver + theta_filter, controller, friction_compensator.
+
+    Runs until the emulator has traced ``samples`` samples after the release, stops the
+    emulator first (its exit line counts everything it did), waits for the driver's report
+    of the lost link, then stops the nodes. Returns the observer (closed), the trace (rows
+    k, u, phi, phi_dot, theta, theta_dot) and the emulator's log; fails with the reason if
+    the controller faulted.
     """
+    trace = tmp / 'trace.csv'
     with processes() as procs, observer() as obs:
-        link = start_emulator(procs, tmp, '--initial-theta', '0.02', '--seed', '1',
-                              *emulator_args)
-        overrides = graph_overrides(tmp, link)
+        link = start_emulator(procs, tmp, '--lockstep', '--initial-theta', str(THETA0),
+                              '--seed', str(SEED), '--trace', str(trace), *emulator_args)
+        emulator = procs[-1]
+        nodes = {name: dict(values) for name, values in LOCKSTEP_NODES.items()}
+        nodes['driver']['port'] = str(link)
+        nodes['friction_compensator']['method'] = method
+        overrides = write_overrides(tmp, nodes)
         for name, module in GRAPH_MODULES.items():
             ros_node(procs, tmp, name, module, overrides)
         ros_node(procs, tmp, 'driver', 'furuta_hw.driver_node', overrides)
-
-        def balancing() -> bool:
-            return any(m == 'balancing' for _, m, _ in obs.of('/controller'))
-        obs.spin_until(balancing, 60.0, 'the controller to balance', procs)
-        started = time.monotonic()
-        obs.spin_for(seconds)
-        obs.spin_until(lambda: obs.of('/controller')[-1][0] > started + seconds
-                       and obs.of('/driver')[-1][0] > started + seconds, 5.0,
-                       'the last reports', procs)
+        obs.spin_until(lambda: trace_rows(trace) >= samples, 120.0,
+                       f'{samples} lockstep samples after the release', procs)
+        assert emulator.stop() == 0
+        obs.spin_until(lambda: obs.last('/driver').get('state') == 'disconnected', 20.0,
+                       'the driver to report the lost link', [q for q in procs if q.popen.poll()
+                                                             is None])
         for proc in procs:
-            assert proc.popen.poll() is None, f'{proc.name} died:\n{proc.output()[-3000:]}'
-        codes = {q.name: q.stop() for q in reversed(procs)}
-    assert all(c == 0 for c in codes.values()), codes
-    reports = [r for r in obs.of('/controller') if r[0] >= started - 1.0]
+            if proc is not emulator:
+                assert proc.popen.poll() is None, f'{proc.name} died:\n{proc.output()[-3000:]}'
+                assert proc.stop() == 0, proc.output()[-3000:]
+    log = emulator.output()
     faults = [v.get('fault_reason', '') for _, m, v in obs.of('/controller') if m == 'fault']
-    assert not faults, (f'controller fault: {faults[0]}\n'
-                        + (tmp / 'emulator.err').read_text()[-3000:]
-                        + procs[-1].output()[-3000:])
-    return obs, reports
+    assert not faults, f'controller fault: {faults[0]}\n{log[-3000:]}'
+    rows = np.loadtxt(trace, delimiter=',', skiprows=1, ndmin=2)
+    return obs, rows, log
+
+
+def reference(method: str, samples: int) -> Any:
+    """The ROS-free closed loop of the simulator graph (tests/graph/test_graph.py shows the
+    lockstep simulator graph equals it to 1e-12) with the lockstep driver graph's settings."""
+    from furuta_core.closed_loop import ClosedLoop, resolve_all
+
+    return ClosedLoop(resolve_all({
+        'simulator': {'seed': SEED, 'initial_state': [0.0, 0.0, THETA0, 0.0]},
+        'controller': {'arm_hold': 0.0},
+        'friction_compensator': {'method': method}})).run(samples * 1e-3 + 1e-3)
+
+
+#: The sensor model's resolution: the arm encoder (250 pulses/rev, x4 quadrature) and the
+#: pendulum potentiometer (12 bits over -pi/4..pi/4).
+ENCODER_STEP = 2 * math.pi / 1000
+POT_STEP = (math.pi / 2) / 4095
 
 
 @pytest.mark.graph
-@pytest.mark.flaky(reruns=2)   # realtime physics on a shared machine
-def test_the_loop_balances_under_the_driver(tmp_path: Path) -> None:
-    obs, reports = run_balancing(tmp_path)
-    states = [m for _, m, _ in reports]
-    assert states[-1] == 'balancing', states
-    assert 'fault' not in [m for _, m, _ in obs.of('/controller')], reports
+def test_lockstep_driver_graph_equals_the_simulator_graph(tmp_path: Path) -> None:
+    """Board emulator (--lockstep), driver, filter, controller, compensator vs the reference.
+
+    Every hardware step is in the loop: the board protocol over a pty, the driver's sample
+    clock, calibration (codes -> SI), command path and DAC code. Coulomb compensation is
+    static, so the samples the graph saw of the held pendulum leave no state behind.
+    """
+    samples = 3000
+    obs, rows, log = run_lockstep(tmp_path, 'coulomb', samples)
+    traj = reference('coulomb', samples)
+    n = samples
+    k = rows[:n, 0].astype(int)
+    assert list(k) == list(range(1, n + 1))
+    # row k: the DAC output applied over [t_(k-1), t_k] and the true state at t_k
+    dac = Dac()
+    du = np.abs(rows[:n, 1] - [dac.to_si(dac.to_raw(u)) for u in traj.u[:n]])
+    dx = np.abs(rows[:n, 2:6] - traj.truth[1:n + 1])
+    print(f'\nlockstep driver graph vs the simulator graph over {n} samples: max |du| '
+          f'{du.max():.3g} V ({int(np.count_nonzero(du))} samples differ), max |dphi| '
+          f'{dx[:, 0].max():.3g} rad, max |dtheta| {dx[:, 2].max():.3g} rad (encoder step '
+          f'{ENCODER_STEP:.3g} rad, pot step {POT_STEP:.3g} rad)')
+    # within the sensor model's quantisation: the same DAC codes (the output equal), the
+    # arm within one encoder count, the pendulum within one potentiometer step. All three
+    # differences are 0: the driver converts the codes with the sensor model's own classes,
+    # so the two graphs compute the same numbers.
+    assert du.max() == 0.0
+    assert dx[:, 0].max() < ENCODER_STEP and dx[:, 2].max() < POT_STEP
+    assert np.std(traj.truth[n // 2:n, 0]) > 0.0        # the arm actually moved
+    # the loop balanced to the end and every sample was answered: no lockstep miss,
+    # nothing lost on the link
+    states = [m for _, m, _ in obs.of('/controller')]
+    assert 'balancing' in states and states[-1] == 'balancing', states
+    assert ', 0 lockstep misses' in log, log[-800:]
     drv = obs.last('/driver')
-    print(f'\nmax abs(phi) {obs.phi_max:.3f} rad, max abs(theta) {obs.theta_max:.3f} rad')
-    print(f"driver: samples={drv['samples']} rate={drv['rate_hz']} "
-          f"lost={drv['lost_samples']} late={drv['late_commands']} "
-          f"watchdog_zeroed={drv['watchdog_zeroed']} stamp_lag_max_us="
-          f"{drv['stamp_lag_max_us']} corrupted={drv['corrupted_frames']}")
-    assert drv['state'] == 'running' and drv['output_inhibited'] == ''
-    assert int(drv['samples']) > 4000
-    # the driver's timing health, the simulator's keys: every command it wrote is timed
-    print(f"driver latency p50/p99/max {drv['latency_p50_us']}/{drv['latency_p99_us']}/"
-          f"{drv['latency_max_us']} us, misses {drv['misses']}, period p1/p50/p99 "
-          f"{drv['period_p1_us']}/{drv['period_p50_us']}/{drv['period_p99_us']} us")
-    assert int(drv['latency_count']) > 4000
-    assert 0 < float(drv['latency_p50_us']) <= float(drv['latency_p99_us'])
-    assert 0 <= int(drv['misses']) < int(drv['samples'])
-    assert 500 < float(drv['period_p50_us']) <= 1500    # samples arrive at about 1 kHz
-    assert int(drv['rejected_non_finite']) == 0
-    text = (tmp_path / 'emulator.err').read_text()
-    assert 'operator lets go of the pendulum' in text
+    assert drv['lost_samples'] == '0', drv
+    assert 'operator lets go of the pendulum' in log
 
 
 @pytest.mark.graph
-@pytest.mark.flaky(reruns=2)   # realtime physics on a shared machine
-def test_the_loop_balances_with_one_percent_corrupted_frames(tmp_path: Path) -> None:
-    obs, reports = run_balancing(tmp_path, '--corrupt', '0.01')
-    states = [m for _, m, _ in reports]
+def test_lockstep_loop_balances_with_one_percent_corrupted_frames(tmp_path: Path) -> None:
+    """Every corrupted frame is refused, counted, and is exactly one lost sample."""
+    obs, rows, log = run_lockstep(tmp_path, 'lugre', 3000, '--corrupt', '0.01')
+    states = [m for _, m, _ in obs.of('/controller')]
     assert states[-1] == 'balancing', states
-    assert 'fault' not in [m for _, m, _ in obs.of('/controller')]
     drv = obs.last('/driver')
-    corrupted = int(drv['corrupted_frames'])
-    samples = int(drv['samples'])
-    m = re.search(r'(\d+) samples sent, .* (\d+) corrupted',
-                  (tmp_path / 'emulator.err').read_text())
-    assert m is not None
-    sent, injected = int(m.group(1)), int(m.group(2))
-    print(f'\nemulator: {injected} of {sent} samples corrupted; driver: corrupted_frames='
-          f"{corrupted} of {samples} samples, lost={drv['lost_samples']}")
+    m = re.search(r'(\d+) samples sent, .* (\d+) corrupted, .* (\d+) lockstep misses', log)
+    assert m is not None, log[-800:]
+    sent, injected, misses = int(m.group(1)), int(m.group(2)), int(m.group(3))
+    corrupted, lost = int(drv['corrupted_frames']), int(drv['lost_samples'])
+    print(f'\nemulator: {injected} of {sent} samples corrupted, {misses} lockstep misses; '
+          f'driver: corrupted_frames={corrupted} lost_samples={lost} of {drv["samples"]}')
     assert 0.005 < injected / sent < 0.02
-    # every corrupted frame is rejected and counted (a flip may split one into two
-    # pieces), so the driver counts about 1 % of what it received, as injected
-    assert 0.005 < corrupted / samples < 0.025
-    assert int(drv['lost_samples']) >= corrupted / 2
+    # a flipped bit may split one frame into two bad pieces; the very last corrupted
+    # sample may have been sent when the emulator stopped, before a successor showed the gap
+    assert injected - 1 <= lost <= injected
+    assert lost <= corrupted <= 2 * injected
+    assert misses == 0           # every intact sample was answered
+    assert len(rows) >= 3000
 
 
 #: The stand-in's command: 0.15 V is below the arm's stiction (0.25 V), so the arm and the

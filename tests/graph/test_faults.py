@@ -111,12 +111,17 @@ def test_a_dead_simulator_faults_the_controller(tmp_path: Path) -> None:
 
 
 def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
-    """A push far beyond the catch region: fault, output 0, latched; ~/arm re-arms."""
+    """A push far beyond the catch region: fault, output 0, latched; ~/arm re-arms.
+
+    The operator acts on what the loop says (the supervisor state on linear_control), not
+    on wall time: it pushes once the controller balances and re-arms once it has faulted.
+    """
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
+
+    from furuta_control.node_support import CONTROL_QOS, make_executor
 
     bag = tmp_path / 'bag'
     opts = RunOptions(compensator='lugre', mode='lockstep', duration=8.0, bag=str(bag),
@@ -127,26 +132,37 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
         ctx = rclpy.Context()
         rclpy.init(context=ctx)
         node = Node('operator', context=ctx)
+        executor = make_executor('events', ctx)
+        executor.add_node(node)
+        seen: set[str] = set()
+        node.create_subscription(JointState, 'linear_control',
+                                 lambda msg: seen.add(msg.header.frame_id), CONTROL_QOS)
+
+        def spin_until(condition: Any, what: str) -> bool:
+            deadline = time.monotonic() + 60.0
+            while not condition():
+                if time.monotonic() > deadline:
+                    events['timeout'] = what
+                    return False
+                executor.spin_once(timeout_sec=0.01)
+            return True
         try:
             push = node.create_publisher(JointState, 'disturbance', 10)
             arm = node.create_client(Trigger, 'controller/arm')
-            deadline = time.monotonic() + 60
-            while push.get_subscription_count() == 0 and time.monotonic() < deadline:
-                time.sleep(0.05)
-            while not (bag.exists() and sum(f.stat().st_size for f in bag.glob('*.mcap'))
-                       > 2**20) and time.monotonic() < deadline:
-                time.sleep(0.05)
+            if not spin_until(lambda: push.get_subscription_count() > 0
+                              and 'balancing' in seen, 'the controller to balance'):
+                return
             push.publish(JointState(name=['pendulum'], velocity=[6.0]))
             events['pushed'] = True
-            time.sleep(1.0)
-            arm.wait_for_service(timeout_sec=10.0)
+            if not spin_until(lambda: 'fault' in seen, 'the fault'):
+                return
+            if not spin_until(arm.service_is_ready, 'controller/arm'):
+                return
             future = arm.call_async(Trigger.Request())
-            executor = SingleThreadedExecutor(context=ctx)
-            executor.add_node(node)
-            executor.spin_until_future_complete(future, timeout_sec=10.0)
-            executor.shutdown()
-            events['arm'] = future.result()
+            if spin_until(future.done, 'the answer of controller/arm'):
+                events['arm'] = future.result()
         finally:
+            executor.shutdown()
             node.destroy_node()
             rclpy.try_shutdown(context=ctx)
 
@@ -155,7 +171,7 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
     with GraphRun(opts) as run:
         result = run.run()
     thread.join(timeout=30)
-    assert events.get('pushed')
+    assert events.get('pushed') and 'timeout' not in events, events
     controls = read(bag, '/linear_control')
     frames = [m.header.frame_id for _s, m in controls]
     assert 'fault' in frames

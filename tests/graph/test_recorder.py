@@ -65,9 +65,17 @@ def run_with_bag(bag: Path, storage: str, duration: float, kill: signal.Signals 
         return run.run()
 
 
-# best effort (the loop's QoS) can lose a message when another job starves the recorder;
-# such a run is retried (reliable_recording is the loss-free option, tested below)
-@pytest.mark.flaky(reruns=2)
+def assert_loss_is_counted(bag: Path, topic: str, stamps: list[int]) -> int:
+    """Best effort may lose a sample on a starved machine, but never silently: every sample
+    missing between the first and the last one in the bag is one of the recorder's counted
+    sample gaps. Returns the number lost."""
+    ks = [(s - EPOCH_NS) // 1_000_000 for s in sorted(stamps)]
+    assert ks == sorted(set(ks)) and ks[0] >= 0
+    lost = ks[-1] - ks[0] + 1 - len(ks)
+    assert recorder_summary(bag)[topic]['sample_gaps'] == lost, topic
+    return lost
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
 def test_round_trip_equals_what_the_nodes_published(tmp_path: Path, storage: str) -> None:
     bag = tmp_path / 'run'
@@ -77,15 +85,21 @@ def test_round_trip_equals_what_the_nodes_published(tmp_path: Path, storage: str
     n = int(duration * 1000)
     states = read_topic(bag, '/state')
     commands = read_topic(bag, '/command')
-    assert len(states) == n and len(commands) == n, 'the recorder lost samples'
+    lost = {t: assert_loss_is_counted(bag, t, list(read_topic(bag, t)))
+            for t in ('/state', '/command')}
+    print(f'\nbest effort lost (and counted) {lost} of {n} samples')
     reference = ClosedLoop(resolve_all({**START, 'friction_compensator': {'method': 'lugre'}}))
     traj = reference.run(duration)
     ks = sorted(states)
+    idx = [(s - EPOCH_NS) // 1_000_000 for s in ks]
+    assert idx[-1] < n and len(idx) >= 0.9 * n
     got = np.array([[states[s].position[0], states[s].velocity[0], states[s].position[1],
                      states[s].velocity[1]] for s in ks])
-    assert [(s - EPOCH_NS) // 1_000_000 for s in ks] == list(range(n))
-    np.testing.assert_array_equal(got, traj.x)
-    np.testing.assert_array_equal([commands[s].effort[0] for s in sorted(commands)], traj.u)
+    # every sample the bag holds is the one the nodes computed
+    np.testing.assert_array_equal(got, traj.x[idx])
+    kc = sorted(commands)
+    np.testing.assert_array_equal([commands[s].effort[0] for s in kc],
+                                  traj.u[[(s - EPOCH_NS) // 1_000_000 for s in kc]])
     with AnyReader([bag]) as reader:
         topics = {c.topic for c in reader.connections}
         assert {'/joint_states', '/ground_truth', '/linear_control', '/friction_estimate',
@@ -113,7 +127,6 @@ def test_mcap_bag_reads_the_same_with_a_second_reader(tmp_path: Path) -> None:
         assert list(theirs[stamp].velocity) == list(msg.velocity)
 
 
-@pytest.mark.flaky(reruns=2)
 def test_sigint_mid_run_leaves_a_complete_bag(tmp_path: Path) -> None:
     bag = tmp_path / 'run'
     result = run_with_bag(bag, 'mcap', 20.0, kill=signal.SIGINT, kill_at_bytes=2**20)
@@ -121,8 +134,9 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path: Path) -> None:
     assert (bag / 'metadata.yaml').exists()
     states = read_topic(bag, '/state')
     assert len(states) > 0
-    ks = sorted(states)
-    assert ks == list(range(ks[0], ks[-1] + 1, 1_000_000)), 'gaps in the flushed bag'
+    # everything received up to the signal was flushed, and what best effort lost is
+    # counted in the summary the recorder wrote on its way out
+    assert_loss_is_counted(bag, '/state', list(states))
 
 
 def test_sigkill_mid_run_leaves_what_was_flushed_readable(tmp_path: Path) -> None:

@@ -3,6 +3,9 @@
 #   make setup      create .venv (python3 -m venv), install the pinned requirements and the
 #                   six packages in editable mode; a no-op while nothing it depends on changed
 #   make test       setup, then ruff, mypy (src/furuta_core) and pytest; fails if any fails
+#   make test-under-load
+#                   make test with BUSY_LOOPS (default 2: one per core here) CPU-bound
+#                   processes beside it, stopped however it ends; prints the wall time
 #   make lint       ruff check
 #   make typecheck  mypy on src/furuta_core
 #   make pytest     pytest only (PYTEST_ARGS='-m slow -x' etc. to narrow)
@@ -36,7 +39,7 @@ PYTEST_RC_FILE ?=
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: load-test setup test lint typecheck pytest demo colcon lock clean distclean
+.PHONY: load-test setup test test-under-load lint typecheck pytest demo colcon lock clean distclean
 
 setup: $(STAMP)
 
@@ -56,6 +59,18 @@ test: setup
 	if [ $$prc -eq 5 ]; then echo 'make test: pytest ran no tests (exit 5)' >&2; rc=1; \
 	elif [ $$prc -ne 0 ]; then rc=1; fi; \
 	if [ $$rc -ne 0 ]; then echo 'make test: FAILED (see above)' >&2; fi; \
+	exit $$rc
+
+# The suite must pass on a machine that is doing other things: `python3 -c 'while True:
+# pass'` per core beside it. The trap stops the loops on any exit, Ctrl-C included.
+BUSY_LOOPS ?= 2
+test-under-load: setup
+	@pids=''; trap 'kill $$pids 2>/dev/null; wait $$pids 2>/dev/null' EXIT; \
+	trap 'exit 130' INT TERM; \
+	for i in $$(seq $(BUSY_LOOPS)); do $(PYTHON) -c 'while True: pass' & pids="$$pids $$!"; done; \
+	echo "== $(BUSY_LOOPS) busy loops beside the suite (pids$$pids)"; \
+	start=$$(date +%s); rc=0; $(MAKE) --no-print-directory test || rc=$$?; \
+	echo "make test-under-load: exit $$rc after $$(( $$(date +%s) - start )) s ($$(uptime))"; \
 	exit $$rc
 
 lint: setup

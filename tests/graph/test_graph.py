@@ -34,10 +34,17 @@ def graph_run(method: str, deploy: str, duration: float, mode: str = 'lockstep',
         return run.run()
 
 
-@pytest.mark.parametrize('deploy', ['processes', 'composed'])
-@pytest.mark.parametrize('method', METHODS)
+#: every method in one process per node; the composed deployment (the same node classes on
+#: one executor) with the simplest and the most stateful compensator
+CONFIGS = [*((m, 'processes') for m in METHODS), ('none', 'composed'),
+           ('lugre_feedback', 'composed')]
+
+
+@pytest.mark.parametrize(('method', 'deploy'), CONFIGS)
 def test_lockstep_graph_equals_reference(method: str, deploy: str) -> None:
-    duration = 10.0
+    # 3 s: balancing starts at 0.05 s and the arm has moved through several limit cycles;
+    # a sample that differs from the reference differs at once
+    duration = 3.0
     result = graph_run(method, deploy, duration)
     assert result.ok, result.problems
     sim = result.reports['simulator'].values
@@ -66,23 +73,37 @@ def test_lockstep_graph_equals_reference(method: str, deploy: str) -> None:
     assert np.std(traj.x[len(traj.t) // 2:, 0]) > 0.0  # the run actually moved
 
 
-# realtime on a shared 2-core machine: a run that another job starves for a second may
-# lose the pendulum, which is the physics, not a bug; such a run is retried twice
-@pytest.mark.flaky(reruns=2)
-def test_realtime_graph_balances() -> None:
-    # correctness only: on a shared 2-core machine a scheduling hiccup of a few tens of ms
-    # would trip the default 5 ms stale-state fault, which is the benchmark's business
+def test_realtime_graph_runs_and_accounts_for_every_sample() -> None:
+    """Realtime, composed: what holds however loaded the machine is.
+
+    Whether the pendulum stays up when another job starves the loop for a second is the
+    machine's figure (``furuta bench``); here: no node dies, the plant runs on the wall
+    clock for the whole duration, every published sample is answered or counted as a miss,
+    and a controller fault, if any, is reported with its reason.
+    """
     result = graph_run('lugre', 'composed', 5.0, mode='realtime',
                        sets={'controller': {'stale_after': 1.0}})
-    assert result.ok, result.problems
-    states = [s for _, s in sorted(result.supervisor_states)]
-    assert states[-1] == 'balancing' and 'fault' not in states
+    assert not result.dead, result.problems
     sim = result.reports['simulator'].values
-    samples = int(sim['samples'])
-    print(f"\nrealtime 5 s: samples={samples} commands={sim['commands']} "
-          f"misses={sim['misses']} overruns={sim['overruns']} "
-          f"dropped_commands={sim['dropped_commands']} watchdog_zeroed={sim['watchdog_zeroed']}")
-    assert samples >= 4900
+    samples, overruns = int(sim['samples']), int(sim['overruns'])
+    commands, misses = int(sim['commands']), int(sim['misses'])
+    states = [s for _, s in sorted(result.supervisor_states)]
+    controller = result.reports['controller']
+    print(f"\nrealtime 5 s: samples={samples} commands={commands} misses={misses} "
+          f"overruns={overruns} dropped_commands={sim['dropped_commands']} "
+          f"watchdog_zeroed={sim['watchdog_zeroed']} controller={controller.message} "
+          f"{controller.values.get('fault_reason', '')}")
+    assert sim['state'] == 'finished' and samples == 5000
+    # a sample the timer slept through is an overrun; every other one was published and
+    # either answered (commands) or counted as a miss (a late answer is both)
+    assert commands + misses >= samples - overruns - 1
+    assert 'balancing' in states
+    if controller.message == 'fault':
+        assert controller.values['fault_reason']
+        assert any(controller.values['fault_reason'] in p for p in result.problems)
+    else:
+        assert result.ok, result.problems
+        assert states[-1] == 'balancing'
 
 
 def test_bad_parameter_file_exits_nonzero_naming_the_parameter(tmp_path: Path) -> None:

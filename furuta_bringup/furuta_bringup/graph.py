@@ -208,11 +208,9 @@ class Monitor(Node):
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        for topic in self.samples if watch_loop else ():
-            # raw + decoded (no Python JointState per message): the monitor keeps up with
-            # a fast lockstep graph on a loaded machine
-            joint_state_subscription(self, topic, self._recorder(topic), MONITOR_QOS)
-        self._watching = watch_loop
+        self._watching = False
+        if watch_loop:
+            self.watch_loop()
         self.start_client = self.create_client(Trigger, 'simulator/start')
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
@@ -221,6 +219,16 @@ class Monitor(Node):
             self.reports[name] = NodeReport(name, status.level[0] if status.level else -1,
                                             status.message,
                                             {kv.key: kv.value for kv in status.values})
+
+    def watch_loop(self) -> None:
+        """Subscribe to the loop signals (once)."""
+        if self._watching:
+            return
+        for topic in self.samples:
+            # raw + decoded (no Python JointState per message): the monitor keeps up with
+            # a fast lockstep graph on a loaded machine
+            joint_state_subscription(self, topic, self._recorder(topic), MONITOR_QOS)
+        self._watching = True
 
     def _recorder(self, topic: str) -> Any:
         store = self.samples[topic]
@@ -241,8 +249,7 @@ class Monitor(Node):
             subs += 1 if recording else 0
             name = self.resolve_topic_name(topic)
             have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
-            # the monitor itself subscribes to state, linear_control and command
-            own = 1 if self._watching and topic in self.samples else 0
+            own = self._own_readers(name)
             if have_p < pubs or have_s - own < subs:
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
@@ -251,6 +258,12 @@ class Monitor(Node):
             missing.append(f'/clock ({self.count_subscribers("/clock")}/'
                            f'{len(SIM_TIME_NODES)} subscribers)')
         return missing
+
+    def _own_readers(self, name: str) -> int:
+        """The monitor's own subscriptions on the resolved topic ``name`` (0 or 1)."""
+        watched = self._watching and any(self.resolve_topic_name(t) == name
+                                         for t in self.samples)
+        return 1 if watched else 0
 
     def _unmatched_writers(self, hardware: bool) -> list[str]:
         """Loop writers that have not matched every reader the graph shows yet.
@@ -269,7 +282,11 @@ class Monitor(Node):
             for key, value in report.values.items():
                 topic = key.removesuffix('.matched')
                 if topic != key and topic in loop:
-                    readers = self.count_subscribers(topic)
+                    # the graph's readers, not the monitor's own: it only observes (and may
+                    # miss samples). Counting it made a hardware run wait for a writer to
+                    # match a monitor that, flooded by the already streaming loop on a loaded
+                    # machine, held an old report of it: 'has matched 1/2 subscriptions'.
+                    readers = self.count_subscribers(topic) - self._own_readers(topic)
                     if int(value) < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
@@ -422,7 +439,12 @@ class GraphRun:
         rclpy.init(context=context, args=['furuta_run'])
         monitor: Monitor | None = None
         try:
-            monitor = Monitor(opts.namespace, context, opts.watch_loop)
+            # the rig streams from the moment the driver connects: the monitor watches the
+            # loop only once it runs, or a loaded machine leaves its executor so far behind
+            # the 4 kHz of loop samples that the diagnostics it judges discovery by are
+            # seconds old (measured: 12 s at load 11, and discovery failed)
+            monitor = Monitor(opts.namespace, context,
+                              opts.watch_loop and opts.driver != 'hw')
             executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:
@@ -460,6 +482,8 @@ class GraphRun:
             if time.monotonic() > deadline:
                 raise BringupError('discovery did not complete in 30 s: ' + '; '.join(
                     missing or ['simulator/start service not available']))
+        if hardware and opts.watch_loop:
+            monitor.watch_loop()
         if not hardware:
             future = monitor.start_client.call_async(Trigger.Request())
             executor.spin_until_future_complete(future, timeout_sec=5.0)

@@ -411,14 +411,16 @@ def test_bad_parameters_are_named_with_their_range(make: Callable[[], object], n
 
 
 def test_step_is_cheap() -> None:
-    # a loose bound (the machines' timing swings several x): far below the 1 ms period
+    # CPU time of this process (another job on the machine does not count), a loose bound
+    # far below the 1 ms period; the figure is printed
     c = feedback(1.0, [0.1, 0.2, 0.3, 0.4])
     x = [0.01, 0.2, 0.001, -0.01]
     n = 20000
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for _ in range(n):
         c.step(x, 0.1)
-    per_call = (time.perf_counter() - t0) / n
+    per_call = (time.process_time() - t0) / n
+    print(f'\nLuGre feedback step: {per_call * 1e6:.2f} us of CPU per call')
     assert per_call < 50e-6
 
 

@@ -585,12 +585,13 @@ def test_decoder_is_fast_enough_for_1khz() -> None:
     stream = b''.join(encode(Sample(i, 7 * i - 9000, i % 4096 - 2048, i % 4096, i & 0x3F,
                                     0, i - 1)) for i in range(1, n + 1))
     dec = StreamDecoder()
-    t0 = time.perf_counter()
+    t0 = time.process_time()     # CPU time: another job on the machine does not count
     for k in range(0, len(stream), p.SAMPLE_WIRE_BYTES):  # one read per sample
         dec.feed(stream[k:k + p.SAMPLE_WIRE_BYTES])
-    per_frame = (time.perf_counter() - t0) / n
+    per_frame = (time.process_time() - t0) / n
     assert dec.frames_ok == n
-    # typically ~5 us; 100 us is a tenth of the period (timing swings on shared hosts)
+    print(f'\ndecoder: {per_frame * 1e6:.1f} us of CPU per frame')
+    # typically ~5 us; 100 us is a tenth of the period
     assert per_frame < 100e-6, f'{per_frame * 1e6:.1f} us per frame'
 
 

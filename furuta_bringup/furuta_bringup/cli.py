@@ -321,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('board-emulator', add_help=False,
                        help='a simulated board on a pseudo-terminal (try the driver without '
-                            'a rig); --help for its options')
+                            'a rig; --lockstep: deterministic); --help for its options')
     p.set_defaults(func=None)   # main() hands everything after it to the emulator
 
     from furuta_bringup import analyze, bench, identify_cli, paper

@@ -359,12 +359,15 @@ class DriverNode(Node):
         position = msg.position
         position[0], position[1] = phi, theta
         msg.velocity[0] = phi_dot              # [1] stays NaN: the pendulum rate is not measured
-        self._joint_pub.publish(msg)
-
+        # the stamp is known before the sample is out: the command that answers it may be
+        # handled (executor thread) before this thread runs again; it was refused as an
+        # unknown stamp under load, a lockstep board then waited in vain
         self._idx_of_stamp[stamp] = idx
         self._stamps.append(stamp)
         if len(self._stamps) > STAMP_MEMORY:
             self._idx_of_stamp.pop(self._stamps.popleft(), None)
+        self._joint_pub.publish(msg)
+
         prev_idx = self._latest_idx
         self._latest_idx = idx
         self._latest_stamp_ns = stamp

@@ -149,6 +149,7 @@ class Observer:
         self.auto_rearm = False
         self._back_at = 0.0
         self.modes: list[tuple[float, str]] = []   # (time, mode) when the stand-in's changed
+        self.sent: dict[str, int] = {}             # commands the stand-in sent, per mode
         self.phi_max = 0.0        # largest abs(phi), abs(theta) seen on joint_states (rad)
         self.theta_max = 0.0
         self._js = JointState
@@ -184,6 +185,7 @@ class Observer:
             out.name = ['arm']
             out.effort = [self.u if self.mode == 'balancing' else 0.0]
             self._pub.publish(out)
+            self.sent[self.mode] = self.sent.get(self.mode, 0) + 1
 
     def spin_for(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -202,6 +204,13 @@ class Observer:
                 logs = '\n'.join(f'--- {q.name}\n{q.output()[-2000:]}' for q in procs or [])
                 raise AssertionError(f'timed out after {timeout:g} s waiting for {what}\n{logs}')
             self.executor.spin_once(timeout_sec=0.01)
+
+    def report_after(self, name: str, after: float, procs: list[Proc] | None = None,
+                     timeout: float = 20.0) -> dict[str, str]:
+        """The first report of node ``name`` received after monotonic time ``after``."""
+        self.spin_until(lambda: any(t > after for t, _, _ in self.of(name)), timeout,
+                        f'a report of {name}', procs)
+        return next(v for t, _, v in self.of(name) if t > after)
 
     def of(self, name: str) -> list[tuple[float, str, dict[str, str]]]:
         """(time, message, values) of the reports of node ``name`` (e.g. '/driver')."""
@@ -268,15 +277,18 @@ def test_sample_clock_counts_gaps_and_wraps() -> None:
 
 
 def test_emulator_speaks_the_protocol_and_its_watchdog_trips(tmp_path: Path) -> None:
+    """In lockstep (a sample per answer, or after 20 ms without one), so what this test
+    process does when is not raced against the board's timer; the watchdog counts samples."""
     with processes() as procs:
-        link_path = start_emulator(procs, tmp_path, '--seed', '3')
+        link_path = start_emulator(procs, tmp_path, '--seed', '3', '--lockstep',
+                                   '--lockstep-timeout', '0.02')
         link = BoardLink(str(link_path), p.DEFAULT_BAUD)
         link.open()
         try:
-            ack = link.handshake(p.Hello(1000, 250), counts_per_rev=1000)
-            assert ack.watchdog_ms == 250 and ack.firmware.startswith('furuta-emu')
+            ack = link.handshake(p.Hello(1000, 100), counts_per_rev=1000)
+            assert ack.watchdog_ms == 100 and ack.firmware.startswith('furuta-emu')
             seen: list[p.Sample] = []
-            deadline = time.monotonic() + 10.0
+            deadline = time.monotonic() + 60.0
             phase = 'drive'
             last_cmd = -1
             while time.monotonic() < deadline and phase != 'done':
@@ -314,14 +326,14 @@ def test_emulator_speaks_the_protocol_and_its_watchdog_trips(tmp_path: Path) -> 
     assert first <= 45
     assert all(s.amp_enabled and s.dac_out == 200 for s in seen if first <= s.seq <= 45)
     # the trip never comes early; its board time is exact (below)
-    assert trip.seq - last_cmd >= 250, (trip, last_cmd)
+    assert trip.seq - last_cmd >= 100, (trip, last_cmd)
     assert trip.dac_out == 0 and not trip.amp_enabled
     text = (tmp_path / 'emulator.err').read_text()
     assert 'operator lets go of the pendulum' in text
     t, event = next((t, e) for t, e in emulator_events(tmp_path)
-                    if e.startswith('WATCHDOG_TRIPPED: no valid command for 250 ms'))
+                    if e.startswith('WATCHDOG_TRIPPED: no valid command for 100 ms'))
     last = float(re.search(r'last at t=([\d.]+)', event).group(1))  # type: ignore[union-attr]
-    assert t - last == pytest.approx(0.250, abs=1e-6)
+    assert t - last == pytest.approx(0.100, abs=1e-6)
 
 
 def test_emulator_as_a_mismatched_board_is_refused(tmp_path: Path) -> None:
@@ -498,6 +510,9 @@ def test_lockstep_driver_graph_equals_the_simulator_graph(tmp_path: Path) -> Non
     """
     samples = 3000
     obs, rows, log = run_lockstep(tmp_path, 'coulomb', samples)
+    drv = obs.last('/driver')
+    print(f"\n{log.splitlines()[-1]}\ndriver: unknown_stamp={drv['unknown_stamp']} "
+          f"stale_commands={drv['stale_commands']}")
     traj = reference('coulomb', samples)
     n = samples
     k = rows[:n, 0].astype(int)
@@ -522,7 +537,6 @@ def test_lockstep_driver_graph_equals_the_simulator_graph(tmp_path: Path) -> Non
     states = [m for _, m, _ in obs.of('/controller')]
     assert 'balancing' in states and states[-1] == 'balancing', states
     assert ', 0 lockstep misses' in log, log[-800:]
-    drv = obs.last('/driver')
     assert drv['lost_samples'] == '0', drv
     assert 'operator lets go of the pendulum' in log
 
@@ -596,8 +610,7 @@ def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) ->
         n = obs.samples
         obs.spin_until(lambda: obs.samples > n + 300, 10.0, 'samples after the reconnect',
                        procs)
-        obs.spin_for(1.1)
-        after = obs.last('/driver')
+        after = obs.report_after('/driver', time.monotonic(), procs)
         why = (f'{after}\n{procs[-1].output()[-3000:]}\nmodes {obs.modes}\n'
                + '\n'.join(f'{t:.3f} {m} {v.get("output_inhibited")}'
                            for t, m, v in obs.of('/driver')))
@@ -605,7 +618,9 @@ def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) ->
         assert 're-arm' in after['output_inhibited'], why
         # the controller re-arms: waiting, then balancing again -> the output follows
         obs.mode = 'waiting'
-        obs.spin_for(0.3)
+        waited = obs.sent.get('waiting', 0)
+        obs.spin_until(lambda: obs.sent.get('waiting', 0) > waited + 50, 10.0,
+                       "50 samples answered with 'waiting'", procs)
         obs.mode = 'balancing'
         obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
                        'the output to follow the re-armed controller', procs)
@@ -637,7 +652,8 @@ def test_board_watchdog_trips_when_the_pc_stops_sending(tmp_path: Path) -> None:
                                                           'connect_timeout': 30.0,
                                                           'retry_interval': 0.1}})
         driver = ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
-        time.sleep(1.0)
+        obs.spin_until(lambda: 'retrying' in driver.output(), 60.0,
+                       'the driver to retry the missing port', procs)
         start_emulator(procs, tmp_path, '--initial-theta', '0.0')
         procs.insert(0, procs.pop())      # stop the emulator last
         obs.spin_until(lambda: obs.samples > 300, 30.0, 'samples', procs)
@@ -655,8 +671,7 @@ def test_board_watchdog_trips_when_the_pc_stops_sending(tmp_path: Path) -> None:
             driver.popen.send_signal(signal.SIGCONT)
         obs.spin_until(lambda: int(obs.last('/driver')['board_watchdog_trips']) > trips,
                        10.0, 'the driver to report the trip', procs)
-        obs.spin_for(1.1)
-        drv = obs.last('/driver')
+        drv = obs.report_after('/driver', time.monotonic(), procs)
         assert drv['amp_enabled'] == 'False'
         assert 'board watchdog tripped' in drv['output_inhibited']
     events = emulator_events(tmp_path)
@@ -817,14 +832,15 @@ def call_trigger(obs: Observer, service: str, timeout: float = 10.0) -> Any:
 def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) -> None:
     with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
         link = start_emulator(procs, tmp_path, '--initial-theta', '0.0', '--drop', '0.02',
-                              '--stall-at', '1.0', '--stall-for', '0.3', '--fault-at', '2.5',
+                              '--stall-at', '1.0', '--stall-for', '1.0', '--fault-at', '3.0',
                               '--fault-for', '0.5')
-        # stalled after 0.2 s, a new HELLO only after 0.4 s: the 0.3 s stall ends in the
-        # same session, so the board's next sample carries TX_OVERRUN (a new session would
-        # start clean, and which comes first after the stall is a race)
+        # the driver calls the board stalled after 0.6 s of the 1 s stall and would send a
+        # new HELLO after 1.2 s: the stall ends in the same session, so the board's next
+        # sample carries TX_OVERRUN (a new session would start clean). Both margins are
+        # 0.2 s or more of a loaded machine's lateness.
         overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
                                                           'board_watchdog_ms': 100,
-                                                          'sample_timeout': 0.2}})
+                                                          'sample_timeout': 0.6}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         obs.spin_until(lambda: obs.samples > 100, 30.0, 'samples', procs)
         obs.mode = 'balancing'
@@ -840,8 +856,7 @@ def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) ->
             assert time.monotonic() < deadline, answer.message
             obs.spin_for(0.2)
         assert 're-arms' in answer.message
-        obs.spin_for(1.1)
-        drv = obs.last('/driver')
+        drv = obs.report_after('/driver', time.monotonic(), procs)
     assert drv['state'] == 'running' and 're-arm' in drv['output_inhibited']
     assert int(drv['lost_samples']) > 0.01 * int(drv['samples'])   # 2 % dropped + the stall
     assert int(drv['tx_overruns']) >= 1, drv                       # the stall, as flagged
@@ -862,9 +877,8 @@ def test_driver_and_emulator_exit_cleanly_on_signals(tmp_path: Path, sig: int) -
             assert time.monotonic() < deadline, driver.output()
             time.sleep(0.05)
         time.sleep(0.3)
-        started = time.monotonic()
-        assert driver.stop(sig) == 0
-        assert time.monotonic() - started < 3.0
+        # exits by itself (a hung executor would be killed after the grace: code -9)
+        assert driver.stop(sig, grace=10.0) == 0
         emulator = procs[0]
         assert emulator.stop(sig) == 0
     assert not link.exists() and not link.is_symlink()

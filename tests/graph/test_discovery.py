@@ -1,0 +1,44 @@
+"""The bringup's discovery check (furuta_bringup.graph.Monitor) in one process, no launch."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+pytestmark = pytest.mark.graph
+
+
+def test_a_writer_need_not_match_the_monitors_own_subscription() -> None:
+    """The driver graph has one reader of command (the driver); the monitor's own
+    subscription on it is not a reader the compensator must have matched before the run
+    starts (it was: 'friction_compensator has matched 1/2 subscriptions')."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from furuta_bringup.graph import Monitor, NodeReport
+    from furuta_control.node_support import CONTROL_QOS
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['test_discovery'])
+    monitor = Monitor('', context, watch_loop=True)
+    driver = Node('driver_stand_in', context=context)
+    try:
+        driver.create_subscription(JointState, 'command', lambda _m: None, CONTROL_QOS)
+        deadline = time.monotonic() + 30.0
+        while monitor.count_subscribers('/command') < 2:
+            assert time.monotonic() < deadline, 'the graph never showed both subscriptions'
+            time.sleep(0.05)
+        for name in ('driver', 'theta_filter', 'controller', 'friction_compensator'):
+            monitor.reports[name] = NodeReport(name, 0, 'ok', {})
+        monitor.reports['friction_compensator'].values['/command.matched'] = '1'
+        assert monitor._unmatched_writers(hardware=True) == []
+        # a writer that has not matched the graph's reader is still waited for
+        monitor.reports['friction_compensator'].values['/command.matched'] = '0'
+        assert monitor._unmatched_writers(hardware=True) == [
+            '/command (friction_compensator has matched 0/1 subscriptions)']
+    finally:
+        driver.destroy_node()
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)

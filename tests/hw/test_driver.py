@@ -696,10 +696,15 @@ def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) ->
             'port': str(link), 'realtime': {'timer_slack_ns': 1, 'cpu_affinity': '0'}}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         got: list[Any] = []
+        received: list[int] = []       # wall time (ns) each sample arrived here
         from sensor_msgs.msg import JointState
 
         from furuta_control.node_support import CONTROL_QOS
-        obs.node.create_subscription(JointState, 'joint_states', got.append, CONTROL_QOS)
+
+        def on_sample(msg: Any) -> None:
+            received.append(time.time_ns())
+            got.append(msg)
+        obs.node.create_subscription(JointState, 'joint_states', on_sample, CONTROL_QOS)
         obs.spin_until(lambda: len(got) > 300 and bool(obs.of('/driver')), 30.0, 'samples',
                        procs)
     report = obs.last('/driver')
@@ -714,7 +719,12 @@ def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) ->
     assert math.isnan(msg.velocity[1]) and abs(msg.velocity[0]) < 0.2
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
     assert all(b > a for a, b in zip(stamps, stamps[1:], strict=False))
-    assert abs(stamps[-1] - time.time_ns()) < 2e9
+    # stamped on the PC's wall clock when the board took the sample: never after it arrived
+    # here, and not the simulator's epoch (1 s): within a minute of the arrival however
+    # late a loaded machine delivered it
+    lags = [r - s for r, s in zip(received, stamps, strict=True)]
+    print(f'\nstamp -> arrival here: min {min(lags) * 1e-6:.2f} ms, max {max(lags) * 1e-6:.2f} ms')
+    assert 0 < min(lags) and max(lags) < 60e9
 
 
 def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> None:
@@ -832,15 +842,15 @@ def call_trigger(obs: Observer, service: str, timeout: float = 10.0) -> Any:
 def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) -> None:
     with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
         link = start_emulator(procs, tmp_path, '--initial-theta', '0.0', '--drop', '0.02',
-                              '--stall-at', '1.0', '--stall-for', '1.0', '--fault-at', '3.0',
+                              '--stall-at', '1.0', '--stall-for', '1.5', '--fault-at', '4.0',
                               '--fault-for', '0.5')
-        # the driver calls the board stalled after 0.6 s of the 1 s stall and would send a
-        # new HELLO after 1.2 s: the stall ends in the same session, so the board's next
-        # sample carries TX_OVERRUN (a new session would start clean). Both margins are
-        # 0.2 s or more of a loaded machine's lateness.
+        # the driver calls the board stalled after 1 s of the 1.5 s stall and would send a
+        # new HELLO after 2 s: the stall ends in the same session, so the board's next
+        # sample carries TX_OVERRUN (a new session would start clean). Either side leaves
+        # 0.5 s for a loaded machine's lateness.
         overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
                                                           'board_watchdog_ms': 100,
-                                                          'sample_timeout': 0.6}})
+                                                          'sample_timeout': 1.0}})
         ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
         obs.spin_until(lambda: obs.samples > 100, 30.0, 'samples', procs)
         obs.mode = 'balancing'

@@ -753,10 +753,14 @@ def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> 
                 sent.append((threading.get_ident(), frame))
                 return real_send(frame)
             node.link.send = spy  # type: ignore[method-assign]
-            deadline = time.monotonic() + 10.0
-            while node.samples < 150:
-                assert time.monotonic() < deadline, 'no samples'
-                time.sleep(0.01)
+            def samples_after(n: int) -> None:
+                """Wait until the reader thread has handled n more samples."""
+                target = node.samples + n
+                deadline = time.monotonic() + 30.0
+                while node.samples < target:
+                    assert time.monotonic() < deadline, 'no samples'
+                    time.sleep(0.01)
+            samples_after(150)
 
             def command(u: float | None, state: str = 'balancing',
                         stamp: int | None = None) -> list[p.Command]:
@@ -785,11 +789,11 @@ def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> 
             # the driver's own position limit: output 0 beyond it
             node.set_parameters([Parameter('limits.theta_max', value=0.01)])
             node.set_parameters([Parameter('calibration.pot_offset', value=0.0)])
-            time.sleep(0.05)
+            samples_after(2)          # a sample read with the new limit
             (c,) = command(1.0)
             assert not c.enable and node.limit_zeroed == 1
             node.set_parameters([Parameter('limits.theta_max', value=0.78)])
-            time.sleep(0.05)
+            samples_after(2)
             # clamped to +-10 V, quantised by the 12-bit DAC
             (c,) = command(3.0)
             assert c.enable and c.dac == round(3.0 / p.DAC_LSB_V)

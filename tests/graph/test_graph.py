@@ -93,7 +93,9 @@ def test_realtime_graph_runs_and_accounts_for_every_sample() -> None:
           f"overruns={overruns} dropped_commands={sim['dropped_commands']} "
           f"watchdog_zeroed={sim['watchdog_zeroed']} controller={controller.message} "
           f"{controller.values.get('fault_reason', '')}")
-    assert sim['state'] == 'finished' and samples == 5000
+    # the plant ran the whole 5 s (a last tick that overran runs its skipped samples first,
+    # a few past the end)
+    assert sim['state'] == 'finished' and samples >= 5000
     # a sample the timer slept through is an overrun; every other one was published and
     # either answered (commands) or counted as a miss (a late answer is both)
     assert commands + misses >= samples - overruns - 1

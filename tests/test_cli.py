@@ -23,6 +23,17 @@ def test_design_json_keys_and_invariants(capsys: pytest.CaptureFixture[str]) -> 
     np.testing.assert_allclose(poles, expected, atol=1e-9)
     assert out['spr_min_real'] > 0
     assert out['linearization_max_rel_error'] < 1e-6
+    # the robust K: scale-free margin, SPR over >= 95 % of the stabilised +-20 % box, k
+    assert out['spr_scale_free_margin'] > 0 and out['spr_robust_fraction'] >= 0.95
+    np.testing.assert_allclose(out['KB_k'], out['k'] * float(np.array(out['K']) @ b[:, 0]))
+
+
+def test_design_uncertainty_option_sets_the_box(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['design', '--json', '--uncertainty', '0.1', '--grid', '3']) == 0
+    box = json.loads(capsys.readouterr().out)['spr_robust']
+    assert box['uncertainty'] == 0.1 and box['grid_plants'] == 81
+    assert main(['design', '--uncertainty', '2']) == 2
+    assert 'spr_uncertainty' in capsys.readouterr().err
 
 
 def test_design_with_a_parameter_file(tmp_path: object, capsys: pytest.CaptureFixture[str]

@@ -96,8 +96,10 @@ friction_compensator:
       epsilon: 0.0
       k: 1.0
       K: []                       # empty: designed so that G(s) of (14) is SPR
-      spr_zero: 5.0
-      spr_gain: 0.01
+      spr_design: robust          # K maximising the worst SPR margin over the box below
+      spr_uncertainty: 0.2        # +-20 % on a23, a43, b21, b41 of (2)
+      spr_zero: 5.0               # spr_design: cancel only
+      spr_gain: 0.01              # K B
 
 recorder:
   ros__parameters:

@@ -30,8 +30,10 @@ def cmd_design(args: argparse.Namespace) -> int:
     from furuta_core.design import design_report
 
     overrides = _file_overrides(args.params)
-    report = design_report(overrides.get('controller', {}),
-                           overrides.get('friction_compensator', {}))
+    compensator = dict(overrides.get('friction_compensator', {}))
+    if args.uncertainty is not None:
+        compensator['lugre.spr_uncertainty'] = args.uncertainty
+    report = design_report(overrides.get('controller', {}), compensator, args.grid)
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
@@ -42,7 +44,17 @@ def cmd_design(args: argparse.Namespace) -> int:
     poles = ', '.join(f'{re:.4g}{im:+.4g}j' for re, im in report['closed_loop_poles'])
     print(f'closed-loop poles: {poles}')
     print('K = ' + str(np.array(report['K'])) + '   (e = K x, observer (12))')
+    print(f'K B k = {report["KB_k"]:.4g}   (k = {report["k"]:g}; G(inf) = sigma1 K B)')
     print(f'SPR margin min Re G(jw) = {report["spr_min_real"]:.4g}  (> 0: G of (14) is SPR)')
+    print(f'scale-free SPR margin min Re G / max |G| = {report["spr_scale_free_margin"]:.4g}  '
+          '(unchanged when K is scaled)')
+    box = report['spr_robust']
+    print(f'over the +-{100 * box["uncertainty"]:g} % box on a23, a43, b21, b41 (L fixed): '
+          f'grid {box["grid_points"]}^4: L stabilises {box["grid_stabilised"]} of '
+          f'{box["grid_plants"]}, G SPR in {box["grid_spr"]} of them '
+          f'({100 * report["spr_robust_fraction"]:.1f} %); vertices: L stabilises '
+          f'{box["vertex_stabilised"]} of {box["vertex_plants"]}, G SPR in '
+          f'{box["vertex_spr"]}; worst scale-free margin {box["worst_scale_free_margin"]:.3g}')
     print(f'nonlinear model linearisation max relative error vs (2): '
           f'{report["linearization_max_rel_error"]:.2e}')
     return 0
@@ -272,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('design', help='print the controller and observer design')
     p.add_argument('--params', action='append', metavar='FILE',
                    help='ROS 2 parameter file(s) applied over paper.yaml')
+    p.add_argument('--uncertainty', type=float, metavar='REL',
+                   help='half-width of the model-uncertainty box on a23, a43, b21, b41, as a '
+                   'fraction (sets lugre.spr_uncertainty; default: the parameter files, 0.2)')
+    p.add_argument('--grid', type=int, default=5, metavar='N',
+                   help='box check: N points per coefficient, N^4 plants (default: %(default)s)')
     p.add_argument('--json', action='store_true', help='print JSON')
     p.set_defaults(func=cmd_design)
 

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from .design import cancel_pair, spr_check, spr_observer_gain
+from .design import cancel_pair, designed_observer_gain, spr_check
 from .errors import InputError, ParameterError, SPRError, check_range
 from .model import LinearModel
 
@@ -233,7 +233,7 @@ class LuGreFeedbackObserver(LuGreObserver):
 
     dz/dt = v - (epsilon + sigma0 |v| / g(v)) z - k K x; F_hat = sigma0 z + sigma1 dz/dt.
     epsilon = 0 is the paper's (12); k = 0 or K = 0 is the open-loop observer (11).
-    K should make G(s) of (14) SPR (design.spr_observer_gain); it is not checked here.
+    K should make G(s) of (14) SPR (design.robust_observer_gain); it is not checked here.
     """
 
     name: str = 'lugre_feedback'
@@ -270,7 +270,7 @@ def compensator_from_params(values: Mapping[str, Any],
 
     ``values`` holds the dotted names of params.COMPENSATOR (e.g. from params.resolve);
     ``gain_L`` is the controller's L. For 'lugre_feedback' an empty ``lugre.K`` is designed
-    with design.spr_observer_gain (lugre.spr_zero, lugre.spr_gain); an explicit K must make
+    by design.designed_observer_gain (lugre.spr_design: robust or cancel); an explicit K must make
     G(s) of (14) SPR, else SPRError.
     """
     method = _param(values, 'method')
@@ -305,7 +305,5 @@ def compensator_from_params(values: Mapping[str, Any],
         cancel = None
         if 'design.omega1' in values and 'design.zeta1' in values:
             cancel = cancel_pair(model, gain_L, values['design.omega1'], values['design.zeta1'])
-        gains = [float(v) for v in spr_observer_gain(
-            model, gain_L, sigma0, sigma1, zero=_param(values, 'lugre.spr_zero'),
-            gain=_param(values, 'lugre.spr_gain'), cancel=cancel)]
+        gains = [float(v) for v in designed_observer_gain(values, model, gain_L, cancel)]
     return LuGreFeedbackObserver(**common, k=_param(values, 'lugre.k'), K=gains)

@@ -13,6 +13,7 @@ rad/s.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -275,25 +276,211 @@ def spr_observer_gain(model: LinearModel, L: Sequence[float] | FloatArray,
     return np.asarray(k_vec, dtype=np.float64)
 
 
+#: Frequencies (rad/s) the robust design's linear programme constrains G(jw) at: 0 and
+#: 1e-2 ... 1e3 (40 per decade); w -> inf is added as its own row.
+ROBUST_GRID = np.concatenate([[0.0], np.logspace(-2.0, 3.0, 201)])
+
+#: Sides of the polygon that stands in for |G(jw)| <= 1 in the linear programme (its
+#: corners reach 1 / cos(pi / 16) = 1.02).
+_POLYGON_SIDES = 16
+
+
+@dataclass(frozen=True)
+class UncertaintyBox:
+    """The model-uncertainty box: each of a23, a43, b21, b41 of (2) within +-``relative``.
+
+    relative: half-width as a fraction of each nominal coefficient, in [0, 0.9].
+    points: grid points per axis (>= 2; the grid has points^4 plants, 2 gives the vertices).
+    """
+
+    relative: float = 0.2
+    points: int = 5
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, 'relative',
+                           check_range('uncertainty', self.relative, 0.0, 0.9))
+        if isinstance(self.points, bool) or not isinstance(self.points, int) or self.points < 2:
+            raise ParameterError(f'uncertainty grid points must be an integer >= 2, got '
+                                 f'{self.points!r}')
+
+    def plants(self, model: LinearModel, points: int | None = None) -> list[LinearModel]:
+        """The grid's plants around ``model`` (``points`` per axis, default self.points)."""
+        n = self.points if points is None else points
+        levels = np.linspace(1.0 - self.relative, 1.0 + self.relative, n)
+        return [LinearModel(a23=model.a23 * f0, a43=model.a43 * f1, b21=model.b21 * f2,
+                            b41=model.b41 * f3)
+                for f0, f1, f2, f3 in itertools.product(levels.tolist(), repeat=4)]
+
+    def vertices(self, model: LinearModel) -> list[LinearModel]:
+        """The 16 corners of the box around ``model``."""
+        return self.plants(model, 2)
+
+
+def _is_stabilised(model: LinearModel, L: Sequence[float] | FloatArray) -> bool:
+    return bool(np.max(np.linalg.eigvals(_closed_loop(model, L)).real) < 0.0)
+
+
+def _frequency_rows(model: LinearModel, L: Sequence[float] | FloatArray, sigma0: float,
+                    sigma1: float, omega: FloatArray) -> ComplexArray:
+    """Rows r(jw) with G(jw) = K . r(jw) for each w, then the row of w -> inf (sigma1 B)."""
+    acl = _closed_loop(model, L)
+    s = 1j * np.asarray(omega, dtype=np.float64)
+    b = np.broadcast_to(model.B.astype(np.complex128), (s.size, 4, 1))
+    rows = np.linalg.solve(s[:, None, None] * np.eye(4) - acl, b)[..., 0]
+    rows = rows * (sigma1 * s + sigma0)[:, None]
+    return np.vstack([rows, sigma1 * model.B[:, 0].astype(np.complex128)[None, :]])
+
+
+def scale_free_margin(model: LinearModel, L: Sequence[float] | FloatArray,
+                      K: Sequence[float] | FloatArray, sigma0: float, sigma1: float) -> float:
+    """min Re G(jw) / max |G(jw)| of (14): > 0 iff G is SPR, and unchanged when K is scaled.
+
+    min Re G is spr_check's (grid, critical points, 0, inf); max |G| is taken on SPR_GRID,
+    0 and inf. -inf when A - B L is not Hurwitz (G is then not stable). ParameterError for
+    K = 0, where G = 0 has no margin.
+    """
+    k_vec = _vector('K', K)
+    if not np.any(k_vec):
+        raise ParameterError('K = [0, 0, 0, 0]: G(s) of (14) is 0 and has no SPR margin; '
+                             'K needs at least one non-zero entry')
+    report = spr_check(model, L, k_vec, sigma0, sigma1)
+    if not report.stable:
+        return -math.inf
+    omega = np.concatenate([[0.0], SPR_GRID])
+    peak = float(np.max(np.abs(_frequency_rows(model, L, float(sigma0), float(sigma1),
+                                               omega) @ k_vec)))
+    return report.min_real / peak
+
+
+@dataclass(frozen=True)
+class RobustSPRReport:
+    """How G(s) of (14) for one K fares over an uncertainty box (L fixed at the nominal).
+
+    Counts are over the box's grid (points^4 plants) and its 16 vertices: how many the
+    nominal L stabilises and, of those, for how many G stays SPR. worst_margin is the
+    smallest scale-free margin over the stabilised grid plants and vertices.
+    """
+
+    box: UncertaintyBox
+    nominal_margin: float
+    worst_margin: float
+    grid_plants: int
+    grid_stabilised: int
+    grid_spr: int
+    vertex_plants: int
+    vertex_stabilised: int
+    vertex_spr: int
+
+    @property
+    def fraction(self) -> float:
+        """Share of the stabilised grid plants for which G stays SPR (1.0 if none)."""
+        return self.grid_spr / self.grid_stabilised if self.grid_stabilised else 1.0
+
+
+def robust_spr(model: LinearModel, L: Sequence[float] | FloatArray,
+               K: Sequence[float] | FloatArray, sigma0: float, sigma1: float,
+               box: UncertaintyBox | None = None) -> RobustSPRReport:
+    """Check K over ``box`` (default +-20 %, 5 points per axis) around ``model``."""
+    box = box or UncertaintyBox()
+    k_vec = _vector('K', K)
+
+    def tally(plants: Sequence[LinearModel]) -> tuple[int, int, list[float]]:
+        margins = [scale_free_margin(p, L, k_vec, sigma0, sigma1) for p in plants
+                   if _is_stabilised(p, L)]
+        return len(margins), sum(m > 0.0 for m in margins), margins
+
+    grid = box.plants(model)
+    vertices = box.vertices(model)
+    g_stable, g_spr, g_margins = tally(grid)
+    v_stable, v_spr, v_margins = tally(vertices)
+    worst = min(g_margins + v_margins, default=math.nan)
+    return RobustSPRReport(box=box, nominal_margin=scale_free_margin(model, L, k_vec, sigma0,
+                                                                     sigma1),
+                           worst_margin=worst, grid_plants=len(grid), grid_stabilised=g_stable,
+                           grid_spr=g_spr, vertex_plants=len(vertices),
+                           vertex_stabilised=v_stable, vertex_spr=v_spr)
+
+
+def robust_observer_gain(model: LinearModel, L: Sequence[float] | FloatArray,
+                         sigma0: float, sigma1: float, gain: float = 1.0,
+                         uncertainty: float = 0.2) -> FloatArray:
+    """Observer gain K (4,) of e = K x that keeps G(s) of (14) SPR over an uncertainty box.
+
+    The direction of K maximises t subject to Re G_p(jw) >= t and |G_p(jw)| <= 1 for the
+    nominal plant and every vertex of the +-``uncertainty`` box that the nominal L
+    stabilises, on ROBUST_GRID and at w -> inf (a linear programme; |G| <= 1 as a
+    16-sided polygon). With |G_p| <= 1, t is a lower bound of the worst scale-free margin
+    min Re G / max |G| over those plants. K is then scaled so that K B = ``gain`` (the
+    nominal B): the scale does not change SPR, only how hard (12) pulls.
+    Raises ParameterError for sigma1 <= 0 or gain <= 0, SPRError if no K keeps every
+    stabilised vertex SPR (a smaller box may).
+    """
+    from scipy.optimize import linprog
+
+    s0 = check_range('sigma0', sigma0, low=0.0, low_open=True)
+    s1 = float(sigma1)
+    if not s1 > 0.0:
+        raise ParameterError(f'sigma1={s1:g}: the robust K needs sigma1 > 0 (with sigma1 = 0, '
+                             'G(jw) -> 0 as w -> inf and its scale-free SPR margin is 0)')
+    g = check_range('gain', gain, low=0.0, low_open=True)
+    box = UncertaintyBox(relative=uncertainty, points=2)
+    if not _is_stabilised(model, L):
+        raise SPRError('A - B L is not Hurwitz for the nominal model: no K makes G SPR')
+    plants = [model] + [p for p in box.vertices(model) if _is_stabilised(p, L)]
+    rows = np.vstack([_frequency_rows(p, L, s0, s1, ROBUST_GRID) for p in plants])
+    angles = np.arange(_POLYGON_SIDES) * (2.0 * math.pi / _POLYGON_SIDES)
+    bound = np.vstack([(np.exp(-1j * a) * rows).real for a in angles])
+    # variables (K0..K3, t): maximise t; t - Re(r . K) <= 0; Re(e^{-ja} r . K) <= 1
+    a_ub = np.vstack([np.hstack([-rows.real, np.ones((rows.shape[0], 1))]),
+                      np.hstack([bound, np.zeros((bound.shape[0], 1))])])
+    b_ub = np.concatenate([np.zeros(rows.shape[0]), np.ones(bound.shape[0])])
+    result = linprog(np.array([0.0, 0.0, 0.0, 0.0, -1.0]), A_ub=a_ub, b_ub=b_ub,
+                     bounds=[(None, None)] * 5, method='highs')
+    if result.status != 0 or not result.x[4] > 0.0:
+        raise SPRError(f'no observer gain K keeps G(s) of (14) SPR at every stabilised vertex '
+                       f'of the +-{100 * box.relative:g} % box (linear programme: '
+                       f'{result.message}); use a smaller lugre.spr_uncertainty')
+    direction = np.asarray(result.x[:4], dtype=np.float64)
+    k_vec = direction * (g / float(direction @ model.B[:, 0]))
+    require_spr(model, L, k_vec, s0, s1)
+    return k_vec
+
+
 @dataclass(frozen=True)
 class Design:
-    """A complete design: L of (4)-(5), its closed-loop poles, K of (12) and its SPR report."""
+    """A complete design: L of (4)-(5), its closed-loop poles, K and k of (12), SPR reports."""
 
     model: LinearModel
     L: FloatArray
     poles: ComplexArray
     K: FloatArray
     spr: SPRReport
+    k: float
+    sigma0: float
+    sigma1: float
+    robust: RobustSPRReport
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready summary (plain lists and floats)."""
+        kb = float(self.K @ self.model.B[:, 0])
+        r = self.robust
         return {
             'A': self.model.A.tolist(),
             'B': self.model.B.tolist(),
             'L': [float(v) for v in self.L],
             'closed_loop_poles': [[float(p.real), float(p.imag)] for p in self.poles],
             'K': [float(v) for v in self.K],
+            'k': self.k,
+            'KB_k': kb * self.k,
             'spr_min_real': float(self.spr.min_real),
+            'spr_scale_free_margin': float(r.nominal_margin),
+            'spr_robust_fraction': float(r.fraction),
+            'spr_robust': {
+                'uncertainty': r.box.relative, 'grid_points': r.box.points,
+                'grid_plants': r.grid_plants, 'grid_stabilised': r.grid_stabilised,
+                'grid_spr': r.grid_spr, 'vertex_plants': r.vertex_plants,
+                'vertex_stabilised': r.vertex_stabilised, 'vertex_spr': r.vertex_spr,
+                'worst_scale_free_margin': float(r.worst_margin)},
             'linearization_max_rel_error': float(linearization_max_rel_error(self.model)),
         }
 
@@ -303,18 +490,45 @@ def _number(values: Mapping[str, Any], name: str, fallback: Mapping[str, Any]) -
     return check_range(name, value)
 
 
-def design_from_params(values: Mapping[str, Any]) -> Design:
+def designed_observer_gain(values: Mapping[str, Any], model: LinearModel,
+                           L: Sequence[float] | FloatArray,
+                           cancel: Sequence[complex] | ComplexArray | None = None
+                           ) -> FloatArray:
+    """K of (12) for an empty ``lugre.K``, from friction_compensator values (dotted names).
+
+    ``lugre.spr_design`` 'robust': robust_observer_gain over +-``lugre.spr_uncertainty``;
+    'cancel': spr_observer_gain with ``lugre.spr_zero`` (cancels ``cancel``, default the
+    fastest pole pair). Both scale K to K B = ``lugre.spr_gain``.
+    """
+    method = values['lugre.spr_design']
+    sigma0 = check_range('lugre.sigma0', values['lugre.sigma0'], low=0.0, low_open=True)
+    sigma1 = check_range('lugre.sigma1', values['lugre.sigma1'], low=0.0)
+    gain = check_range('lugre.spr_gain', values['lugre.spr_gain'], low=0.0, low_open=True)
+    if method == 'robust':
+        return robust_observer_gain(model, L, sigma0, sigma1, gain=gain,
+                                    uncertainty=values['lugre.spr_uncertainty'])
+    if method == 'cancel':
+        return spr_observer_gain(model, L, sigma0, sigma1, zero=values['lugre.spr_zero'],
+                                 gain=gain, cancel=cancel)
+    raise ParameterError(f"lugre.spr_design={method!r} is not allowed: one of 'robust', "
+                         "'cancel'")
+
+
+def design_from_params(values: Mapping[str, Any], box: UncertaintyBox | None = None
+                       ) -> Design:
     """Design from node parameters (dotted names of params.CONTROLLER or params.COMPENSATOR).
 
     model.* and design.* give L (an explicit non-empty ``gain`` is used instead, as the
     controller node does); lugre.* give K (explicit non-empty ``lugre.K`` is checked, not
     designed). Names missing from ``values`` take the paper.yaml friction_compensator
-    defaults. Raises ParameterError / SPRError for a designed K that is not SPR; an explicit
+    defaults. K is checked over ``box`` (default: +-lugre.spr_uncertainty, 5 points per
+    axis). Raises ParameterError / SPRError for a designed K that is not SPR; an explicit
     K that is not SPR is returned with ``spr.is_spr`` False.
     """
     from .params import paper_defaults
 
     fallback = paper_defaults()['friction_compensator']
+    merged = {**fallback, **values}
     model = LinearModel(a23=_number(values, 'model.a23', fallback),
                         a43=_number(values, 'model.a43', fallback),
                         b21=_number(values, 'model.b21', fallback),
@@ -329,16 +543,17 @@ def design_from_params(values: Mapping[str, Any]) -> Design:
     poles = np.linalg.eigvals(_closed_loop(model, gain_l)).astype(np.complex128)
     sigma0 = _number(values, 'lugre.sigma0', fallback)
     sigma1 = _number(values, 'lugre.sigma1', fallback)
-    explicit_k = values.get('lugre.K', fallback['lugre.K'])
+    explicit_k = merged['lugre.K']
     if isinstance(explicit_k, Sequence) and len(explicit_k) > 0:
         k_vec = _vector('lugre.K', explicit_k)
     else:
-        k_vec = spr_observer_gain(model, gain_l, sigma0, sigma1,
-                                  zero=_number(values, 'lugre.spr_zero', fallback),
-                                  gain=_number(values, 'lugre.spr_gain', fallback),
-                                  cancel=cancel_pair(model, gain_l, spec[0], spec[1]))
+        k_vec = designed_observer_gain(merged, model, gain_l,
+                                       cancel_pair(model, gain_l, spec[0], spec[1]))
     report = spr_check(model, gain_l, k_vec, sigma0, sigma1)
-    return Design(model=model, L=gain_l, poles=poles, K=k_vec, spr=report)
+    box = box or UncertaintyBox(_number(values, 'lugre.spr_uncertainty', fallback))
+    return Design(model=model, L=gain_l, poles=poles, K=k_vec, spr=report,
+                  k=_number(values, 'lugre.k', fallback), sigma0=sigma0, sigma1=sigma1,
+                  robust=robust_spr(model, gain_l, k_vec, sigma0, sigma1, box))
 
 
 def cancel_pair(model: LinearModel, L: Sequence[float] | FloatArray,
@@ -368,16 +583,19 @@ def gain_from_params(values: Mapping[str, Any]) -> FloatArray:
 
 
 def design_report(controller: Mapping[str, Any] | None = None,
-                  compensator: Mapping[str, Any] | None = None) -> dict[str, Any]:
+                  compensator: Mapping[str, Any] | None = None,
+                  grid_points: int = 5) -> dict[str, Any]:
     """``furuta design``: L from the controller's values, K from the compensator's.
 
     Both are paper.yaml defaults with the given overrides applied and validated; the
     compensator's model/design values are those of the controller unless overridden.
+    K is checked over the +-lugre.spr_uncertainty box with ``grid_points`` per axis.
     """
-    from .params import resolve
+    from .params import get_float, resolve
 
     ctrl = resolve('controller', controller)
     shared = {k: v for k, v in ctrl.items() if k.startswith(('model.', 'design.'))}
     comp = resolve('friction_compensator', {**shared, **(compensator or {})})
-    design = design_from_params({**comp, 'gain': ctrl['gain']})
+    box = UncertaintyBox(get_float(comp, 'lugre.spr_uncertainty'), grid_points)
+    design = design_from_params({**comp, 'gain': ctrl['gain']}, box)
     return design.as_dict()

@@ -265,6 +265,11 @@ COMPENSATOR = (
     _f('lugre.spr_zero', 'designed K: the free zero of G(s)', 'rad/s', 1e-3, 1e4),
     _f('lugre.spr_gain', 'designed K: K B, the high-frequency gain of G / sigma1', '', 1e-9,
        1e6),
+    ParamSpec('lugre.spr_design', 'str', "designed K: 'robust' maximises the worst SPR margin "
+              "over the lugre.spr_uncertainty box; 'cancel' cancels the fast pole pair "
+              "(lugre.spr_zero)", choices=('robust', 'cancel')),
+    _f('lugre.spr_uncertainty', 'designed K (robust): relative half-width of the box on a23, '
+       'a43, b21, b41 of (2) in which G(s) must stay SPR', '', 0.0, 0.9),
     RELIABLE_PUBLISHER,
 )
 

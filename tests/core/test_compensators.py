@@ -21,7 +21,7 @@ from furuta_core.compensators import (
     StictionCompensator,
     compensator_from_params,
 )
-from furuta_core.design import spr_observer_gain, state_feedback_gain
+from furuta_core.design import robust_observer_gain, spr_observer_gain, state_feedback_gain
 from furuta_core.errors import InputError, ParameterError, SPRError
 from furuta_core.model import LinearModel
 from furuta_core.params import resolve
@@ -449,11 +449,19 @@ def test_from_params_uses_the_paper_values() -> None:
 def test_from_params_designs_k_or_checks_an_explicit_one() -> None:
     model = LinearModel()
     gain_l = state_feedback_gain(model, 7.0, 0.7, 5.0, 0.7)
-    designed = spr_observer_gain(model, gain_l, SIGMA0, SIGMA1, zero=5.0, gain=0.01)
-    c = compensator_from_params(resolve('friction_compensator', {'method': 'lugre_feedback'}),
-                                gain_l)
+    defaults = resolve('friction_compensator', {'method': 'lugre_feedback'})
+    designed = robust_observer_gain(model, gain_l, SIGMA0, SIGMA1,
+                                    gain=float(defaults['lugre.spr_gain']),
+                                    uncertainty=float(defaults['lugre.spr_uncertainty']))
+    c = compensator_from_params(defaults, gain_l)
     assert isinstance(c, LuGreFeedbackObserver)
     np.testing.assert_allclose(c.K, designed, rtol=1e-12)
+    cancelling = compensator_from_params(resolve('friction_compensator', {
+        'method': 'lugre_feedback', 'lugre.spr_design': 'cancel', 'lugre.spr_gain': 0.01}),
+        gain_l)
+    assert isinstance(cancelling, LuGreFeedbackObserver)
+    np.testing.assert_allclose(cancelling.K, spr_observer_gain(
+        model, gain_l, SIGMA0, SIGMA1, zero=5.0, gain=0.01), rtol=1e-12)
     ok = resolve('friction_compensator', {'method': 'lugre_feedback',
                                           'lugre.K': [float(v) for v in designed]})
     assert isinstance(compensator_from_params(ok, gain_l), LuGreFeedbackObserver)

@@ -13,10 +13,14 @@ from hypothesis import strategies as st
 
 from furuta_core.design import (
     Design,
+    UncertaintyBox,
     closed_loop_poles_from_spec,
     design_from_params,
     observer_transfer,
     require_spr,
+    robust_observer_gain,
+    robust_spr,
+    scale_free_margin,
     spr_check,
     spr_observer_gain,
     state_feedback_gain,
@@ -302,7 +306,8 @@ def test_design_from_paper_params() -> None:
                                atol=1e-9)
     assert design.spr.is_spr
     d = design.as_dict()
-    assert set(d) == {'A', 'B', 'L', 'closed_loop_poles', 'K', 'spr_min_real',
+    assert set(d) == {'A', 'B', 'L', 'closed_loop_poles', 'K', 'k', 'KB_k', 'spr_min_real',
+                      'spr_scale_free_margin', 'spr_robust_fraction', 'spr_robust',
                       'linearization_max_rel_error'}
     back = json.loads(json.dumps(d))
     assert back == d
@@ -321,3 +326,121 @@ def test_design_with_explicit_gains() -> None:
     # K B = -b41 > 0 but not SPR: reported, not raised
     assert not design.spr.is_spr
     assert design.as_dict()['spr_min_real'] == design.spr.min_real
+
+
+# --- the robust K: scale-free SPR margin over a model-uncertainty box ------------------------
+
+def g_plant(plant: LinearModel, gain_l: np.ndarray, gain_k: np.ndarray,
+            w: np.ndarray) -> np.ndarray:
+    """G(jw) of (14) for ``plant`` with the nominal L, straight from the matrices, per w."""
+    acl = plant.A - plant.B @ gain_l.reshape(1, 4)
+    s = 1j * w
+    x = np.linalg.solve(s[:, None, None] * np.eye(4) - acl,
+                        np.broadcast_to(plant.B.astype(complex), (w.size, 4, 1)))[..., 0]
+    return np.asarray(x @ gain_k * (SIGMA1 * s + SIGMA0))
+
+
+#: An independent frequency grid (not the design's), with w -> inf approximated by 1e7 rad/s.
+DENSE = np.concatenate([[0.0], np.logspace(-3.0, 4.0, 3000), [1e7]])
+
+
+def test_cancelling_k_has_the_scale_free_margin_of_its_closed_form(
+        model: LinearModel, gain_l: np.ndarray, gain_k: np.ndarray) -> None:
+    # G = 0.01 (s + 5)(1.5 s + 80) / (s^2 + 7 s + 25): min Re = 0.015 (w -> inf), max |G| = G(0)
+    g = g_plant(model, gain_l, gain_k, DENSE)
+    expected = GAIN * SIGMA1 / np.max(np.abs(g))
+    margin = scale_free_margin(model, gain_l, gain_k, SIGMA0, SIGMA1)
+    np.testing.assert_allclose(margin, expected, rtol=1e-4)
+    np.testing.assert_allclose(margin, 0.085, atol=5e-4)   # the figure of the issue
+
+
+@pytest.mark.parametrize('scale', [1e-4, 0.3, 1.0, 7.0, 1e3])
+def test_scale_free_margin_is_invariant_to_the_scale_of_k(
+        model: LinearModel, gain_l: np.ndarray, gain_k: np.ndarray, scale: float) -> None:
+    robust = robust_observer_gain(model, gain_l, SIGMA0, SIGMA1, gain=1.0)
+    for k in (gain_k, robust):
+        base = scale_free_margin(model, gain_l, k, SIGMA0, SIGMA1)
+        assert base > 0
+        np.testing.assert_allclose(scale_free_margin(model, gain_l, scale * k, SIGMA0, SIGMA1),
+                                   base, rtol=1e-9)
+        assert scale_free_margin(model, gain_l, -scale * k, SIGMA0, SIGMA1) < 0
+    # the plain min Re G does scale: it alone says nothing about robustness
+    r1 = spr_check(model, gain_l, gain_k, SIGMA0, SIGMA1).min_real
+    r2 = spr_check(model, gain_l, scale * gain_k, SIGMA0, SIGMA1).min_real
+    np.testing.assert_allclose(r2, scale * r1, rtol=1e-9)
+
+
+def test_robust_k_is_scaled_to_the_requested_kb_and_stabilises_the_nominal_plant(
+        model: LinearModel, gain_l: np.ndarray) -> None:
+    for gain in (0.01, 1.0, 20.0):
+        k = robust_observer_gain(model, gain_l, SIGMA0, SIGMA1, gain=gain)
+        np.testing.assert_allclose(float(k @ model.B[:, 0]), gain, rtol=1e-12)
+        assert require_spr(model, gain_l, k, SIGMA0, SIGMA1).stable
+    assert np.max(np.linalg.eigvals(model.A - model.B @ gain_l.reshape(1, 4)).real) < 0
+
+
+def test_robust_k_keeps_g_spr_over_the_box_fraction_it_claims(
+        model: LinearModel, gain_l: np.ndarray, gain_k: np.ndarray) -> None:
+    robust = robust_observer_gain(model, gain_l, SIGMA0, SIGMA1, gain=1.0, uncertainty=0.2)
+    box = UncertaintyBox(0.2, 5)
+    report = robust_spr(model, gain_l, robust, SIGMA0, SIGMA1, box)
+    assert report.grid_plants == 625 and report.vertex_plants == 16
+    # independent count: stable A_p - B_p L and Re G_p(jw) > 0 on a grid of our own
+    stabilised = spr = 0
+    margins = []
+    for plant in box.plants(model):
+        if np.max(np.linalg.eigvals(plant.A - plant.B @ gain_l.reshape(1, 4)).real) >= 0:
+            continue
+        stabilised += 1
+        g = g_plant(plant, gain_l, robust, DENSE)
+        margins.append(float(np.min(g.real) / np.max(np.abs(g))))
+        spr += margins[-1] > 0
+    assert report.grid_stabilised == stabilised
+    # the dense grid can only miss a negative dip, never invent one
+    assert spr >= report.grid_spr
+    assert report.fraction >= 0.95 and spr / stabilised >= 0.95
+    # the K that cancels the fast pole pair is fragile on the same box (the issue: 394/560)
+    fragile = robust_spr(model, gain_l, gain_k, SIGMA0, SIGMA1, box)
+    assert fragile.grid_stabilised == stabilised
+    assert fragile.fraction < 0.8 < report.fraction
+    assert report.nominal_margin > 2 * fragile.nominal_margin
+    # every vertex L stabilises stays SPR, with a positive worst-case margin over them
+    assert report.vertex_spr == report.vertex_stabilised > 0
+
+
+@pytest.mark.parametrize('b21, b41', [(1.2, 1.0), (1.0, 0.8)])
+def test_robust_k_survives_the_single_coefficient_changes_that_break_the_cancelling_k(
+        model: LinearModel, gain_l: np.ndarray, gain_k: np.ndarray, b21: float,
+        b41: float) -> None:
+    plant = LinearModel(b21=model.b21 * b21, b41=model.b41 * b41)
+    robust = robust_observer_gain(model, gain_l, SIGMA0, SIGMA1)
+    assert not spr_check(plant, gain_l, gain_k, SIGMA0, SIGMA1).is_spr
+    assert spr_check(plant, gain_l, robust, SIGMA0, SIGMA1).is_spr
+
+
+def test_robust_design_refuses_degenerate_inputs(model: LinearModel,
+                                                 gain_l: np.ndarray) -> None:
+    with pytest.raises(ParameterError, match='sigma1'):
+        robust_observer_gain(model, gain_l, SIGMA0, 0.0)
+    with pytest.raises(ParameterError, match='gain'):
+        robust_observer_gain(model, gain_l, SIGMA0, SIGMA1, gain=0.0)
+    with pytest.raises(ParameterError, match='uncertainty'):
+        robust_observer_gain(model, gain_l, SIGMA0, SIGMA1, uncertainty=0.95)
+    with pytest.raises(ParameterError, match='K'):
+        scale_free_margin(model, gain_l, np.zeros(4), SIGMA0, SIGMA1)
+    with pytest.raises(ParameterError, match='points'):
+        UncertaintyBox(0.2, 1)
+    with pytest.raises(SPRError, match='Hurwitz'):
+        robust_observer_gain(model, np.zeros(4), SIGMA0, SIGMA1)
+
+
+def test_design_reports_the_robust_k_by_default() -> None:
+    d = design_from_params({}, UncertaintyBox(0.2, 3)).as_dict()
+    model = LinearModel()
+    np.testing.assert_allclose(d['KB_k'], float(np.array(d['K']) @ model.B[:, 0]) * d['k'])
+    assert d['spr_scale_free_margin'] > 0.2
+    box = d['spr_robust']
+    assert box['grid_plants'] == 81 and box['grid_stabilised'] > 0
+    assert d['spr_robust_fraction'] == box['grid_spr'] / box['grid_stabilised']
+    cancel = design_from_params({'lugre.spr_design': 'cancel'}, UncertaintyBox(0.2, 3))
+    assert cancel.robust.nominal_margin < d['spr_scale_free_margin']

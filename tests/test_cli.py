@@ -51,3 +51,16 @@ def test_simulate_json_rows(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(['simulate', '--compensator', 'coulomb', '--duration', '4', '--json']) == 0
     rows = json.loads(capsys.readouterr().out)
     assert rows[0]['compensator'] == 'coulomb' and rows[0]['sigma_phi'] > 0
+
+
+def test_sweep_gain_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['sweep', 'gain', '--gains', '0.01', '7', '--seeds', '0', '--duration', '5',
+                 '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out['baseline']['label'] == 'lugre' and out['u_ratio'] == 1.5
+    assert [c['KB_k'] for c in out['cases']] == [0.01, 7.0]
+    tiny, strong = out['cases']
+    # K B k = 0.01 is the open-loop observer within noise; 7 acts
+    assert abs(tiny['sigma_phi']['mean'] / out['baseline']['sigma_phi']['mean'] - 1) < 0.1
+    assert strong['sigma_phi']['mean'] < 0.7 * out['baseline']['sigma_phi']['mean']
+    assert out['chosen_KB_k'] in (0.01, 7.0, None)

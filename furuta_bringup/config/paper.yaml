@@ -99,7 +99,7 @@ friction_compensator:
       spr_design: robust          # K maximising the worst SPR margin over the box below
       spr_uncertainty: 0.2        # +-20 % on a23, a43, b21, b41 of (2)
       spr_zero: 5.0               # spr_design: cancel only
-      spr_gain: 0.01              # K B
+      spr_gain: 7.0               # K B (k = 1): from furuta sweep gain (docs/observer.md)
 
 recorder:
   ros__parameters:

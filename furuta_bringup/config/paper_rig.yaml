@@ -5,7 +5,7 @@
 # Calibration (see README, "The paper-rig preset"): the friction is LuGre (10) with
 # Stribeck, about 20 % above the identified Fc = 0.21 towards +phi and 10 % below it
 # towards -phi (a brushed motor is asymmetric, 5.6), with a little viscous friction,
-# and all levels drift by +-15 % over 30 s (time variation, 5.4 and 5.6). Sensors: the
+# and all levels drift by +-15 % with a 10 s period (time variation, 5.4 and 5.6). Sensors: the
 # 12-bit potentiometer (3.8e-4 rad) with 2e-4 rad noise and a tachometer with
 # 0.02 rad/s noise (an analog tachometer on a brushed motor is noisy, 5.1).
 simulator:
@@ -23,7 +23,7 @@ simulator:
       sigma0: 80.0
       sigma1: 1.5
       drift_amplitude: 0.15
-      drift_period: 30.0
+      drift_period: 10.0          # s: a 30 s run spans 2.8 periods (README, the preset)
     sensors:
       theta_noise: 0.0002
       tach_noise: 0.02

@@ -341,11 +341,12 @@ def build_parser() -> argparse.ArgumentParser:
                             'a rig); --help for its options')
     p.set_defaults(func=None)   # main() hands everything after it to the emulator
 
-    from furuta_bringup import analyze, bench, identify_cli, paper
+    from furuta_bringup import analyze, bench, identify_cli, paper, sweep_cli
     analyze.add_parser(sub)
     bench.add_parser(sub)
     paper.add_parser(sub)
     identify_cli.add_parser(sub)
+    sweep_cli.add_parser(sub)
     return parser
 
 

@@ -1,0 +1,116 @@
+"""``furuta sweep``: documented parameter sweeps of the ROS-free closed loop.
+
+Each case runs once per seed on the plant preset (default the paper rig) with the
+ROS-free loop, which is the lockstep graph's reference; the tables give mean and spread
+(max - min) over the seeds. ``furuta sweep gain`` chooses K B k of the feedback observer
+(12): least sigma_phi with sigma_u_bar <= 1.5x and F_hat's total variation <= 2x the
+open-loop LuGre observer's (11).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from furuta_core.analysis import DEFAULT_SETTLE
+from furuta_core.sweep import CaseResult, gain_sweep
+
+DEFAULT_GAINS = (0.01, 0.1, 0.3, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0)
+
+
+def _base(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """Per-node overrides: the preset, then --params files, then --set."""
+    from furuta_bringup.cli import _file_overrides, _known_only
+    from furuta_bringup.graph import parse_sets
+    from furuta_bringup.paper import preset_path
+
+    files = [str(preset_path(args.preset))] if args.preset else []
+    base = _known_only(_file_overrides([*files, *(args.params or [])]))
+    for node, values in parse_sets(args.set or []).items():
+        base.setdefault(node, {}).update(values)
+    return base
+
+
+def _cell(case: CaseResult, field: str, digits: int = 4) -> str:
+    mean, spread = case.mean(field), case.spread(field)
+    if not math.isfinite(mean):
+        return '-'
+    return f'{mean:.{digits}f} ± {spread / 2:.{digits}f}'
+
+
+def case_table(rows: Sequence[tuple[str, CaseResult, str]]) -> list[str]:
+    """Markdown rows: label, sigma_phi, sigma_theta, sigma_u_bar, F_hat TV, faults, note."""
+    lines = ['| case | sigma_phi [rad] | sigma_theta [rad] | sigma_u_bar [V] '
+             '| F_hat TV [V/s] | faults | |', '|---|---|---|---|---|---|---|']
+    for label, case, note in rows:
+        lines.append(f'| {label} | {_cell(case, "sigma_phi")} | {_cell(case, "sigma_theta")} '
+                     f'| {_cell(case, "sigma_u_bar")} '
+                     f'| {_cell(case, "f_hat_total_variation_per_s", 1)} '
+                     f'| {case.faults}/{len(case.seeds)} | {note} |')
+    return lines
+
+
+def cmd_gain(args: argparse.Namespace) -> int:
+    """The K B k sweep."""
+    sweep = gain_sweep(_base(args), args.gains, args.seeds, args.duration, args.u_ratio,
+                       args.tv_ratio, args.settle)
+    if args.json_out:
+        Path(args.json_out).write_text(json.dumps(sweep.as_dict(), indent=2))
+    if args.json:
+        print(json.dumps(sweep.as_dict(), indent=2))
+        return 0
+    chosen = sweep.chosen
+    rows = [('open-loop LuGre (11)', sweep.baseline, 'baseline')]
+    for gain, case in sweep.cases:
+        note = ('**chosen**' if gain == chosen else
+                'admissible' if sweep.admissible(case) else 'outside the bounds')
+        rows.append((f'(12), K B k = {gain:g}', case, note))
+    print(f'seeds {list(args.seeds)}, {args.duration:g} s each; mean ± half the spread '
+          f'(max - min) over the seeds; bounds: sigma_u_bar <= {args.u_ratio:g}x and F_hat '
+          f"TV <= {args.tv_ratio:g}x the open-loop observer's")
+    print('\n'.join(case_table(rows)))
+    verdict = (f'{chosen:g}' if chosen is not None
+               else 'none (no admissible gain beats the open-loop observer)')
+    print(f'chosen K B k: {verdict}')
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--preset', default='paper_rig',
+                   help="plant preset beside paper.yaml ('' for none; default: %(default)s)")
+    p.add_argument('--params', action='append', metavar='FILE',
+                   help='more parameter files, after the preset')
+    p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE')
+    p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], metavar='N',
+                   help='simulator (sensor noise) seeds (default: 0 1 2)')
+    p.add_argument('--duration', type=float, default=30.0, metavar='S',
+                   help='sim time per run (default: %(default)s)')
+    p.add_argument('--settle', type=float, default=DEFAULT_SETTLE, metavar='S',
+                   help='s cut after balancing starts (default: %(default)s)')
+    p.add_argument('--json', action='store_true', help='print the result as JSON')
+    p.add_argument('--json-out', metavar='FILE', help='also write the JSON result to FILE')
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add ``sweep`` to the ``furuta`` subcommands."""
+    p: argparse.ArgumentParser = subparsers.add_parser(
+        'sweep', help='documented parameter sweeps of the ROS-free loop (gain of (12), ...)',
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest='sweep', required=True)
+    g = sub.add_parser('gain', help='K B k of the feedback observer (12)')
+    _common(g)
+    g.add_argument('--gains', type=float, nargs='+', default=list(DEFAULT_GAINS),
+                   metavar='G', help='values of K B k (default: %(default)s)')
+    g.add_argument('--u-ratio', type=float, default=1.5, metavar='R',
+                   help='bound: sigma_u_bar <= R x open-loop LuGre (default: %(default)s)')
+    g.add_argument('--tv-ratio', type=float, default=2.0, metavar='R',
+                   help='bound: F_hat total variation <= R x open-loop LuGre '
+                   '(default: %(default)s)')
+    g.set_defaults(func=cmd_gain)
+    return p
+
+

@@ -335,7 +335,8 @@ def plot_run(run: RunData, row: Mapping[str, Any], path: Path) -> Path:
     comp = row['compensator'] or 'compensator unknown'
     figure = PAPER_FIGURE.get(row['compensator'] or '')
     ref = f' (cf. paper Figure {figure})' if figure else ''
-    fig.suptitle(f'{run.label}: {comp}{ref}; sigma phi {_fmt(row["sigma_phi"], ".3g")} rad, '
+    title = comp if run.label in (comp, '') else f'{run.label}: {comp}'
+    fig.suptitle(f'{title}{ref}; sigma phi {_fmt(row["sigma_phi"], ".3g")} rad, '
                  f'theta {_fmt(row["sigma_theta"], ".3g")} rad, u_bar '
                  f'{_fmt(row["sigma_u_bar"], ".3g")} V (shaded: analysis window)', fontsize=10)
     fig.savefig(path)

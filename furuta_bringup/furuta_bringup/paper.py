@@ -1,10 +1,11 @@
 """``furuta paper``: the paper's experiment on the simulator, recorded and analysed.
 
 Runs none, coulomb, stiction, lugre and lugre_feedback on the simulator in lockstep with
-the paper-rig plant preset (config/paper_rig.yaml), records a bag per scheme under
-``OUT/<timestamp>/<scheme>``, analyses them like ``furuta analyze``, prints Table 1 beside
-the paper's values with the ratio of each cell, and writes Figure 6-9 style plots and a
-Markdown report next to the bags.
+the paper-rig plant preset (config/paper_rig.yaml), once per seed, records a bag per run
+under ``OUT/<timestamp>/<scheme>`` (``<scheme>-seed<N>`` after the first seed), analyses
+them like ``furuta analyze``, prints Table 1 (mean and spread over the seeds) beside the
+paper's values with the ratio of each cell and whether the cell was fitted or predicted,
+and writes Figure 6-9 style plots and a Markdown report next to the bags.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from furuta_core.params import paper_yaml_path
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 COLUMNS = (('sigma_phi', 0), ('sigma_theta', 1), ('sigma_u_bar', 2))
 LABELS = {'none': 'None', 'coulomb': 'Coulomb', 'stiction': 'Coulomb + Stiction',
-          'lugre': 'LuGre', 'lugre_feedback': 'LuGre + SPR feedback (12)'}
+          'lugre': 'LuGre', 'lugre_feedback': 'LuGre + robust SPR feedback (12)'}
 
 
 def preset_path(name: str = 'paper_rig') -> Path:
@@ -74,38 +75,98 @@ class Progress:
               file=sys.stderr, flush=True)
 
 
+#: Which rows of Table 1 were fitted and which are predictions: the paper-rig preset was
+#: calibrated on the None row only (README, "The paper-rig preset").
+ROLES = {'none': 'fitted', 'coulomb': 'predicted', 'stiction': 'predicted',
+         'lugre': 'predicted', 'lugre_feedback': 'extension'}
+
+
+def _bag_name(method: str, seed: int, first: bool) -> str:
+    return method if first else f'{method}-seed{seed}'
+
+
+def _with_seed(sets: Mapping[str, Mapping[str, Any]], seed: int) -> dict[str, dict[str, Any]]:
+    out = {node: dict(values) for node, values in sets.items()}
+    out.setdefault('simulator', {})['seed'] = int(seed)
+    return out
+
+
+def _preset_context(params: Sequence[str]) -> dict[str, Any]:
+    """The plant the runs used: friction law and levels, drift, sensor noise (from files)."""
+    from furuta_core.params import read_params_file, resolve
+
+    sim: dict[str, Any] = {}
+    for path in params:
+        tree = read_params_file(path)
+        sim.update(tree.get('/**', {}))
+        sim.update(tree.get('simulator', {}))
+    names = {s for s in resolve('simulator')}
+    values = resolve('simulator', {k: v for k, v in sim.items() if k in names})
+    return {k: values[k] for k in sorted(values)
+            if k.startswith(('friction.', 'sensors.', 'plant.'))}
+
+
 def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
               sets: Mapping[str, Mapping[str, Any]], methods: Sequence[str],
-              settle: float) -> dict[str, Any]:
-    """Run, record and analyse every scheme; return the JSON-ready result."""
+              settle: float, seeds: Sequence[int] = (0, 1, 2)) -> dict[str, Any]:
+    """Run, record and analyse every scheme once per seed; return the JSON-ready result.
+
+    Each row holds the mean over the seeds of sigma_phi, sigma_theta and sigma_u_bar,
+    their spread (max - min) and the per-seed values; the other keys (timing, latency,
+    limit cycle, figure) are those of the first seed's run.
+    """
+    from furuta_bringup.bagio import project_version
+
+    if not seeds:
+        raise BringupError('furuta paper needs at least one seed')
     stamp = datetime.datetime.now(datetime.UTC).strftime('%Y%m%dT%H%M%SZ')
     run_dir = out / stamp
     run_dir.mkdir(parents=True, exist_ok=False)
-    progress = Progress(len(methods), duration)
+    progress = Progress(len(methods) * len(seeds), duration)
     rows: list[dict[str, Any]] = []
     runs = []
     for method in methods:
-        progress.begin(method)
-        bag = run_dir / method
-        opts = RunOptions(compensator=method, mode='lockstep', deploy=deploy,
-                          duration=duration, params=list(params), sets=sets, bag=str(bag),
-                          watch_loop=False, log_dir=str(run_dir / 'logs' / method),
-                          progress=progress.update)
-        with GraphRun(opts) as graph:
-            result = graph.run()
-        if not result.ok:
-            progress.end('FAILED')
-            raise BringupError(f'the {method} run failed: ' + '; '.join(result.problems))
-        data = load_run(bag)
-        row = analyze_run(data, settle=settle)
-        row['bag'] = str(bag)
-        runs.append(data)
+        per_seed = []
+        first_row: dict[str, Any] = {}
+        for i, seed in enumerate(seeds):
+            name = _bag_name(method, seed, i == 0)
+            progress.begin(name)
+            bag = run_dir / name
+            opts = RunOptions(compensator=method, mode='lockstep', deploy=deploy,
+                              duration=duration, params=list(params),
+                              sets=_with_seed(sets, seed), bag=str(bag), watch_loop=False,
+                              log_dir=str(run_dir / 'logs' / name), progress=progress.update)
+            with GraphRun(opts) as graph:
+                outcome = graph.run()
+            if not outcome.ok:
+                progress.end('FAILED')
+                raise BringupError(f'the {name} run failed: ' + '; '.join(outcome.problems))
+            data = load_run(bag)
+            row = analyze_run(data, settle=settle)
+            progress.end(f'sigma_phi={row["sigma_phi"]:.4f}')
+            per_seed.append({'seed': int(seed), 'bag': str(bag), 'faults': row['faults'],
+                             **{c: row[c] for c, _ in COLUMNS}})
+            if i == 0:
+                first_row = row
+                first_row['bag'] = str(bag)
+                runs.append(data)
+        row = first_row
+        for col, _ in COLUMNS:
+            values = [r[col] for r in per_seed if r[col] is not None]
+            row[col] = sum(values) / len(values) if values else None
+        row['spread'] = {c: (max(v) - min(v) if (v := [r[c] for r in per_seed
+                                                       if r[c] is not None]) else None)
+                         for c, _ in COLUMNS}
+        row['faults'] = sum(int(r['faults']) for r in per_seed)
+        row['seeds'] = per_seed
+        row['role'] = ROLES.get(method, 'extension')
         rows.append(row)
-        progress.end(f'sigma_phi={row["sigma_phi"]:.4f}')
     figures = run_dir / 'figures'
     figures.mkdir()
     for data, row, method in zip(runs, rows, methods, strict=True):
         row['figure'] = str(plot_run(data, row, figures / f'{method}.png'))
+        row['figure_signals'] = str(plot_signals(data, row, LABELS.get(method, method),
+                                                 figures / f'{method}_signals.png'))
     compare = plot_overlay(runs, rows, figures / 'compare.png')
     for row in rows:
         paper = PAPER_TABLE1.get(row['compensator'])
@@ -113,52 +174,112 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
                                                             strict=True))
         row['ratio'] = None if paper is None else {
             c: (row[c] / paper[i] if row[c] is not None else None) for c, i in COLUMNS}
+    context = {'preset': [str(p) for p in params], 'plant': _preset_context(params),
+               'seeds': [int(s) for s in seeds], 'version': project_version(),
+               'date': datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds')}
     result = {'run_dir': str(run_dir), 'duration': duration, 'settle': settle,
-              'rows': rows, 'figures': str(figures), 'compare': str(compare),
-              'report': str(run_dir / 'report.md')}
+              'context': context, 'rows': rows, 'figures': str(figures),
+              'compare': str(compare), 'report': str(run_dir / 'report.md')}
     (run_dir / 'report.md').write_text(markdown_report(result))
     (run_dir / 'results.json').write_text(json.dumps(result, indent=2))
     return result
 
 
+#: Length (s) of the zoomed panels: 30 s of 1 kHz data is a solid block on a full-run axis.
+ZOOM = 1.5
+
+
+def plot_signals(data: Any, row: Mapping[str, Any], label: str, path: Path) -> Path:
+    """u and u_bar over the run, and a ZOOM s close-up of phi_dot, F_hat, u and u_bar."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10.0, 7.0), dpi=100, layout='constrained')
+    top, mid, low = fig.subplots(3, 1)
+    top.plot(data.t, data.u, lw=0.5, color='tab:red', label='u = u_bar + F_hat (command)')
+    top.plot(data.t, data.u_bar, lw=0.5, color='tab:blue', label='u_bar = -L x')
+    top.set_ylabel('[V]')
+    top.set_xlabel('time [s]')
+    start = row['window_start'] if row['window_start'] is not None else float(data.t[0])
+    end = row['window_end'] if row['window_end'] is not None else float(data.t[-1])
+    z0 = max(start, 0.5 * (start + end) - 0.5 * ZOOM)
+    top.axvspan(z0, z0 + ZOOM, color='0.85', zorder=0)
+    sel = (data.t >= z0) & (data.t <= z0 + ZOOM)
+    mid.plot(data.t[sel], data.phi_dot[sel], lw=0.8, color='tab:green')
+    mid.set_ylabel('arm velocity $\\dot\\phi$ [rad/s]')
+    low.plot(data.t[sel], data.f_hat[sel], lw=0.8, color='tab:purple', label='F_hat')
+    low.plot(data.t[sel], data.u[sel], lw=0.6, color='tab:red', label='u')
+    low.plot(data.t[sel], data.u_bar[sel], lw=0.6, color='tab:blue', label='u_bar')
+    low.set_ylabel('[V]')
+    low.set_xlabel(f'time [s] (the shaded {ZOOM:g} s above)')
+    for ax in (top, mid, low):
+        ax.grid(True, lw=0.3)
+    for ax in (top, low):
+        ax.legend(fontsize=8, loc='upper right')
+    if not np.any(sel):
+        mid.text(0.5, 0.5, 'no samples', transform=mid.transAxes, ha='center')
+    fig.suptitle(f'{label}: command u and linear control u_bar; close-up of '
+                 f'$\\dot\\phi$ and $\\hat F$', fontsize=10)
+    fig.savefig(path)
+    return path
+
+
+def _mean_spread(row: Mapping[str, Any], col: str) -> str:
+    ours = row[col]
+    if ours is None:
+        return '-'
+    spread = (row.get('spread') or {}).get(col)
+    return f'{ours:.4f}' + (f' ± {spread / 2:.4f}' if spread is not None else '')
+
+
 def table_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
-    """Table 1 with the paper's value and our/paper ratio in each cell."""
-    head = f'{"compensation":<26}' + ''.join(f'{c:>26}' for c, _ in COLUMNS)
-    lines = [head, f'{"":<26}' + ''.join(f'{"ours / paper = ratio":>26}' for _ in COLUMNS)]
+    """Table 1: mean ± half the seed spread, the paper's value, our/paper ratio, the role."""
+    head = f'{"compensation":<33}' + ''.join(f'{c:>30}' for c, _ in COLUMNS) + '  role'
+    lines = [head, f'{"":<33}' + ''.join(f'{"mean ± spread/2 (paper) ratio":>30}'
+                                         for _ in COLUMNS)]
     for row in rows:
         cells = []
+        paper = PAPER_TABLE1.get(row['compensator'])
         for col, i in COLUMNS:
-            paper = PAPER_TABLE1.get(row['compensator'])
-            ours = row[col]
-            if paper is None:
-                cells.append(f'{ours:.4f} / -' if ours is not None else '-')
-            else:
-                cells.append(f'{ours:.4f} / {paper[i]:.4g} = {ours / paper[i]:.2f}')
-        lines.append(f'{LABELS.get(row["compensator"], row["compensator"]):<26}'
-                     + ''.join(f'{c:>26}' for c in cells))
+            text = _mean_spread(row, col)
+            if paper is not None and row[col] is not None:
+                text += f' ({paper[i]:.4g}) {row[col] / paper[i]:.2f}'
+            cells.append(text)
+        lines.append(f'{LABELS.get(row["compensator"], row["compensator"]):<33}'
+                     + ''.join(f'{c:>30}' for c in cells) + f'  {row.get("role", "")}')
     return lines
 
 
 def markdown_report(result: Mapping[str, Any]) -> str:
-    """The run's report: Table 1 beside the paper, the other statistics, the figures."""
+    """The run's report: what ran, Table 1 beside the paper, statistics, figures."""
     rows = result['rows']
+    ctx = result.get('context', {})
+    seeds = ctx.get('seeds', [])
+    plant = ctx.get('plant', {})
     out = ["# Friction compensation on the Furuta pendulum: the paper's experiment", '',
-           f'Simulator in lockstep, paper-rig preset, {result["duration"]:g} s per scheme, '
-           f'statistics over the balancing window (from {result["settle"]:g} s after '
-           "balancing starts to the end). The paper's second column is read as sigma_theta.",
-           '', '## Table 1', '',
-           '| compensation | sigma_phi (paper) | ratio | sigma_theta (paper) | ratio '
-           '| sigma_u_bar (paper) | ratio |', '|---|---|---|---|---|---|---|']
+           f'Simulator in lockstep, {result["duration"]:g} s per scheme and seed, seeds '
+           f'{", ".join(str(s) for s in seeds)}; statistics over the balancing window (from '
+           f'{result["settle"]:g} s after balancing starts to the end). furuta_bringup '
+           f'{ctx.get("version", "?")}, {ctx.get("date", "?")}. Parameter files: '
+           + ', '.join(f'`{Path(p).name}`' for p in ctx.get('preset', [])) + '.', '',
+           'Plant: ' + ', '.join(f'{k} = {v}' for k, v in plant.items()) + '.', '',
+           "The paper's second column is read as sigma_theta. *fitted*: the preset was "
+           'calibrated on this row; *predicted*: not fitted, the ratio to the paper is a '
+           'prediction; *extension*: not in the paper.', '', '## Table 1', '',
+           '| compensation | role | sigma_phi (paper) | ratio | sigma_theta (paper) | ratio '
+           '| sigma_u_bar (paper) | ratio | faults |', '|---|---|---|---|---|---|---|---|---|']
     for row in rows:
         cells = []
+        paper = PAPER_TABLE1.get(row['compensator'])
         for col, i in COLUMNS:
-            paper = PAPER_TABLE1.get(row['compensator'])
-            ours = row[col]
-            cells.append(f'{ours:.4f} ({paper[i]:.4g})' if paper else f'{ours:.4f} (-)')
-            cells.append(f'{ours / paper[i]:.2f}' if paper else '-')
+            text = _mean_spread(row, col)
+            cells.append(f'{text} ({paper[i]:.4g})' if paper else f'{text} (-)')
+            cells.append(f'{row[col] / paper[i]:.2f}' if paper and row[col] is not None
+                         else '-')
         out.append(f'| {LABELS.get(row["compensator"], row["compensator"])} | '
-                   + ' | '.join(cells) + ' |')
-    out += ['', '## Limit cycle and smoothness', '',
+                   f'{row.get("role", "")} | ' + ' | '.join(cells) + f' | {row["faults"]} |')
+    out += ['', 'Cells: mean ± half the spread (max - min) over the seeds.', '',
+            '## Limit cycle and smoothness (first seed)', '',
             '| compensation | limit-cycle amplitude [rad] | period [s] | F_hat TV [V/s] '
             '| samples | dropped |', '|---|---|---|---|---|---|']
     for row in rows:
@@ -167,11 +288,15 @@ def markdown_report(result: Mapping[str, Any]) -> str:
         out.append(f'| {LABELS.get(row["compensator"], row["compensator"])} | '
                    f'{_f(amp)} | {_f(per)} | {_f(tv)} | {row["samples"]} | '
                    f'{row["dropped"]} |')
-    out += ['', '## Figures (Figures 6-9 of the paper)', '']
+    out += ['', '## Figures (Figures 6-9 of the paper; first seed)', '']
     for row in rows:
         rel = Path(row['figure']).relative_to(result['run_dir'])
-        out.append(f'![{row["compensator"]}]({rel})')
-    out.append(f'![compare]({Path(result["compare"]).relative_to(result["run_dir"])})')
+        label = LABELS.get(row['compensator'], row['compensator'])
+        out.append(f'![{label}]({rel})')
+        if row.get('figure_signals'):
+            sig = Path(row['figure_signals']).relative_to(result['run_dir'])
+            out.append(f'![{label}: u, u_bar and a {ZOOM:g} s close-up]({sig})')
+    out.append(f'![all schemes]({Path(result["compare"]).relative_to(result["run_dir"])})')
     out.append('')
     return '\n'.join(out)
 
@@ -200,6 +325,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE')
     p.add_argument('--methods', nargs='+', choices=METHODS, default=list(METHODS),
                    metavar='METHOD', help='schemes to run (default: all five)')
+    p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], metavar='N',
+                   help='simulator (sensor noise) seeds; every scheme runs once per seed '
+                   '(default: 0 1 2)')
     p.set_defaults(func=run)
     return p
 
@@ -212,7 +340,8 @@ def run(args: argparse.Namespace) -> int:
         choose_domain(None)
         params = [str(preset_path(args.preset)), *(args.params or [])]
         result = run_paper(Path(args.out), args.duration, args.deploy, params,
-                           parse_sets(args.set or []), args.methods, args.settle)
+                           parse_sets(args.set or []), args.methods, args.settle,
+                           args.seeds)
     except (BringupError, FurutaError, OSError) as exc:
         print(f'furuta paper: {exc}', file=sys.stderr)
         return 1

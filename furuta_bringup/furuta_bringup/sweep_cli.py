@@ -4,7 +4,9 @@ Each case runs once per seed on the plant preset (default the paper rig) with th
 ROS-free loop, which is the lockstep graph's reference; the tables give mean and spread
 (max - min) over the seeds. ``furuta sweep gain`` chooses K B k of the feedback observer
 (12): least sigma_phi with sigma_u_bar <= 1.5x and F_hat's total variation <= 2x the
-open-loop LuGre observer's (11).
+open-loop LuGre observer's (11). ``furuta sweep threshold``: delta_v of (7) and the rest
+threshold of (9) at the preset's and twice its tachometer noise. ``furuta sweep
+robustness``: every scheme on off-nominal plants.
 """
 
 from __future__ import annotations
@@ -17,9 +19,11 @@ from pathlib import Path
 from typing import Any
 
 from furuta_core.analysis import DEFAULT_SETTLE
-from furuta_core.sweep import CaseResult, gain_sweep
+from furuta_core.sweep import CaseResult, gain_sweep, off_nominal_plants, run_cases
 
 DEFAULT_GAINS = (0.01, 0.1, 0.3, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0)
+DEFAULT_THRESHOLDS = (0.02, 0.05, 0.1, 0.2, 0.4)
+SCHEMES = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 
 
 def _base(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -79,6 +83,58 @@ def cmd_gain(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_cases(args: argparse.Namespace, header: str,
+                 rows: Sequence[tuple[str, CaseResult, str]]) -> None:
+    if args.json_out or args.json:
+        text = json.dumps([{'note': n, **c.as_dict()} for _, c, n in rows], indent=2)
+        if args.json_out:
+            Path(args.json_out).write_text(text)
+        if args.json:
+            print(text)
+            return
+    print(f'{header}; seeds {list(args.seeds)}, {args.duration:g} s each; mean ± half the '
+          'spread (max - min) over the seeds')
+    print('\n'.join(case_table(rows)))
+
+
+def cmd_threshold(args: argparse.Namespace) -> int:
+    """delta_v of (7) and the rest threshold of (9), at the preset's and a raised tach noise."""
+    from furuta_core.params import resolve
+
+    base = _base(args)
+    noise = float(resolve('simulator', base.get('simulator'))['sensors.tach_noise'])
+    cases = []
+    for factor in args.noise_factors:
+        for value in args.values:
+            sim = {'sensors.tach_noise': noise * factor}
+            cases.append((f'coulomb, delta_v = {value:g}, tach noise {noise * factor:g}',
+                          {'simulator': sim, 'friction_compensator': {
+                              'method': 'coulomb', 'coulomb.delta_v': value}}))
+            cases.append((f'stiction, threshold = {value:g}, tach noise {noise * factor:g}',
+                          {'simulator': sim, 'friction_compensator': {
+                              'method': 'stiction', 'stiction.velocity_threshold': value}}))
+    results = run_cases(base, cases, args.seeds, args.duration, args.settle)
+    _print_cases(args, 'delta_v (7) and the velocity threshold of (9)',
+                 [(label, r, '') for (label, _), r in zip(cases, results, strict=True)])
+    return 0
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    """Every scheme on off-nominal plants (the compensators keep their parameters)."""
+    from furuta_core.params import resolve
+
+    base = _base(args)
+    simulator = resolve('simulator', base.get('simulator'))
+    cases = [(f'{plant}: {method}', {'simulator': over,
+                                     'friction_compensator': {'method': method}})
+             for plant, over in off_nominal_plants(simulator) for method in args.methods]
+    results = run_cases(base, cases, args.seeds, args.duration, args.settle)
+    _print_cases(args, 'off-nominal plants (compensators and L unchanged)',
+                 [(label, r, 'FAULT' if r.faults else '')
+                  for (label, _), r in zip(cases, results, strict=True)])
+    return 0
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument('--preset', default='paper_rig',
                    help="plant preset beside paper.yaml ('' for none; default: %(default)s)")
@@ -111,6 +167,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help='bound: F_hat total variation <= R x open-loop LuGre '
                    '(default: %(default)s)')
     g.set_defaults(func=cmd_gain)
+    t = sub.add_parser('threshold', help='delta_v of (7) and the rest threshold of (9), '
+                       'with tachometer noise')
+    _common(t)
+    t.add_argument('--values', type=float, nargs='+', default=list(DEFAULT_THRESHOLDS),
+                   metavar='V', help='delta_v = threshold values, rad/s (default: %(default)s)')
+    t.add_argument('--noise-factors', type=float, nargs='+', default=[1.0, 2.0], metavar='F',
+                   help="tachometer noise as multiples of the preset's (default: 1 2)")
+    t.set_defaults(func=cmd_threshold)
+    r = sub.add_parser('robustness', help='the schemes on off-nominal plants (b21 x 1.2, '
+                       'b41 x 0.8, friction x 1.3 / x 0.7, tachometer noise x 2)')
+    _common(r)
+    r.add_argument('--methods', nargs='+', choices=SCHEMES, default=list(SCHEMES),
+                   metavar='METHOD', help='schemes (default: all five)')
+    r.set_defaults(func=cmd_robustness)
     return p
 
 

@@ -151,3 +151,32 @@ def gain_sweep(base: Overrides, gains: Sequence[float], seeds: Sequence[int],
             'method': 'lugre_feedback', 'lugre.spr_gain': float(g), 'lugre.k': 1.0}}),
         seeds, duration, settle)) for g in gains)
     return GainSweep(baseline=baseline, cases=cases, u_ratio=u_ratio, tv_ratio=tv_ratio)
+
+
+def run_cases(base: Overrides, cases: Sequence[tuple[str, Overrides]], seeds: Sequence[int],
+              duration: float, settle: float = DEFAULT_SETTLE) -> list[CaseResult]:
+    """Each (label, overrides) case over ``base``, once per seed."""
+    return [run_case(label, _with(base, extra), seeds, duration, settle)
+            for label, extra in cases]
+
+
+#: The friction levels of the plant (simulator friction.*), scaled together by off_nominal.
+FRICTION_LEVELS = ('fc_pos', 'fc_neg', 'fs_pos', 'fs_neg', 'viscous_pos', 'viscous_neg')
+
+
+def off_nominal_plants(simulator: Mapping[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    """The robustness cases: (label, simulator overrides) relative to ``simulator``'s values.
+
+    nominal; b21 x 1.2; b41 x 0.8; every friction level x 1.3 and x 0.7; tachometer noise
+    x 2. ``simulator`` holds the resolved simulator values of the base (e.g. the preset).
+    """
+    def scaled(names: Sequence[str], factor: float) -> dict[str, Any]:
+        return {n: float(simulator[n]) * factor for n in names}
+
+    levels = [f'friction.{n}' for n in FRICTION_LEVELS]
+    return [('nominal', {}),
+            ('b21 x 1.2', scaled(['plant.b21'], 1.2)),
+            ('b41 x 0.8', scaled(['plant.b41'], 0.8)),
+            ('friction x 1.3', scaled(levels, 1.3)),
+            ('friction x 0.7', scaled(levels, 0.7)),
+            ('tachometer noise x 2', scaled(['sensors.tach_noise'], 2.0))]

@@ -18,7 +18,7 @@ KEYS = {'compensator', 'samples', 'dropped', 'sigma_phi', 'sigma_theta', 'sigma_
 def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, '-m', 'furuta_bringup.cli', 'paper', '--json', '--duration', '4',
-         '--out', str(tmp_path)], capture_output=True, text=True, timeout=600)
+         '--seeds', '0', '--out', str(tmp_path)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)
     rows = result['rows']
@@ -34,9 +34,18 @@ def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
         assert timing['latency_count'] >= 1000      # the last report recorded
         assert 0 < timing['latency_p50_us'] <= timing['latency_p99_us']
     assert rows[0]['ratio']['sigma_phi'] > 0
+    assert [r['role'] for r in rows] == ['fitted', 'predicted', 'predicted', 'predicted',
+                                         'extension']
+    for row in rows:
+        assert [s['seed'] for s in row['seeds']] == [0]
+        assert row['sigma_phi'] == row['seeds'][0]['sigma_phi']
+    context = result['context']
+    assert context['seeds'] == [0] and context['plant']['friction.law'] == 'lugre'
+    report = Path(result['report']).read_text()
+    assert 'none: none' not in report and 'fitted' in report and 'predicted' in report
     assert Path(result['report']).is_file()
     figures = sorted(p.name for p in Path(result['figures']).glob('*.png'))
-    assert figures == ['compare.png', 'coulomb.png', 'lugre.png', 'lugre_feedback.png',
-                       'none.png', 'stiction.png']
+    assert figures == sorted(['compare.png', *(f'{m}{tail}.png' for m in (
+        'none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback') for tail in ('', '_signals'))])
     for method in ('none', 'lugre'):
         assert (Path(result['run_dir']) / method / 'metadata.yaml').is_file()

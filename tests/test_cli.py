@@ -64,3 +64,16 @@ def test_sweep_gain_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert abs(tiny['sigma_phi']['mean'] / out['baseline']['sigma_phi']['mean'] - 1) < 0.1
     assert strong['sigma_phi']['mean'] < 0.7 * out['baseline']['sigma_phi']['mean']
     assert out['chosen_KB_k'] in (0.01, 7.0, None)
+
+
+def test_sweep_robustness_json_has_a_row_per_plant_and_scheme(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(['sweep', 'robustness', '--methods', 'coulomb', '--seeds', '0',
+                 '--duration', '4', '--json']) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert [r['label'] for r in rows] == [
+        f'{p}: coulomb' for p in ('nominal', 'b21 x 1.2', 'b41 x 0.8', 'friction x 1.3',
+                                  'friction x 0.7', 'tachometer noise x 2')]
+    assert all(r['faults'] == 0 and r['sigma_phi']['mean'] > 0 for r in rows)
+    # the cases differ: the plant really changed
+    assert len({r['sigma_phi']['mean'] for r in rows}) == len(rows)

@@ -83,13 +83,17 @@ friction_compensator:
     method: none
     coulomb:                      # (7) and (9)
       fc: 0.21
+      fc_dir: []                  # [towards +phi, towards -phi]; empty: fc both ways (5.6)
       delta_v: 0.2                # 10 x the tachometer noise (0.02 rad/s): no chatter
     stiction:                     # (9)
       fs: 0.25
+      fs_dir: []                  # [towards +phi, towards -phi]; empty: fs both ways
       velocity_threshold: 0.2     # as delta_v: below 10 sigma of tachometer noise is 'rest'
     lugre:                        # (11), (12), 5.5
       alpha0: 0.21
       alpha1: 0.022
+      alpha0_dir: []              # [v > 0, v < 0]; empty: alpha0 both ways
+      alpha1_dir: []              # [v > 0, v < 0]; empty: alpha1 both ways
       sigma0: 80.0
       sigma1: 1.5
       stribeck_velocity: 0.1

@@ -92,13 +92,15 @@ class NoCompensator:
 class CoulombCompensator:
     """Coulomb compensation (7): Fc sign(phi_dot), linear Fc phi_dot / delta_v inside delta_v.
 
-    fc in V (>= 0), delta_v in rad/s (> 0).
+    fc in V (>= 0) for phi_dot > 0, fc_neg for phi_dot < 0 (default: fc, the paper's
+    symmetric (7)); delta_v in rad/s (> 0).
     """
 
     name: str = 'coulomb'
 
-    def __init__(self, fc: float, delta_v: float) -> None:
+    def __init__(self, fc: float, delta_v: float, fc_neg: float | None = None) -> None:
         self.fc = check_range('fc', fc, low=0.0)
+        self.fc_neg = self.fc if fc_neg is None else check_range('fc_neg', fc_neg, low=0.0)
         self.delta_v = check_range('delta_v', delta_v, low=0.0, low_open=True)
 
     def step(self, x: StateLike, u_bar: float) -> float:
@@ -107,8 +109,8 @@ class CoulombCompensator:
         if v > self.delta_v:
             return self.fc
         if v < -self.delta_v:
-            return -self.fc
-        return self.fc * v / self.delta_v
+            return -self.fc_neg
+        return (self.fc if v >= 0.0 else self.fc_neg) * v / self.delta_v
 
     def reset(self) -> None:
         """Nothing to reset."""
@@ -124,18 +126,23 @@ class StictionCompensator:
 
     |phi_dot| <= velocity_threshold (rad/s) counts as phi_dot = 0: F_hat = Fs sign(F_bar)
     with F_bar = a23 theta + b21 u_bar (0 when F_bar == 0); otherwise Fc sign(phi_dot).
-    fc, fs in V with fs >= fc >= 0; a23 < 0 (1/s^2), b21 > 0 (rad/(V s^2)).
+    fc, fs in V with fs >= fc >= 0 towards +phi, fc_neg, fs_neg towards -phi (default:
+    fc, fs, the paper's symmetric (9)); a23 < 0 (1/s^2), b21 > 0 (rad/(V s^2)).
     """
 
     name: str = 'stiction'
 
     def __init__(self, fc: float, fs: float, velocity_threshold: float, a23: float,
-                 b21: float) -> None:
+                 b21: float, fc_neg: float | None = None, fs_neg: float | None = None
+                 ) -> None:
         self.fc = check_range('fc', fc, low=0.0)
         self.fs = check_range('fs', fs, low=0.0)
-        if self.fs < self.fc:
-            raise ParameterError(f'fs={self.fs:g} is outside the allowed range [fc, inf) = '
-                                 f'[{self.fc:g}, inf): stiction needs fs >= fc')
+        self.fc_neg = self.fc if fc_neg is None else check_range('fc_neg', fc_neg, low=0.0)
+        self.fs_neg = self.fs if fs_neg is None else check_range('fs_neg', fs_neg, low=0.0)
+        for name, fs_, fc_ in (('fs', self.fs, self.fc), ('fs_neg', self.fs_neg, self.fc_neg)):
+            if fs_ < fc_:
+                raise ParameterError(f'{name}={fs_:g} is outside the allowed range [fc, inf) '
+                                     f'= [{fc_:g}, inf): stiction needs fs >= fc per direction')
         self.velocity_threshold = check_range('velocity_threshold', velocity_threshold,
                                               low=0.0)
         self.a23 = check_range('a23', a23, high=0.0, high_open=True)
@@ -151,12 +158,12 @@ class StictionCompensator:
         if v > self.velocity_threshold:
             return self.fc
         if v < -self.velocity_threshold:
-            return -self.fc
+            return -self.fc_neg
         f_bar = self.a23 * theta + self.b21 * float(u_bar)
         if f_bar > 0.0:
             return self.fs
         if f_bar < 0.0:
-            return -self.fs
+            return -self.fs_neg
         return 0.0
 
     def reset(self) -> None:
@@ -172,17 +179,23 @@ class LuGreObserver:
     """Open-loop LuGre observer (11), discretised exactly for v = phi_dot held over a period.
 
     dz/dt = v - (epsilon + sigma0 |v| / g(v)) z,  g(v) = alpha0 + alpha1 exp(-(v/vs)^2),
-    F_hat = sigma0 z + sigma1 dz/dt. Units: alpha0, alpha1 in V; sigma0 in V/rad; sigma1 in
-    V s/rad; stribeck_velocity vs in rad/s; epsilon in 1/s; period in s; z in rad.
+    F_hat = sigma0 z + sigma1 dz/dt. Units: alpha0, alpha1 in V (for v > 0; alpha0_neg,
+    alpha1_neg for v < 0, default alpha0, alpha1: the paper's symmetric g); sigma0 in V/rad;
+    sigma1 in V s/rad; stribeck_velocity vs in rad/s; epsilon in 1/s; period in s; z in rad.
     """
 
     name: str = 'lugre'
 
     def __init__(self, alpha0: float, alpha1: float, sigma0: float, sigma1: float,
                  stribeck_velocity: float, epsilon: float = 0.0,
-                 period: float = 1e-3) -> None:
+                 period: float = 1e-3, alpha0_neg: float | None = None,
+                 alpha1_neg: float | None = None) -> None:
         self.alpha0 = check_range('alpha0', alpha0, low=0.0, low_open=True)
         self.alpha1 = check_range('alpha1', alpha1, low=0.0)
+        self.alpha0_neg = self.alpha0 if alpha0_neg is None else check_range(
+            'alpha0_neg', alpha0_neg, low=0.0, low_open=True)
+        self.alpha1_neg = self.alpha1 if alpha1_neg is None else check_range(
+            'alpha1_neg', alpha1_neg, low=0.0)
         self.sigma0 = check_range('sigma0', sigma0, low=0.0, low_open=True)
         self.sigma1 = check_range('sigma1', sigma1, low=0.0)
         self.stribeck_velocity = check_range('stribeck_velocity', stribeck_velocity, low=0.0,
@@ -203,12 +216,18 @@ class LuGreObserver:
     def g(self, v: float) -> float:
         """g(v) = alpha0 + alpha1 exp(-(v/vs)^2) (V)."""
         r = v / self.stribeck_velocity
+        if v < 0.0:
+            return self.alpha0_neg + self.alpha1_neg * math.exp(-r * r)
         return self.alpha0 + self.alpha1 * math.exp(-r * r)
 
     def _advance(self, v: float, w: float) -> float:
         """F_hat_k for dz/dt = v + w - a(v) z; then z_hat advances exactly over one period."""
         r = v / self.stribeck_velocity
-        a = self.epsilon + self.sigma0 * abs(v) / (self.alpha0 + self.alpha1 * math.exp(-r * r))
+        if v < 0.0:
+            g = self.alpha0_neg + self.alpha1_neg * math.exp(-r * r)
+        else:
+            g = self.alpha0 + self.alpha1 * math.exp(-r * r)
+        a = self.epsilon + self.sigma0 * abs(v) / g
         z = self._z
         drive = v + w
         f_hat = self.sigma0 * z + self.sigma1 * (drive - a * z)
@@ -241,8 +260,10 @@ class LuGreFeedbackObserver(LuGreObserver):
     def __init__(self, alpha0: float, alpha1: float, sigma0: float, sigma1: float,
                  stribeck_velocity: float, epsilon: float = 0.0, k: float = 1.0,
                  K: Sequence[float] | NDArray[np.float64] = (0.0, 0.0, 0.0, 0.0),
-                 period: float = 1e-3) -> None:
-        super().__init__(alpha0, alpha1, sigma0, sigma1, stribeck_velocity, epsilon, period)
+                 period: float = 1e-3, alpha0_neg: float | None = None,
+                 alpha1_neg: float | None = None) -> None:
+        super().__init__(alpha0, alpha1, sigma0, sigma1, stribeck_velocity, epsilon, period,
+                         alpha0_neg, alpha1_neg)
         self.k = check_range('k', k, low=0.0)
         if isinstance(K, (str, bytes)) or not hasattr(K, '__len__') or len(K) != 4:
             raise ParameterError(f'K must have 4 values, got {K!r}')
@@ -264,6 +285,20 @@ def _param(values: Mapping[str, Any], name: str) -> Any:
         raise ParameterError(f'missing parameter {name!r}') from None
 
 
+def _directional(values: Mapping[str, Any], name: str) -> tuple[float, float | None]:
+    """(level towards +phi, level towards -phi or None) from ``name`` and ``name_dir``.
+
+    A non-empty ``<name>_dir`` [pos, neg] replaces ``name``; empty means symmetric (None).
+    """
+    per_direction = values.get(f'{name}_dir', [])
+    if isinstance(per_direction, Sequence) and len(per_direction) == 2:
+        return float(per_direction[0]), float(per_direction[1])
+    if isinstance(per_direction, Sequence) and len(per_direction) not in (0, 2):
+        raise ParameterError(f'{name}_dir must be empty or [towards +phi, towards -phi], got '
+                             f'{list(per_direction)}')
+    return float(_param(values, name)), None
+
+
 def compensator_from_params(values: Mapping[str, Any],
                             gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
     """Build the compensator chosen by ``method`` from friction_compensator parameters.
@@ -276,18 +311,23 @@ def compensator_from_params(values: Mapping[str, Any],
     method = _param(values, 'method')
     if method == 'none':
         return NoCompensator()
+    fc, fc_neg = _directional(values, 'coulomb.fc')
     if method == 'coulomb':
-        return CoulombCompensator(_param(values, 'coulomb.fc'), _param(values, 'coulomb.delta_v'))
+        return CoulombCompensator(fc, _param(values, 'coulomb.delta_v'), fc_neg)
     if method == 'stiction':
-        return StictionCompensator(_param(values, 'coulomb.fc'), _param(values, 'stiction.fs'),
-                                   _param(values, 'stiction.velocity_threshold'),
-                                   _param(values, 'model.a23'), _param(values, 'model.b21'))
+        fs, fs_neg = _directional(values, 'stiction.fs')
+        return StictionCompensator(fc, fs, _param(values, 'stiction.velocity_threshold'),
+                                   _param(values, 'model.a23'), _param(values, 'model.b21'),
+                                   fc_neg, fs_neg)
     if method not in ('lugre', 'lugre_feedback'):
         raise ParameterError(f'method={method!r} is not allowed: one of {_METHODS}')
-    common = dict(alpha0=_param(values, 'lugre.alpha0'), alpha1=_param(values, 'lugre.alpha1'),
+    alpha0, alpha0_neg = _directional(values, 'lugre.alpha0')
+    alpha1, alpha1_neg = _directional(values, 'lugre.alpha1')
+    common = dict(alpha0=alpha0, alpha1=alpha1,
                   sigma0=_param(values, 'lugre.sigma0'), sigma1=_param(values, 'lugre.sigma1'),
                   stribeck_velocity=_param(values, 'lugre.stribeck_velocity'),
-                  epsilon=_param(values, 'lugre.epsilon'), period=_param(values, 'period'))
+                  epsilon=_param(values, 'lugre.epsilon'), period=_param(values, 'period'),
+                  alpha0_neg=alpha0_neg, alpha1_neg=alpha1_neg)
     if method == 'lugre':
         return LuGreObserver(**common)
     model = LinearModel(a23=_param(values, 'model.a23'), a43=_param(values, 'model.a43'),

@@ -255,6 +255,14 @@ COMPENSATOR = (
        'rad/s', 0.0, 10.0),
     _f('lugre.alpha0', 'alpha0 of g(v)', 'V', 1e-6, 10.0),
     _f('lugre.alpha1', 'alpha1 of g(v)', 'V', 0.0, 10.0),
+    ParamSpec('coulomb.fc_dir', 'float_array', 'asymmetric Fc of (7) and (9): [towards +phi, '
+              'towards -phi] (empty: coulomb.fc both ways)', 'V', 0.0, 10.0, length=2),
+    ParamSpec('stiction.fs_dir', 'float_array', 'asymmetric Fs of (9): [towards +phi, towards '
+              '-phi] (empty: stiction.fs both ways)', 'V', 0.0, 10.0, length=2),
+    ParamSpec('lugre.alpha0_dir', 'float_array', 'asymmetric alpha0 of g(v): [v > 0, v < 0] '
+              '(empty: lugre.alpha0 both ways)', 'V', 1e-6, 10.0, length=2),
+    ParamSpec('lugre.alpha1_dir', 'float_array', 'asymmetric alpha1 of g(v): [v > 0, v < 0] '
+              '(empty: lugre.alpha1 both ways)', 'V', 0.0, 10.0, length=2),
     _f('lugre.sigma0', 'bristle stiffness sigma0', 'V/rad', 1e-6, 1e6),
     _f('lugre.sigma1', 'bristle damping sigma1', 'V s/rad', 0.0, 1e3),
     _f('lugre.stribeck_velocity', 'Stribeck velocity vs of g(v)', 'rad/s', 1e-6, 10.0),

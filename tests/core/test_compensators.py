@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -469,3 +470,56 @@ def test_from_params_designs_k_or_checks_an_explicit_one() -> None:
                                            'lugre.K': [-float(v) for v in designed]})
     with pytest.raises(SPRError, match='lugre.K'):
         compensator_from_params(bad, gain_l)
+
+
+# --- asymmetric levels (paper 5.6) -----------------------------------------------------------
+
+def _sequence(n: int = 400) -> list[tuple[list[float], float]]:
+    rng = np.random.default_rng(3)
+    return [([float(rng.normal(0, 0.1)), float(rng.normal(0, 0.3)),
+              float(rng.normal(0, 0.01)), float(rng.normal(0, 0.1))],
+             float(rng.normal(0, 0.1))) for _ in range(n)]
+
+
+@pytest.mark.parametrize('method', ['coulomb', 'stiction', 'lugre', 'lugre_feedback'])
+def test_equal_per_direction_levels_are_bit_identical_to_the_symmetric_default(
+        method: str) -> None:
+    gain_l = state_feedback_gain(LinearModel(), 7.0, 0.7, 5.0, 0.7)
+    sym = compensator_from_params(resolve('friction_compensator', {'method': method}), gain_l)
+    dirs = compensator_from_params(resolve('friction_compensator', {
+        'method': method, 'coulomb.fc_dir': [FC, FC], 'stiction.fs_dir': [FS, FS],
+        'lugre.alpha0_dir': [ALPHA0, ALPHA0], 'lugre.alpha1_dir': [ALPHA1, ALPHA1]}), gain_l)
+    for x, u_bar in _sequence():
+        assert sym.step(x, u_bar) == dirs.step(x, u_bar)
+
+
+def test_per_direction_levels_act_in_their_direction() -> None:
+    gain_l = state_feedback_gain(LinearModel(), 7.0, 0.7, 5.0, 0.7)
+
+    def build(method: str) -> Any:
+        return compensator_from_params(resolve('friction_compensator', {
+            'method': method, 'coulomb.fc_dir': [0.25, 0.19], 'stiction.fs_dir': [0.31, 0.25],
+            'lugre.alpha0_dir': [0.25, 0.19], 'lugre.alpha1_dir': [0.06, 0.06]}), gain_l)
+
+    c = build('coulomb')
+    assert c.step([0, 1.0, 0, 0], 0.0) == 0.25 and c.step([0, -1.0, 0, 0], 0.0) == -0.19
+    s = build('stiction')
+    assert s.step([0, 0.0, 0, 0], 0.1) == 0.31 and s.step([0, 0.0, 0, 0], -0.1) == -0.25
+    assert s.step([0, -1.0, 0, 0], 0.0) == -0.19
+    lg = build('lugre')
+    assert lg.g(2.0) == pytest.approx(0.25, abs=1e-6)
+    assert lg.g(-2.0) == pytest.approx(0.19, abs=1e-6)
+    # steady sliding: F_hat settles at g(v) sign(v) per direction
+    for v, level in ((0.5, 0.25), (-0.5, -0.19)):
+        lg.reset()
+        for _ in range(3000):
+            f = lg.step([0, v, 0, 0], 0.0)
+        assert f == pytest.approx(level + SIGMA1 * 0.0, abs=2e-3)
+
+
+def test_per_direction_stiction_below_coulomb_is_refused() -> None:
+    gain_l = state_feedback_gain(LinearModel(), 7.0, 0.7, 5.0, 0.7)
+    with pytest.raises(ParameterError, match='fs_neg'):
+        compensator_from_params(resolve('friction_compensator', {
+            'method': 'stiction', 'coulomb.fc_dir': [0.2, 0.3], 'stiction.fs_dir': [0.3, 0.25]}),
+            gain_l)

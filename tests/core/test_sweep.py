@@ -65,3 +65,22 @@ def test_gain_sweep_refuses_bad_gains() -> None:
         gain_sweep({}, [0.0], [0], 1.0)
     with pytest.raises(ParameterError, match='seed'):
         run_case('x', {}, [], 1.0)
+
+
+def test_off_nominal_plants_scale_the_preset_values() -> None:
+    from furuta_core.params import resolve
+    from furuta_core.sweep import FRICTION_LEVELS, off_nominal_plants
+
+    sim = resolve('simulator', {'friction.fc_pos': 0.25, 'friction.fc_neg': 0.19})
+    cases = dict(off_nominal_plants(sim))
+    assert list(cases) == ['nominal', 'b21 x 1.2', 'b41 x 0.8', 'friction x 1.3',
+                           'friction x 0.7', 'tachometer noise x 2']
+    assert cases['nominal'] == {}
+    assert cases['b21 x 1.2'] == {'plant.b21': pytest.approx(1.2 * float(sim['plant.b21']))}
+    assert cases['b41 x 0.8'] == {'plant.b41': pytest.approx(0.8 * float(sim['plant.b41']))}
+    up = cases['friction x 1.3']
+    assert set(up) == {f'friction.{n}' for n in FRICTION_LEVELS}
+    assert up['friction.fc_neg'] == pytest.approx(1.3 * 0.19)
+    # every case is a valid simulator override
+    for over in cases.values():
+        resolve('simulator', {**sim, **over})

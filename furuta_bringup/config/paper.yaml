@@ -84,11 +84,11 @@ friction_compensator:
     coulomb:                      # (7) and (9)
       fc: 0.21
       fc_dir: []                  # [towards +phi, towards -phi]; empty: fc both ways (5.6)
-      delta_v: 0.2                # 10 x the tachometer noise (0.02 rad/s): no chatter
+      delta_v: 0.05               # rad/s: furuta sweep threshold (README, docs/observer.md)
     stiction:                     # (9)
       fs: 0.25
       fs_dir: []                  # [towards +phi, towards -phi]; empty: fs both ways
-      velocity_threshold: 0.2     # as delta_v: below 10 sigma of tachometer noise is 'rest'
+      velocity_threshold: 0.05    # rad/s: as delta_v, from the same sweep
     lugre:                        # (11), (12), 5.5
       alpha0: 0.21
       alpha1: 0.022

@@ -83,21 +83,27 @@ friction_compensator:
     method: none
     coulomb:                      # (7) and (9)
       fc: 0.21
-      delta_v: 0.2                # 10 x the tachometer noise (0.02 rad/s): no chatter
+      fc_dir: []                  # [towards +phi, towards -phi]; empty: fc both ways (5.6)
+      delta_v: 0.05               # rad/s: furuta sweep threshold (README, docs/observer.md)
     stiction:                     # (9)
       fs: 0.25
-      velocity_threshold: 0.2     # as delta_v: below 10 sigma of tachometer noise is 'rest'
+      fs_dir: []                  # [towards +phi, towards -phi]; empty: fs both ways
+      velocity_threshold: 0.05    # rad/s: as delta_v, from the same sweep
     lugre:                        # (11), (12), 5.5
       alpha0: 0.21
       alpha1: 0.022
+      alpha0_dir: []              # [v > 0, v < 0]; empty: alpha0 both ways
+      alpha1_dir: []              # [v > 0, v < 0]; empty: alpha1 both ways
       sigma0: 80.0
       sigma1: 1.5
       stribeck_velocity: 0.1
       epsilon: 0.0
       k: 1.0
       K: []                       # empty: designed so that G(s) of (14) is SPR
-      spr_zero: 5.0
-      spr_gain: 0.01
+      spr_design: robust          # K maximising the worst SPR margin over the box below
+      spr_uncertainty: 0.2        # +-20 % on a23, a43, b21, b41 of (2)
+      spr_zero: 5.0               # spr_design: cancel only
+      spr_gain: 7.0               # K B (k = 1): from furuta sweep gain (docs/observer.md)
 
 recorder:
   ros__parameters:

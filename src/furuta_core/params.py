@@ -260,6 +260,14 @@ COMPENSATOR = (
        'rad/s', 0.0, 10.0),
     _f('lugre.alpha0', 'alpha0 of g(v)', 'V', 1e-6, 10.0),
     _f('lugre.alpha1', 'alpha1 of g(v)', 'V', 0.0, 10.0),
+    ParamSpec('coulomb.fc_dir', 'float_array', 'asymmetric Fc of (7) and (9): [towards +phi, '
+              'towards -phi] (empty: coulomb.fc both ways)', 'V', 0.0, 10.0, length=2),
+    ParamSpec('stiction.fs_dir', 'float_array', 'asymmetric Fs of (9): [towards +phi, towards '
+              '-phi] (empty: stiction.fs both ways)', 'V', 0.0, 10.0, length=2),
+    ParamSpec('lugre.alpha0_dir', 'float_array', 'asymmetric alpha0 of g(v): [v > 0, v < 0] '
+              '(empty: lugre.alpha0 both ways)', 'V', 1e-6, 10.0, length=2),
+    ParamSpec('lugre.alpha1_dir', 'float_array', 'asymmetric alpha1 of g(v): [v > 0, v < 0] '
+              '(empty: lugre.alpha1 both ways)', 'V', 0.0, 10.0, length=2),
     _f('lugre.sigma0', 'bristle stiffness sigma0', 'V/rad', 1e-6, 1e6),
     _f('lugre.sigma1', 'bristle damping sigma1', 'V s/rad', 0.0, 1e3),
     _f('lugre.stribeck_velocity', 'Stribeck velocity vs of g(v)', 'rad/s', 1e-6, 10.0),
@@ -270,6 +278,11 @@ COMPENSATOR = (
     _f('lugre.spr_zero', 'designed K: the free zero of G(s)', 'rad/s', 1e-3, 1e4),
     _f('lugre.spr_gain', 'designed K: K B, the high-frequency gain of G / sigma1', '', 1e-9,
        1e6),
+    ParamSpec('lugre.spr_design', 'str', "designed K: 'robust' maximises the worst SPR margin "
+              "over the lugre.spr_uncertainty box; 'cancel' cancels the fast pole pair "
+              "(lugre.spr_zero)", choices=('robust', 'cancel')),
+    _f('lugre.spr_uncertainty', 'designed K (robust): relative half-width of the box on a23, '
+       'a43, b21, b41 of (2) in which G(s) must stay SPR', '', 0.0, 0.9),
     RELIABLE_PUBLISHER,
     *REALTIME,
 )

@@ -23,7 +23,7 @@ from furuta_friction.compensator_node import FrictionCompensatorNode
 from furuta_sim.simulator_node import SimulatorNode
 
 from .conftest import Harness
-from .test_nodes import PERIOD_NS, SimClock, Wire, joint, now_ns
+from .test_nodes import PERIOD_NS, Wire, balancing_controller, joint, now_ns
 
 FUTURE_NS = 2_000_000_000 * 10**9          # the header.stamp.sec = 2000000000
 
@@ -106,15 +106,7 @@ def test_filter_survives_a_raising_step(harness: Harness, monkeypatch: Any) -> N
 # --- controller ---------------------------------------------------------------------------
 
 def test_controller_refuses_a_future_state_and_still_goes_stale(harness: Harness) -> None:
-    node = harness.add(ControllerNode, parameter_overrides=[Parameter('arm_hold', value=0.0)])
-    wire = Wire(harness, 'linear_control', ('state',))
-    clock = SimClock(harness, node)
-    t0 = 10**9
-    for k in range(3):
-        clock.set(t0 + k * PERIOD_NS)
-        wire.send('state', joint(t0 + k * PERIOD_NS, [0.0, 0.0], [0.0, 0.0]),
-                  wait_for=t0 + k * PERIOD_NS)
-    assert node.supervisor.state.value == 'balancing'
+    node, wire, clock, t0 = balancing_controller(harness)
     wire.send('state', joint(FUTURE_NS, [0.0, 0.0], [0.0, 0.0]))
     # six periods ahead of the controller's clock: refused too
     wire.send('state', joint(t0 + 8 * PERIOD_NS, [0.0, 0.0], [0.0, 0.0]))

@@ -196,7 +196,8 @@ def test_controller_outputs_minus_lx_and_follows_supervisor(harness: Harness) ->
     assert future.result().success and future.result().message == 'waiting'
 
 
-def test_controller_faults_on_stale_state(harness: Harness) -> None:
+def balancing_controller(harness: Harness) -> tuple[ControllerNode, Wire, SimClock, int]:
+    """A controller on sim time that has balanced on three upright states from t0 on."""
     node = harness.add(ControllerNode, parameter_overrides=[Parameter('arm_hold', value=0.0)])
     wire = Wire(harness, 'linear_control', ('state',))
     clock = SimClock(harness, node)
@@ -206,6 +207,11 @@ def test_controller_faults_on_stale_state(harness: Harness) -> None:
         wire.send('state', joint(t0 + k * PERIOD_NS, [0.0, 0.0], [0.0, 0.0]),
                   wait_for=t0 + k * PERIOD_NS)
     assert node.supervisor.state.value == 'balancing'
+    return node, wire, clock, t0
+
+
+def test_controller_faults_on_stale_state(harness: Harness) -> None:
+    node, wire, clock, t0 = balancing_controller(harness)
     clock.set(t0 + 60 * PERIOD_NS)
     old = t0 + 3 * PERIOD_NS
     out = wire.send('state', joint(old, [0.0, 0.0], [0.0, 0.0]), wait_for=old)

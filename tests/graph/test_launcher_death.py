@@ -163,7 +163,9 @@ def launch(tmp_path: Path) -> Iterator[Callable[..., Launch]]:
     def start(*args: str) -> Launch:
         out = tmp_path / f'run{len(runs)}.out'
         with out.open('wb') as sink:
-            popen = subprocess.Popen([str(FURUTA), 'run', *args], stdout=sink,
+            # one process per node: every node's own tie to the launcher is what is tested
+            popen = subprocess.Popen([str(FURUTA), 'run', '--deploy', 'processes', *args],
+                                     stdout=sink,
                                      stderr=subprocess.STDOUT, start_new_session=True)
         runs.append(Launch(popen, out))
         return runs[-1]

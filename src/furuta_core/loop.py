@@ -35,8 +35,14 @@ def actuator_command(u_bar: float, f_hat: float, enabled: bool) -> float:
 
 def stamp_ahead(stamp_ns: int, now_ns: int, period_ns: int) -> bool:
     """True if ``stamp_ns`` lies more than MAX_AHEAD_PERIODS periods after ``now_ns``, the
-    receiver's own clock (ns): such a sample must never become the newest."""
-    return stamp_ns - now_ns > MAX_AHEAD_PERIODS * period_ns
+    receiver's own clock (ns): such a sample must never become the newest.
+
+    A clock at 0 has no time yet (use_sim_time with no /clock received, e.g. a driver graph
+    run on sim time that nothing publishes): there is nothing to judge against, so no
+    stamp is called ahead. The actuator is still safe: the simulator and the driver apply
+    a command only for a sample they issued themselves.
+    """
+    return now_ns > 0 and stamp_ns - now_ns > MAX_AHEAD_PERIODS * period_ns
 
 
 def period_ns(period: float) -> int:

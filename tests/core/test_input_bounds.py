@@ -164,3 +164,9 @@ def test_a_stamp_is_ahead_only_beyond_a_few_periods_of_the_receivers_clock() -> 
     assert not stamp_ahead(now + MAX_AHEAD_PERIODS * h, now, h)
     assert stamp_ahead(now + MAX_AHEAD_PERIODS * h + 1, now, h)
     assert stamp_ahead(2_000_000_000 * 10**9, now, h)       # the 2e9 s
+
+
+def test_a_clock_without_time_yet_judges_no_stamp() -> None:
+    # use_sim_time before the first /clock: now is 0, and every real stamp would be 'ahead'
+    assert not stamp_ahead(1_797_408_365 * 10**9, 0, 1_000_000)
+    assert stamp_ahead(1_797_408_365 * 10**9, 1, 1_000_000)    # any time at all: judged

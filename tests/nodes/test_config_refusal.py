@@ -63,5 +63,7 @@ def test_degenerate_values_at_start_exit_2_with_one_line(ros_args: list[str]) ->
     assert proc.returncode == 2, proc.stderr
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, proc.stderr
-    assert lines[0].startswith('error: ') and 'strictly positive real' in lines[0]
+    # the designed (robust) K refuses sigma1 = 0 itself; an explicit K = 0 fails the SPR check
+    assert lines[0].startswith('error: ')
+    assert 'sigma1' in lines[0] or 'identically 0' in lines[0], lines[0]
     assert 'Traceback' not in proc.stderr + proc.stdout

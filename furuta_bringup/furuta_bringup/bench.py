@@ -344,14 +344,15 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
 class BoardEmulator:
     """``furuta board-emulator`` in its own process, on a pty behind the symlink ``link``."""
 
-    def __init__(self, link: Path, params: Sequence[str]) -> None:
+    def __init__(self, link: Path, params: Sequence[str], extra: Sequence[str] = ()) -> None:
+        """``extra``: more emulator options, e.g. ``('--lockstep',)``."""
         from furuta_bringup.graph import BringupError
         from furuta_bringup.launcher import LauncherTie
 
         self.link = link
         self._log = open(link.with_suffix('.log'), 'wb')  # noqa: SIM115 - closed in stop()
         cmd = [sys.executable, '-m', 'furuta_hw.board_emulator', '--link', str(link),
-               '--initial-theta', '0.02', '--seed', '1']
+               '--initial-theta', '0.02', '--seed', '1', *extra]
         if params:           # the emulator reads one file's simulator section: the last
             cmd += ['--params', str(params[-1])]
         self._tie = LauncherTie()      # PR_SET_PDEATHSIG: it stops if the bench is killed

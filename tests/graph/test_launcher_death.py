@@ -270,10 +270,14 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
     assert load_run(bag).samples > 1000
 
 
-@pytest.mark.flaky(reruns=2)     # the controller must balance in realtime on a busy machine
+# Retried: with both cores busy the driver graph (realtime nodes on a lockstep board) once
+# did not balance within STARTUP_S, so the kill found no amplifier to switch off. Open in
+# issue 14: the wait, not the ties, is what a loaded machine breaks.
+@pytest.mark.flaky(reruns=2)
 def test_sigkill_of_the_launcher_zeroes_the_board_first(
         launch: Callable[..., Launch], tmp_path: Path) -> None:
-    emulator = BoardEmulator(tmp_path / 'board', ())
+    # a lockstep board: the loop balances (the amplifier enabled) however busy the machine
+    emulator = BoardEmulator(tmp_path / 'board', (), ('--lockstep',))
     events = tmp_path / 'board.log'
     try:
         # the board watchdog at its longest (1 s): only the driver can zero the output sooner
@@ -281,7 +285,7 @@ def test_sigkill_of_the_launcher_zeroes_the_board_first(
             '--driver', 'hw', '--port', str(emulator.link), '--duration', '300',
             '--compensator', 'lugre', '--set', 'controller.stale_after=0.5',
             '--set', 'driver.board_watchdog_ms=1000', '--set', 'driver.command_timeout=0.1',
-            '--set', 'driver.sample_timeout=1.0', '--log-dir', str(tmp_path / 'logs'))
+            '--set', 'driver.sample_timeout=2.0', '--log-dir', str(tmp_path / 'logs'))
         nodes = run.wait_nodes(4)            # driver, 3 loop nodes
         wait_for(lambda: 'amplifier enabled' in events.read_text(), STARTUP_S,
                  'the controller to balance (the amplifier enabled)')

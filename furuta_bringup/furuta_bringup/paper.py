@@ -83,7 +83,7 @@ class Progress:
 
 
 #: Which rows of Table 1 were fitted and which are predictions: the paper-rig preset was
-#: calibrated on the None row only (README, "The paper-rig preset").
+#: calibrated on the None row only (docs/paper.md, "The paper-rig preset").
 ROLES = {'none': 'fitted', 'coulomb': 'predicted', 'stiction': 'predicted',
          'lugre': 'predicted', 'lugre_feedback': 'extension'}
 

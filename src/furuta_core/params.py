@@ -133,7 +133,7 @@ PERIOD = _f('period', 'sampling period h', 's', 1e-4, 0.1, True)
 
 #: Loop publishers (and, on the recorder, its loop subscriptions): one name on every node,
 #: set together (paper.yaml's /**), since a RELIABLE reader does not match a best-effort
-#: writer. Off by default: see the README (Recording) for the measured cost.
+#: writer. Off by default: see docs/analysis.md (Recording) for the measured cost.
 RELIABLE_PUBLISHER = ParamSpec(
     'reliable_recording', 'bool', 'offer the loop topics this node publishes RELIABLE '
     '(keep last 2000: 2 s at 1 kHz) so a reliable recorder gets every sample; its own '
@@ -593,7 +593,7 @@ def get_floats(values: Mapping[str, ParamValue], name: str) -> list[float]:
 
 
 def params_markdown() -> str:
-    """The README's parameter tables, generated from the specs and paper.yaml's defaults."""
+    """The tables of docs/parameters.md, from the specs and paper.yaml's defaults."""
     defaults = paper_defaults()
     lines: list[str] = []
     for node, specs in NODE_SPECS.items():

@@ -42,6 +42,7 @@ import yaml
 from numpy.typing import NDArray
 
 from furuta_core.analysis import StampGaps, align_to, loop_drops, stamp_gaps
+from furuta_core.contract import JOINTS, LOOP_TOPICS
 from furuta_core.errors import FurutaError
 
 FloatArray = NDArray[np.float64]
@@ -49,8 +50,6 @@ IntArray = NDArray[np.int64]
 
 #: Loop topics (relative to the namespace) and their message type.
 JOINT_STATE = 'sensor_msgs/msg/JointState'
-LOOP_TOPICS = ('joint_states', 'state', 'linear_control', 'friction_estimate', 'command',
-               'ground_truth')
 DIAGNOSTICS_TYPE = 'diagnostic_msgs/msg/DiagnosticArray'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 STRING_TYPE = 'std_msgs/msg/String'
@@ -62,7 +61,6 @@ REQUIRED = ('state', 'linear_control')
 STORAGES = ('mcap', 'sqlite3')
 BAG_VERSION: Literal[9] = 9
 DEFAULT_PERIOD_NS = 1_000_000
-JOINTS = ('arm', 'pendulum')
 
 
 class BagError(FurutaError):

@@ -45,13 +45,12 @@ from furuta_control.node_support import (
     decode_joint_state,
     run_nodes,
 )
+from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
-LOOP_TOPICS = ('joint_states', 'state', 'linear_control', 'friction_estimate', 'command',
-               'ground_truth')
 RUN_INFO_TOPIC = '/furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
@@ -95,7 +94,7 @@ class TopicTally:
         sec, nsec = _STAMP.unpack_from(data, 4)
         stamp = sec * 1_000_000_000 + nsec
         if self.last_ns >= 0:
-            step = (stamp - self.last_ns + self.period_ns // 2) // self.period_ns
+            step = sample_steps(stamp - self.last_ns, self.period_ns)
             if step > 1:
                 self.gaps += step - 1
         if stamp > self.last_ns:

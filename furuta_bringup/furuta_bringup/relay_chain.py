@@ -38,11 +38,11 @@ from furuta_control.node_support import (
     joint_state_subscription,
     run_nodes,
 )
+from furuta_core.contract import JOINTS
 from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
 
 PERIOD_NS = 1_000_000
-JOINTS = ('arm', 'pendulum')
 #: part -> (inputs, outputs): the loop's topology
 PARTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     'filter': (('joint_states',), ('state',)),

@@ -33,7 +33,6 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from furuta_bringup.recorder_node import LOOP_TOPICS
 from furuta_control.node_support import (
     OK,
     WARN,
@@ -42,6 +41,7 @@ from furuta_control.node_support import (
     decode_joint_state,
     run_nodes,
 )
+from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, InputError, ParameterError
 from furuta_core.params import ParamValue, get_float, get_int, get_str
 from furuta_core.viewer import Decimator, UrdfJoint, joint_transform, urdf_joints

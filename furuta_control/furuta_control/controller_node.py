@@ -24,6 +24,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from furuta_core.contract import RepeatRule
 from furuta_core.design import gain_from_params
 from furuta_core.excitation import Prbs, PrbsConfig
 from furuta_core.loop import linear_control, period_ns, stamp_ahead, stamp_seconds
@@ -80,8 +81,7 @@ class ControllerNode(Node):
         self.counter = StampCounter(self.period_ns)
         self.rejected = 0
         self.rejected_future = 0
-        self.repeats = 0
-        self._last_ns = -1
+        self._repeat = RepeatRule()
         self.overruns = 0
         self.latency_max_us = 0.0
         self._last_state_ns: int | None = None
@@ -112,8 +112,7 @@ class ControllerNode(Node):
         except IndexError:
             self.rejected += 1
             return
-        if stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
-            self.repeats += 1
+        if self._repeat.is_repeat(stamp_ns):
             self._out.republish()
             return
         now_ns = self.get_clock().now().nanoseconds
@@ -122,7 +121,7 @@ class ControllerNode(Node):
             self.get_logger().warn('state stamped in the future dropped',
                                    throttle_duration_sec=1.0)
             return
-        self._last_ns = stamp_ns
+        self._repeat.answer(stamp_ns)
         if not all(math.isfinite(v) for v in x):
             self.rejected += 1
         self.counter.add(stamp_ns)
@@ -182,7 +181,7 @@ class ControllerNode(Node):
             'out_of_order': c.out_of_order, 'rejected_non_finite': self.rejected,
             'rejected_future_stamps': self.rejected_future,
             'overruns': self.overruns, 'state_age_max_us': self.latency_max_us,
-            'transitions': self.supervisor.transitions, 'repeats': self.repeats,
+            'transitions': self.supervisor.transitions, 'repeats': self._repeat.repeats,
         }
 
 

@@ -50,6 +50,7 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
+from furuta_core.contract import sample_steps
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import (
     NODE_SPECS,
@@ -223,7 +224,7 @@ class StampCounter:
         self.received += 1
         self._window_count += 1
         if self.last_ns is not None:
-            gap = round((stamp_ns - self.last_ns) / self.period_ns)
+            gap = sample_steps(stamp_ns - self.last_ns, self.period_ns)
             if gap > 1:
                 self.dropped += gap - 1
             elif gap < 1:

@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from furuta_core.contract import JOINTS, RepeatRule
 from furuta_core.filters import ThetaFilter
 from furuta_core.loop import period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
@@ -34,8 +35,6 @@ from .node_support import (
     run_nodes,
 )
 
-JOINTS = ['arm', 'pendulum']
-
 
 class ThetaFilterNode(Node):
     """Low-pass/differentiates theta; passes phi and the tachometer's phi_dot through."""
@@ -50,8 +49,7 @@ class ThetaFilterNode(Node):
         self.rejected = 0
         self.rejected_range = 0
         self.rejected_future = 0
-        self.repeats = 0
-        self._last_ns = -1
+        self._repeat = RepeatRule()
         # reused every sample, arrays filled in place
         self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
         self._out = JointStateWriter(self._pub, JOINTS, 2, 2, 0)
@@ -80,8 +78,7 @@ class ThetaFilterNode(Node):
             self.get_logger().warn(f'joint state dropped: {violation}',
                                    throttle_duration_sec=1.0)
             return
-        if msg.stamp_ns == self._last_ns:     # lockstep resent the sample: repeat, no step
-            self.repeats += 1
+        if self._repeat.is_repeat(msg.stamp_ns):
             self._out.republish()
             return
         if stamp_ahead(msg.stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
@@ -89,7 +86,7 @@ class ThetaFilterNode(Node):
             self.get_logger().warn('joint state stamped in the future dropped',
                                    throttle_duration_sec=1.0)
             return
-        self._last_ns = msg.stamp_ns
+        self._repeat.answer(msg.stamp_ns)
         self.counter.add(msg.stamp_ns)
         theta_f, theta_f_dot = self.filter.step(theta)
         self._out.publish(msg.sec, msg.nanosec, '', (phi, theta_f), (phi_dot, theta_f_dot))
@@ -103,7 +100,7 @@ class ThetaFilterNode(Node):
                                     'rejected_out_of_range': self.rejected_range,
                                     'rejected_future_stamps': self.rejected_future,
                                     'filter_resets': self.filter.resets,
-                                    'repeats': self.repeats}
+                                    'repeats': self._repeat.repeats}
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -38,12 +38,12 @@ from furuta_control.node_support import (
     run_nodes,
 )
 from furuta_core.compensators import Compensator, compensator_from_params
+from furuta_core.contract import RepeatRule, authorises
 from furuta_core.design import gain_from_params
 from furuta_core.errors import InputError
 from furuta_core.loop import actuator_command, period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
 
-BALANCING = 'balancing'
 _PAIRING_DEPTH = 16
 
 
@@ -66,8 +66,7 @@ class FrictionCompensatorNode(Node):
         self.controls = StampCounter(self.period_ns)
         self.rejected = 0
         self.rejected_future = 0
-        self.repeats = 0
-        self._last_ns = -1
+        self._repeat_rule = RepeatRule()
         self.unpaired = 0
         self.clamped = 0
         self.overruns = 0
@@ -91,9 +90,8 @@ class FrictionCompensatorNode(Node):
 
     def _repeat(self, stamp_ns: int) -> bool:
         """Lockstep resent a sample already answered: repeat the last outputs, no step."""
-        if stamp_ns != self._last_ns:
+        if not self._repeat_rule.is_repeat(stamp_ns):
             return False
-        self.repeats += 1
         self._cmd.republish()
         self._est.republish()
         return True
@@ -154,7 +152,7 @@ class FrictionCompensatorNode(Node):
     def _compute(self, stamp_ns: int, msg: JointSample, x: list[float], u_bar: float,
                  supervisor_state: str) -> None:
         started = time.perf_counter()
-        enabled = supervisor_state == BALANCING
+        enabled = authorises(supervisor_state)
         try:
             if not math.isfinite(u_bar):
                 raise InputError(f'u_bar is not finite: {u_bar}')
@@ -172,7 +170,7 @@ class FrictionCompensatorNode(Node):
 
     def _publish(self, msg: JointSample, supervisor_state: str, u: float, f_hat: float
                  ) -> None:
-        self._last_ns = msg.stamp_ns
+        self._repeat_rule.answer(msg.stamp_ns)
         self._cmd.publish(msg.sec, msg.nanosec, supervisor_state, effort=(u,))
         estimate = f_hat if math.isfinite(f_hat) else 0.0
         self._est.publish(msg.sec, msg.nanosec, '', effort=(estimate,))
@@ -185,7 +183,8 @@ class FrictionCompensatorNode(Node):
             'controls': self.controls.received, 'dropped_controls': self.controls.dropped,
             'unpaired': self.unpaired, 'rejected_non_finite': self.rejected,
             'rejected_future_stamps': self.rejected_future,
-            'clamped': self.clamped, 'overruns': self.overruns, 'repeats': self.repeats,
+            'clamped': self.clamped, 'overruns': self.overruns,
+            'repeats': self._repeat_rule.repeats,
             'observer_state': self.compensator.observer_state,
         }
 

@@ -60,16 +60,15 @@ from furuta_control.node_support import (
     ns_to_stamp,
     run_nodes,
 )
+from furuta_core.contract import JOINTS, authorises
 from furuta_core.errors import InputError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram
 
-JOINTS = ['arm', 'pendulum']
 #: lockstep: resend a sample that got no command for this long (s, wall time)
 RETRY_S = 0.1
-BALANCING = 'balancing'
 #: Stamps of the newest samples published, for "did I issue this sample?" (the driver's
 #: STAMP_MEMORY); a command also has to be within command_timeout of the newest sample.
 ISSUED_MEMORY = 256
@@ -284,7 +283,7 @@ class SimulatorNode(Node):
                 self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
             return
         self.commands.add(stamp_ns)
-        if msg.frame_id != BALANCING:
+        if not authorises(msg.frame_id):
             if u != 0.0:
                 self.disabled_commands += 1
             u = 0.0

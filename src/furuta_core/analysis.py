@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .contract import sample_steps_array
 from .errors import InputError
 
 FloatArray = NDArray[np.float64]
@@ -182,7 +183,7 @@ def stamp_gaps(stamps_ns: NDArray[np.int64], period_ns: int) -> StampGaps:
         return StampGaps(0, 0, 0, 0, 0, 0, 0, None, None)
     unique = np.unique(stamps)
     first, last = int(unique[0]), int(unique[-1])
-    steps = np.rint((unique - first) / period_ns).astype(np.int64)
+    steps = sample_steps_array(unique - first, period_ns)
     off_grid = int(np.count_nonzero(np.abs(unique - first - steps * period_ns)
                                     > period_ns // 4))
     expected = int(steps[-1]) + 1

@@ -18,9 +18,10 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from furuta_bringup.graph import BringupError, GraphRun, RunOptions
-from furuta_bringup.recorder_node import LOOP_TOPICS, repair_bag
 from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
+from furuta_bringup.recorder_node import repair_bag
 from furuta_core.closed_loop import ClosedLoop, resolve_all
+from furuta_core.contract import LOOP_TOPICS
 from furuta_core.rig import EPOCH_NS
 
 pytestmark = pytest.mark.graph

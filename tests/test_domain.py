@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from furuta_bringup.cli import CliError, choose_domain
-from furuta_bringup.launcher import RANDOM_DOMAINS
+from furuta_bringup.launcher import RANDOM_DOMAINS, choose_domain
+from furuta_core.errors import ParameterError
 
 
 def test_without_an_explicit_id_the_domain_is_random_and_never_0(
@@ -23,5 +23,5 @@ def test_an_explicit_domain_id_wins(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv('ROS_DOMAIN_ID', '201')
     assert choose_domain(None) == 201
     assert choose_domain(7) == 7
-    with pytest.raises(CliError, match='outside 0..232'):
+    with pytest.raises(ParameterError, match='outside 0..232'):
         choose_domain(233)

@@ -742,8 +742,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """The ``furuta bench`` command."""
-    from furuta_bringup.cli import choose_domain
     from furuta_bringup.graph import BringupError, check_params_files, parse_sets
+    from furuta_bringup.launcher import choose_domain
     from furuta_core.errors import FurutaError
 
     if args.duration < 3.0:

@@ -7,7 +7,7 @@ import json
 import math
 import os
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,8 +28,9 @@ class CliError(Exception):
 def cmd_design(args: argparse.Namespace) -> int:
     """Print A, B, L, the closed-loop poles, K and its SPR margin."""
     from furuta_core.design import design_report
+    from furuta_core.params import node_overrides
 
-    overrides = _file_overrides(args.params)
+    overrides = node_overrides(args.params or ())
     compensator = dict(overrides.get('friction_compensator', {}))
     if args.uncertainty is not None:
         compensator['lugre.spr_uncertainty'] = args.uncertainty
@@ -58,32 +59,6 @@ def cmd_design(args: argparse.Namespace) -> int:
     print(f'nonlinear model linearisation max relative error vs (2): '
           f'{report["linearization_max_rel_error"]:.2e}')
     return 0
-
-
-def _file_overrides(paths: Sequence[str] | None) -> dict[str, dict[str, Any]]:
-    from furuta_core.params import check_params_file, read_params_file
-
-    merged: dict[str, dict[str, Any]] = {}
-    for path in paths or ():
-        check_params_file(path)
-        for node, values in read_params_file(path).items():
-            if node == '/**':
-                for name in ('simulator', 'theta_filter', 'controller', 'friction_compensator'):
-                    merged.setdefault(name, {}).update(values)
-            else:
-                merged.setdefault(node, {}).update(values)
-    return merged
-
-
-def _known_only(overrides: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Drop entries a node does not declare but a shared ``/**`` section may carry."""
-    from furuta_core.params import NODE_SPECS
-
-    out: dict[str, dict[str, Any]] = {}
-    for node, values in overrides.items():
-        names = {s.name for s in NODE_SPECS.get(node, ())}
-        out[node] = {k: v for k, v in values.items() if k in names}
-    return out
 
 
 # --- params -----------------------------------------------------------------------------
@@ -118,10 +93,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     """Run the ROS-free closed loop for each compensator and print Table 1 style stats."""
     from furuta_bringup.graph import parse_sets
     from furuta_core.closed_loop import STATE_CODES, simulate
+    from furuta_core.params import node_overrides
     from furuta_core.supervisor import SupervisorState
 
     methods = METHODS if args.compensator == 'all' else (args.compensator,)
-    base = _known_only(_file_overrides(args.params))
+    base = node_overrides(args.params or ())
     for node, values in parse_sets(args.set or []).items():
         base.setdefault(node, {}).update(values)
     rows = []
@@ -157,27 +133,6 @@ def _num(v: float) -> str:
 
 # --- run (the node graph) -------------------------------------------------------------
 
-def choose_domain(domain_id: int | None) -> int:
-    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a random one.
-
-    The random one comes from the OS's randomness, in 1..101 (never 0, everyone's default).
-    Discovery is kept on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the
-    environment already says otherwise.
-    """
-    from furuta_bringup.launcher import random_domain_id
-
-    if domain_id is None:
-        env = os.environ.get('ROS_DOMAIN_ID', '')
-        domain_id = int(env) if env.isdigit() else random_domain_id()
-    if not 0 <= domain_id <= 232:
-        raise CliError(f'--domain-id {domain_id} is outside 0..232')
-    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    print(f'ROS_DOMAIN_ID={domain_id}, discovery range '
-          f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', file=sys.stderr)
-    return domain_id
-
-
 #: furuta run shows a progress line on a terminal for runs longer than this (s of samples)
 PROGRESS_AFTER_S = 3.0
 
@@ -193,7 +148,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_params_files,
         parse_sets,
     )
-    from furuta_bringup.launcher import Interrupted, signal_name
+    from furuta_bringup.launcher import Interrupted, choose_domain, signal_name
 
     # refused before anything starts: exit 2, one line naming file, node and parameter
     check_params_files(args.params or ())

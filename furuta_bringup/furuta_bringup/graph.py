@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import psutil
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -196,14 +197,9 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
 
 def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """Every node's parameter values for this run (paper.yaml, --params files, --set)."""
-    from furuta_core.params import NODE_SPECS, read_params_file, resolve
+    from furuta_core.params import NODE_SPECS, node_overrides, resolve
 
-    merged: dict[str, dict[str, Any]] = {}
-    for path in opts.params:
-        for node, values in read_params_file(path).items():
-            targets = NODE_MODULES if node == '/**' else (node,)
-            for target in targets:
-                merged.setdefault(target, {}).update(values)
+    merged = node_overrides(opts.params)
     base = {'simulator': {'mode': opts.mode, 'duration': float(opts.duration)},
             'driver': {'port': opts.port},
             'friction_compensator': {'method': opts.compensator}}
@@ -433,24 +429,20 @@ def _file_size_limit(limit: int) -> Callable[[], None]:
 
 
 def process_cpu_seconds(pid: int) -> float:
-    """User + system CPU time (s) of a process and its reaped children, from /proc."""
+    """User + system CPU time (s) of a process and its reaped children; NaN once it is gone."""
     try:
-        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
-    except OSError:
+        times = psutil.Process(pid).cpu_times()
+    except psutil.Error:
         return math.nan
-    ticks = os.sysconf('SC_CLK_TCK')
-    return sum(int(f) for f in fields[11:15]) / ticks
+    return times.user + times.system + times.children_user + times.children_system
 
 
 def process_rss_mb(pid: int) -> float:
-    """Resident memory (MiB) of a process, from /proc."""
+    """Resident memory (MiB) of a process; NaN once it is gone."""
     try:
-        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-            if line.startswith('VmRSS:'):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return math.nan
+        return float(psutil.Process(pid).memory_info().rss) / 2**20
+    except psutil.Error:
+        return math.nan
 
 
 @dataclass

@@ -25,6 +25,8 @@ import threading
 from collections.abc import Callable
 from pathlib import Path
 
+from furuta_core.errors import ParameterError
+
 #: The signals a launcher answers by stopping its graph; exit code 128 + the signal number.
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
@@ -150,3 +152,22 @@ def repair_if_unclosed(bag: str | Path) -> int | None:
     from furuta_bringup.recorder_node import repair_bag
 
     return repair_bag(path)
+
+
+def choose_domain(domain_id: int | None) -> int:
+    """The run's ROS_DOMAIN_ID: --domain-id, else the environment's, else a random one.
+
+    The random one comes from the OS's randomness, in 1..101 (never 0, everyone's default).
+    Discovery is kept on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) unless the
+    environment already says otherwise.
+    """
+    if domain_id is None:
+        env = os.environ.get('ROS_DOMAIN_ID', '')
+        domain_id = int(env) if env.isdigit() else random_domain_id()
+    if not 0 <= domain_id <= 232:
+        raise ParameterError(f'--domain-id {domain_id} is outside 0..232')
+    os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    print(f'ROS_DOMAIN_ID={domain_id}, discovery range '
+          f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', file=sys.stderr)
+    return domain_id

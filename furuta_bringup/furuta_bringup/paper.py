@@ -100,15 +100,9 @@ def _with_seed(sets: Mapping[str, Mapping[str, Any]], seed: int) -> dict[str, di
 
 def _preset_context(params: Sequence[str]) -> dict[str, Any]:
     """The plant the runs used: friction law and levels, drift, sensor noise (from files)."""
-    from furuta_core.params import read_params_file, resolve
+    from furuta_core.params import node_overrides, resolve
 
-    sim: dict[str, Any] = {}
-    for path in params:
-        tree = read_params_file(path)
-        sim.update(tree.get('/**', {}))
-        sim.update(tree.get('simulator', {}))
-    names = {s for s in resolve('simulator')}
-    values = resolve('simulator', {k: v for k, v in sim.items() if k in names})
+    values = resolve('simulator', node_overrides(params).get('simulator', {}))
     return {k: values[k] for k in sorted(values)
             if k.startswith(('friction.', 'sensors.', 'plant.'))}
 
@@ -344,7 +338,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """The ``furuta paper`` command."""
-    from furuta_bringup.cli import choose_domain
+    from furuta_bringup.launcher import choose_domain
 
     params = [str(preset_path(args.preset)), *(args.params or [])]
     # refused before anything starts (FurutaError: exit 2, one line)

@@ -28,12 +28,12 @@ SCHEMES = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 
 def _base(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     """Per-node overrides: the preset, then --params files, then --set."""
-    from furuta_bringup.cli import _file_overrides, _known_only
     from furuta_bringup.graph import parse_sets
     from furuta_bringup.paper import preset_path
+    from furuta_core.params import node_overrides
 
     files = [str(preset_path(args.preset))] if args.preset else []
-    base = _known_only(_file_overrides([*files, *(args.params or [])]))
+    base = node_overrides([*files, *(args.params or [])])
     for node, values in parse_sets(args.set or []).items():
         base.setdefault(node, {}).update(values)
     return base

@@ -12,7 +12,7 @@ import difflib
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -470,6 +470,24 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         else:
             nodes.setdefault(node, {}).update(values)
     return {name: {**common, **values} for name, values in nodes.items()} | {ALL_NODES: common}
+
+
+def node_overrides(paths: Iterable[str | Path]) -> dict[str, dict[str, Any]]:
+    """What the parameter files ``paths`` give each node, later files winning: the node's own
+    entries over the ``/**`` ones, only the parameters the node declares (a ``/**`` entry is
+    for whichever nodes declare it). Each file is checked first (:func:`check_params_file`).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for path in paths:
+        check_params_file(path)
+        tree = read_params_file(path)
+        common = tree.get(ALL_NODES, {})
+        for node, specs in NODE_SPECS.items():
+            names = {s.name for s in specs}
+            picked = {k: v for k, v in {**common, **tree.get(node, {})}.items() if k in names}
+            if picked:
+                out.setdefault(node, {}).update(picked)
+    return out
 
 
 def check_params_file(path: str | Path) -> None:

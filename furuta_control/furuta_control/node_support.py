@@ -120,8 +120,11 @@ class ParameterBinding:
     """Declares a node's parameters once and keeps a validated, frozen snapshot of them.
 
     ``build(values)`` turns the full value dict into the node's typed config and raises
-    ParameterError for combinations that are wrong together; a runtime change is refused
-    with that reason and nothing of it is applied. Accepted changes reach ``on_change``.
+    ParameterError for combinations that are wrong together. A runtime change is validated
+    and built in the on-set callback, which refuses it with that reason (nothing of it is
+    applied); an accepted one is applied in the post-set callback, once rclpy has stored
+    the values, and reaches ``on_change`` there (as ros2/demos: validate in on-set, act in
+    post-set).
     """
 
     def __init__(self, node: Node, kind: str, build: Callable[[Mapping[str, ParamValue]], Any],
@@ -144,7 +147,9 @@ class ParameterBinding:
             values[name] = spec.validate([] if raw is None else _plain(raw))
         self.values: Mapping[str, ParamValue] = values
         self.config = self._checked_build(values)
+        self._accepted: tuple[dict[str, ParamValue], Any] | None = None
         node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
 
     def _checked_build(self, values: Mapping[str, ParamValue]) -> Any:
         """``build(values)``; any exception other than a FurutaError (a defect of the core:
@@ -181,12 +186,18 @@ class ParameterBinding:
                         traceback.format_exception(cause)))
             else:
                 self._node.get_logger().warn(f'parameter change refused: {exc}')
+            self._accepted = None
             return SetParametersResult(successful=False, reason=str(exc))
-        self.values = candidate
-        self.config = config
-        if self._on_change is not None:
-            self._on_change(config, candidate)
+        self._accepted = (candidate, config)
         return SetParametersResult(successful=True)
+
+    def _post_set(self, _params: list[Parameter]) -> None:
+        accepted, self._accepted = self._accepted, None
+        if accepted is None:
+            return
+        self.values, self.config = accepted
+        if self._on_change is not None:
+            self._on_change(self.config, self.values)
 
 
 def _plain(value: Any) -> ParamValue:

@@ -689,6 +689,54 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     return lines
 
 
+def machine() -> dict[str, Any]:
+    """What the figures were measured on: CPU model and count, kernel, Python, load."""
+    import platform
+
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                model = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {'cpu_model': model, 'cpus': os.cpu_count(), 'kernel': platform.release(),
+            'python': platform.python_version(), 'load_average': list(os.getloadavg())}
+
+
+def markdown_lines(doc: Mapping[str, Any]) -> list[str]:
+    """The short table of the docs: the graph beside its two floors, and where it ran."""
+    m = doc['machine']
+    end = doc['machine_end']['load_average'][0]
+    load = f'{m["load_average"][0]:.1f} at the start, {end:.1f} at the end'
+    lines = [f'`{doc["command"]}` on {m["cpus"]} x {m["cpu_model"]}, Linux {m["kernel"]}, '
+             f'Python {m["python"]}, load {load}, {doc["date"]}; '
+             f'{doc["duration_s"]:g} s realtime per configuration, compensator '
+             f'{doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
+             f'{"realtime preset" if doc.get("realtime") else "default scheduling"}.', '',
+             '| configuration | latency p50 / p99 us | misses | CPU us per sample '
+             '| bare chain p50 / p99 us | chain misses | chain CPU us per sample '
+             '| graph / chain CPU | timer floor p99 us |',
+             '|---|---|---|---|---|---|---|---|---|']
+    for r in doc['configurations']:
+        c = r.get('chain') or {}
+        label = f'{r["deploy"]}, {r["executor"]}' + (', viewer' if r.get('viewer') else '')
+        lines.append(
+            f'| {label} | {_f(r["latency_p50_us"])} / {_f(r["latency_p99_us"])} '
+            f'| {_f(100 * r["miss_fraction"], ".1f")} % | {_f(r["cpu_us_per_sample"])} '
+            f'| {_f(c.get("latency_p50_us"))} / {_f(c.get("latency_p99_us"))} '
+            f'| {_f(100 * c["miss_fraction"], ".1f") if "miss_fraction" in c else "-"} % '
+            f'| {_f(c.get("cpu_us_per_sample"))} | {_f(r.get("cpu_ratio_to_chain"), ".2f")} '
+            f'| {_f(r["floor_p99_us"])} |')
+    if doc['lockstep']:
+        lines += ['', '| lockstep | speed (x real time) | CPU us per sample |', '|---|---|---|']
+        for r in doc['lockstep']:
+            lines.append(f'| {r["deploy"]}, {r["executor"]} | {_f(r["speed"], ".2f")} '
+                         f'| {_f(r["cpu_us_per_sample"])} |')
+    return lines
+
+
 # --- the command ----------------------------------------------------------------------
 
 def _choices(value: str, all_values: Iterable[str]) -> list[str]:
@@ -701,6 +749,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         'bench', help='measure the 1 kHz loop in realtime: latency, misses, drops, CPU, memory',
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--json', action='store_true', help='print the result as JSON')
+    p.add_argument('--markdown', action='store_true',
+                   help='print the short table of docs/performance.md (the graph beside its '
+                        'floors, with the machine it ran on)')
     p.add_argument('--deploy', choices=(*DEPLOYS, 'both'), default='both',
                    help='node deployment(s) (default: %(default)s)')
     p.add_argument('--executor', choices=(*EXECUTORS, 'both'), default=DEFAULT_EXECUTOR,
@@ -755,6 +806,7 @@ def run(args: argparse.Namespace) -> int:
     choose_domain(args.domain_id)
     deploys = _choices(args.deploy, DEPLOYS)
     executors = _choices(args.executor, EXECUTORS)
+    started = machine()
     with tempfile.TemporaryDirectory(prefix='furuta-bench-') as tmp:
         work = Path(args.log_dir) if args.log_dir else Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -787,9 +839,15 @@ def run(args: argparse.Namespace) -> int:
            'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
            'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,
-           'budgets': check_budgets(rows, lockstep), 'viewer_ratios': viewer_ratios(rows)}
+           'budgets': check_budgets(rows, lockstep), 'viewer_ratios': viewer_ratios(rows),
+           'machine': started, 'machine_end': machine(),
+           'date': time.strftime('%Y-%m-%d %H:%M %Z'),
+           'command': ' '.join(['furuta', *sys.argv[1:]]) if sys.argv[1:2] == ['bench']
+           else 'furuta bench'}
     if args.json:
         print(json.dumps(_jsonable(doc), indent=2))
+    elif args.markdown:
+        print('\n'.join(markdown_lines(doc)))
     else:
         print('\n'.join(report_lines(doc)))
     return 0

@@ -126,3 +126,27 @@ def test_drops_skip_values_that_are_not_counts() -> None:
                'theta_filter': report('theta_filter', dropped='nan'),
                'recorder': report('recorder', **{'/state.gaps': 'x', '/command.gaps': 3})}
     assert bench.drops_from(reports) == {'command@recorder': 3}
+
+
+def test_the_markdown_table_puts_the_graph_beside_its_floors_and_names_the_machine() -> None:
+    floor = {'floor_p50_us': 50.0, 'floor_p99_us': 300.0, 'floor_p999_us': 900.0,
+             'floor_max_us': 2000.0, 'floor_overrun_fraction': 0.002}
+    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    row['chain'] = {'latency_p50_us': 120.0, 'latency_p99_us': 700.0, 'miss_fraction': 0.01,
+                    'cpu_us_per_sample': 300.0}
+    row['cpu_ratio_to_chain'] = 1.5
+    here = bench.machine()
+    doc = {'duration_s': 10.0, 'compensator': 'lugre', 'record': True, 'realtime': False,
+           'configurations': [row], 'machine': here, 'machine_end': here,
+           'date': '2026-12-16 10:00 UTC', 'command': 'furuta bench --markdown',
+           'lockstep': [{'deploy': 'composed', 'executor': 'events', 'speed': 2.5,
+                         'cpu_us_per_sample': 400.0}]}
+    lines = bench.markdown_lines(doc)
+    assert str(here['cpus']) in lines[0] and here['kernel'] in lines[0]
+    assert '`furuta bench --markdown`' in lines[0]
+    graph = next(line for line in lines if line.startswith('| composed, events'))
+    cells = [c.strip() for c in graph.strip('|').split('|')]
+    assert cells == ['composed, events', '300 / 900', '0.2 %', '450', '120 / 700', '1.0 %',
+                     '300', '1.50', '300']
+    assert '| composed, events | 2.50 | 400 |' in lines
+    assert all(line.count('|') in (0, 4, 10) for line in lines)

@@ -30,7 +30,8 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
     downstream: list[Node] = [RecorderNode()] if options.record else []
     downstream += [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode()]
     if options.driver == 'hw':
-        from furuta_hw.driver_node import DriverNode
+        from furuta_hw.driver_node import DriverNode, prefer_short_switch_interval
+        prefer_short_switch_interval()      # as the driver's own main() does
         source: Node = DriverNode()
     else:
         source = SimulatorNode()

@@ -23,7 +23,6 @@ import signal
 import struct
 import sys
 import threading
-import time
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
@@ -59,6 +58,7 @@ from furuta_core.params import (
     paper_defaults,
 )
 from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
+from furuta_core.timing import StampCounter as StampCounter  # the nodes import it from here
 
 #: Control path: best effort, keep last, small depth (design: drops are counted, not hidden).
 CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -204,39 +204,6 @@ def stamp_to_ns(stamp: TimeMsg) -> int:
 def ns_to_stamp(ns: int) -> TimeMsg:
     """Integer ns -> builtin_interfaces/Time."""
     return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
-class StampCounter:
-    """Counts messages of one topic and the samples lost between them (stamp gaps)."""
-
-    def __init__(self, period_ns: int) -> None:
-        self.period_ns = period_ns
-        self.received = 0
-        self.dropped = 0
-        self.out_of_order = 0
-        self.last_ns: int | None = None
-        self._window_start = time.monotonic()
-        self._window_count = 0
-
-    def add(self, stamp_ns: int) -> None:
-        """Record one message with header stamp ``stamp_ns``."""
-        self.received += 1
-        self._window_count += 1
-        if self.last_ns is not None:
-            gap = round((stamp_ns - self.last_ns) / self.period_ns)
-            if gap > 1:
-                self.dropped += gap - 1
-            elif gap < 1:
-                self.out_of_order += 1
-        if self.last_ns is None or stamp_ns > self.last_ns:
-            self.last_ns = stamp_ns
-
-    def rate(self) -> float:
-        """Messages per second (wall) since the previous call."""
-        now = time.monotonic()
-        rate = self._window_count / max(now - self._window_start, 1e-9)
-        self._window_start, self._window_count = now, 0
-        return rate
 
 
 # --- JointState from its CDR bytes ---------------------------------------------------

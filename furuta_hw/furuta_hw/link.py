@@ -7,6 +7,13 @@ then reads with ``select`` + ``os.read`` (one call returns every frame that has 
 and writes without blocking: a frame that cannot be written at once is dropped and
 counted, so a stalled board never blocks the caller. Every failure is one of the
 :class:`DriverError` types below, with a message naming the port and what to do.
+
+Threads: one thread reads (:meth:`BoardLink.read`, :meth:`BoardLink.handshake`), any
+thread may send, close or ask for the counters. One lock guards the port, its file
+descriptor, the decoder and the counters; the wait for data (``select``) runs outside it,
+and a read finds out under it whether the port was closed (or closed and opened again:
+the descriptor number may have been reused) while it waited: then LinkLost, never a read
+of someone else's file.
 """
 
 from __future__ import annotations
@@ -89,7 +96,9 @@ class BoardLink:
         self._clock_ns = clock_ns
         self._serial: serial.Serial | None = None
         self._fd = -1
-        self._write_lock = threading.Lock()
+        #: +1 at every open and close: a read that waited on a descriptor checks it
+        self._generation = 0
+        self._lock = threading.Lock()
         self.decoder = StreamDecoder()
         self._pending: list[Frame] = []
         self._past = [0, 0, 0, 0, 0]  # frames_ok, framing, crc, malformed, discarded (closed)
@@ -119,23 +128,31 @@ class BoardLink:
             ser.set_low_latency_mode(True)   # FTDI/USB serial; ptys and CDC-ACM refuse it
         except (OSError, ValueError, AttributeError, NotImplementedError):
             pass
-        self._serial = ser
-        self._fd = ser.fileno()
-        self.decoder = StreamDecoder()
-        self._pending = []
+        with self._lock:
+            self._serial = ser
+            self._fd = ser.fileno()
+            self._generation += 1
+            self.decoder = StreamDecoder()
+            self._pending = []
 
     def close(self) -> None:
-        """Close the port (idempotent); the decoder's counts are kept in the totals."""
-        ser, self._serial = self._serial, None
-        if ser is None:
-            return
-        self._bank()
-        self.decoder = StreamDecoder()
-        self._fd = -1
-        try:
-            ser.close()
-        except (serial.SerialException, OSError):
-            pass
+        """Close the port (idempotent, any thread); the decoder's counts go to the totals.
+
+        Under the lock: no write is half done on the descriptor when it closes, and a read
+        waiting on it sees the change (LinkLost).
+        """
+        with self._lock:
+            ser, self._serial = self._serial, None
+            if ser is None:
+                return
+            self._bank()
+            self.decoder = StreamDecoder()
+            self._fd = -1
+            self._generation += 1
+            try:
+                ser.close()
+            except (serial.SerialException, OSError):
+                pass
 
     # --- session --------------------------------------------------------------------
 
@@ -148,14 +165,15 @@ class BoardLink:
         SAMPLE frames of an earlier session are ignored; frames after the HELLO_ACK are
         kept for the next :meth:`read`.
         """
-        ser = self._require()
-        try:
-            ser.reset_input_buffer()
-        except (serial.SerialException, OSError) as exc:
-            raise LinkLost(f'serial port {self.port} failed: {exc}') from None
-        self.decoder.reset()
-        self._bank()
-        self._pending = []
+        with self._lock:
+            ser = self._require()
+            try:
+                ser.reset_input_buffer()
+            except (serial.SerialException, OSError) as exc:
+                raise LinkLost(f'serial port {self.port} failed: {exc}') from None
+            self.decoder.reset()
+            self._bank()
+            self._pending = []
         for _ in range(tries):
             self._write(b'\x00' + encode(hello))
             deadline = time.monotonic() + reply_timeout
@@ -172,8 +190,10 @@ class BoardLink:
                                               counts_per_rev=counts_per_rev)
                     except ProtocolError as exc:
                         raise BoardRefused(f'board on {self.port} refused: {exc}') from None
-                    self._pending = frames[i + 1:]
-                    self.decoder.reset_stats()  # garbage before the session is not an error
+                    with self._lock:
+                        self._pending = frames[i + 1:]
+                        # garbage before the session is not an error
+                        self.decoder.reset_stats()
                     return ack
         raise HandshakeError(
             f'no HELLO_ACK from {self.port} at {self.baud} bit/s after {tries} HELLOs '
@@ -187,28 +207,43 @@ class BoardLink:
 
         Raises LinkLost when the device has gone.
         """
-        if self._pending:
-            frames, self._pending = self._pending, []
-            return frames, self._clock_ns()
+        with self._lock:
+            if self._pending:
+                frames, self._pending = self._pending, []
+                return frames, self._clock_ns()
         return self._read_raw(timeout)
 
     def _read_raw(self, timeout: float) -> tuple[list[Frame], int]:
-        fd = self._fd
+        with self._lock:
+            fd, generation = self._fd, self._generation
         if fd < 0:
             raise LinkLost(f'serial port {self.port} is closed')
         try:
             ready, _, _ = select.select([fd], [], [], timeout)
+        except (OSError, ValueError) as exc:
+            self._raise_if_closed(generation)
+            raise LinkLost(f'serial port {self.port} failed: {exc}') from None
+        with self._lock:
+            if generation != self._generation:
+                raise LinkLost(f'serial port {self.port} is closed')
             if not ready:
                 return [], self._clock_ns()
-            data = os.read(fd, 4096)
-        except BlockingIOError:
-            return [], self._clock_ns()
-        except (OSError, ValueError) as exc:
-            raise LinkLost(f'serial port {self.port} failed: {exc}') from None
-        arrival = self._clock_ns()
-        if not data:
-            raise LinkLost(f'serial port {self.port} was disconnected (hang-up)')
-        return self.decoder.feed(data), arrival
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                return [], self._clock_ns()
+            except (OSError, ValueError) as exc:
+                raise LinkLost(f'serial port {self.port} failed: {exc}') from None
+            arrival = self._clock_ns()
+            if not data:
+                raise LinkLost(f'serial port {self.port} was disconnected (hang-up)')
+            return self.decoder.feed(data), arrival
+
+    def _raise_if_closed(self, generation: int) -> None:
+        """LinkLost 'closed' if the port was closed while select waited (EBADF then)."""
+        with self._lock:
+            if generation != self._generation:
+                raise LinkLost(f'serial port {self.port} is closed') from None
 
     def send(self, frame: Frame) -> bool:
         """Write one frame without blocking; False if it was dropped (buffer full).
@@ -218,7 +253,7 @@ class BoardLink:
         return self._write(encode(frame))
 
     def _write(self, data: bytes) -> bool:
-        with self._write_lock:
+        with self._lock:
             fd = self._fd
             if fd < 0:
                 raise LinkLost(f'serial port {self.port} is closed')
@@ -228,11 +263,11 @@ class BoardLink:
                 n = 0
             except OSError as exc:
                 raise LinkLost(f'serial port {self.port} failed: {exc}') from None
-        if n < len(data):
-            self.send_overruns += 1
-            return False
-        self.frames_sent += 1
-        return True
+            if n < len(data):
+                self.send_overruns += 1
+                return False
+            self.frames_sent += 1
+            return True
 
     def _require(self) -> serial.Serial:
         if self._serial is None:
@@ -242,7 +277,7 @@ class BoardLink:
     # --- counters -------------------------------------------------------------------
 
     def _bank(self) -> None:
-        """Move the decoder's counts into the totals and zero them."""
+        """Move the decoder's counts into the totals and zero them (lock held)."""
         s = self.decoder.stats()
         for i, v in enumerate((s.frames_ok, s.framing_errors, s.crc_errors, s.malformed,
                                s.bytes_discarded)):
@@ -251,8 +286,9 @@ class BoardLink:
 
     def stats(self) -> DecoderStats:
         """Decoder counters over every session of this link (bytes_received: this one)."""
-        s = self.decoder.stats()
-        p = self._past
+        with self._lock:
+            s = self.decoder.stats()
+            p = list(self._past)
         return DecoderStats(frames_ok=p[0] + s.frames_ok, framing_errors=p[1] + s.framing_errors,
                             crc_errors=p[2] + s.crc_errors, malformed=p[3] + s.malformed,
                             bytes_received=s.bytes_received,

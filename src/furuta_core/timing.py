@@ -1,4 +1,4 @@
-"""Timing instrumentation that stays in the nodes: a fixed-bin latency histogram.
+"""Timing instrumentation that stays in the nodes: a latency histogram, a stamp-gap counter.
 
 Adding a value is O(1) and allocation-free, so the simulator/driver can record the
 latency of every sample at 1 kHz and report p50/p99/p99.9/max in /diagnostics.
@@ -9,6 +9,7 @@ is kept separately).
 from __future__ import annotations
 
 import math
+import time
 
 BIN_US = 10.0
 BINS = 1000
@@ -65,3 +66,36 @@ class Histogram:
         self.count = 0
         self.max_us = 0.0
         self.total_us = 0.0
+
+
+class StampCounter:
+    """Counts messages of one topic and the samples lost between them (stamp gaps)."""
+
+    def __init__(self, period_ns: int) -> None:
+        self.period_ns = period_ns
+        self.received = 0
+        self.dropped = 0
+        self.out_of_order = 0
+        self.last_ns: int | None = None
+        self._window_start = time.monotonic()
+        self._window_count = 0
+
+    def add(self, stamp_ns: int) -> None:
+        """Record one message with header stamp ``stamp_ns``."""
+        self.received += 1
+        self._window_count += 1
+        if self.last_ns is not None:
+            gap = round((stamp_ns - self.last_ns) / self.period_ns)
+            if gap > 1:
+                self.dropped += gap - 1
+            elif gap < 1:
+                self.out_of_order += 1
+        if self.last_ns is None or stamp_ns > self.last_ns:
+            self.last_ns = stamp_ns
+
+    def rate(self) -> float:
+        """Messages per second (wall) since the previous call."""
+        now = time.monotonic()
+        rate = self._window_count / max(now - self._window_start, 1e-9)
+        self._window_start, self._window_count = now, 0
+        return rate

@@ -298,7 +298,7 @@ def test_driver_survives_a_raising_command_callback_and_commands_0(
         def frame_raising(*_args: Any) -> Any:
             raised_at.append(len(sent))
             raise RuntimeError('injected failure')
-        monkeypatch.setattr(node, '_command_frame', frame_raising)
+        monkeypatch.setattr(node.session, '_command_frame', frame_raising)
         cmd.publish(command(stamps[-1], 2.0))
         assert harness.spin_until(lambda: node._guard.errors == 1)
         # the safe reaction: the very next frame is a stop (0 V, amplifier disabled)

@@ -2,7 +2,8 @@
 
 1. `furuta_core` never imports rclpy: checked statically (ast: import statements and
    importlib calls with a literal name) and at run time (importing every module of the
-   package in a fresh interpreter leaves rclpy out of sys.modules).
+   package in a fresh interpreter leaves rclpy out of sys.modules). The same for the
+   driver's ROS-free core in `furuta_hw` (HW_CORE: the board session and what it uses).
 2. The six packages build with colcon as a ROS 2 workspace would: `colcon build` over the
    repository root finds exactly them, installs every executable under
    install/<pkg>/lib/<pkg>/ (where `ros2 run` looks), registers every package in the ament
@@ -48,6 +49,10 @@ EXECUTABLES = {
 
 #: rclpy itself, and our ROS packages (they all import rclpy).
 FORBIDDEN_IN_CORE = ('rclpy',) + tuple(p for p in PACKAGES if p != 'furuta_core')
+
+#: furuta_hw's modules that must stay ROS-free: the board session under the driver node
+#: and everything it is built from (unit-tested without ROS: tests/hw/test_session.py).
+HW_CORE = ('session', 'link', 'protocol', 'calibration', 'sample_clock')
 
 #: Calls whose first argument, when a string literal, names a module to import.
 IMPORT_CALLS = {'import_module', '__import__', 'find_spec', 'import_string'}
@@ -188,6 +193,26 @@ def test_every_core_module_imports(core_import_report: dict[str, object]) -> Non
     assert not failed, 'furuta_core modules that do not import:\n' + '\n'.join(
         f'{name}:\n{err}' for name, err in failed.items()
     )
+
+
+@pytest.mark.parametrize('module', HW_CORE)
+def test_hw_core_never_imports_rclpy_statically(module: str) -> None:
+    path = REPO / 'furuta_hw' / 'furuta_hw' / f'{module}.py'
+    offenders = forbidden_imports(path.read_text(), str(path))
+    assert not offenders, f'{path.relative_to(REPO)} must stay ROS-free: {offenders}'
+
+
+def test_hw_core_never_imports_rclpy_at_run_time(tmp_path: Path) -> None:
+    code = ('import importlib, sys\n'
+            f'sys.path[:0] = [{str(REPO / "src")!r}, {str(REPO / "furuta_hw")!r}]\n'
+            f'for name in {HW_CORE!r}:\n'
+            '    importlib.import_module("furuta_hw." + name)\n'
+            '    assert "rclpy" not in sys.modules, name\n'
+            'print("ok")\n')
+    proc = subprocess.run([sys.executable, '-c', code], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300, check=False)
+    assert proc.returncode == 0 and proc.stdout.strip() == 'ok', (
+        f'importing the driver core loaded rclpy (or failed):\n{proc.stderr}')
 
 
 # --- 2. colcon workspace ---------------------------------------------------------------

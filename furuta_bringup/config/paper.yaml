@@ -72,7 +72,6 @@ controller:
     theta_limit: 0.7              # pot range is +-pi/4 = +-0.785 rad
     phi_limit: 3.0
     stale_after: 0.005            # five samples
-    inject_delay: 0.0             # fault injection for tests only
     excitation:                   # PRBS on u_bar for furuta identify; 0 V = off
       amplitude: 0.0
       bit_period: 0.1               # 0.5 V with 0.1 s bits identifies a23 to ~1 %

@@ -108,6 +108,9 @@ class RunOptions:
     foxglove: bool = False
     foxglove_port: int = 8765
     foxglove_host: str = '127.0.0.1'
+    # process name ('composed', 'controller', ...) -> the python module run instead of the
+    # stock one: tests run test-only executables this way (tests/graph/delayed_graph.py)
+    modules: Mapping[str, str] = field(default_factory=dict)
 
 
 def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
@@ -549,6 +552,7 @@ class GraphRun:
         tie = self._tie = self._tie or LauncherTie()
         env = {**tie.child_env(), RUN_TOKEN_ENV: self.token}
         for name, module in targets.items():
+            module = self.opts.modules.get(name, module)
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
             cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,

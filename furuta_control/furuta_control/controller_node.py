@@ -74,7 +74,6 @@ class ControllerNode(Node):
         self.gain = config.gain
         self.supervisor = supervisor or Supervisor(config.supervisor)
         self.excitation = Prbs(config.excitation)
-        self._inject_delay = get_float(self._params.values, 'inject_delay')
         self.period_ns = period_ns(get_float(self._params.values, 'period'))
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
         self.counter = StampCounter(self.period_ns)
@@ -100,7 +99,6 @@ class ControllerNode(Node):
 
     def _on_params(self, config: ControllerConfig, values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor
-        self._inject_delay = get_float(values, 'inject_delay')
         self.excitation = Prbs(config.excitation)
         self._stale_ns = round(config.supervisor.stale_after * 1e9)
 
@@ -134,8 +132,6 @@ class ControllerNode(Node):
         state = self.supervisor.update(x, t)
         u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
                  if state is SupervisorState.BALANCING else 0.0)
-        if self._inject_delay:
-            time.sleep(self._inject_delay)   # deliberate: the instrumentation test's fault
         self._out.publish(msg.sec, msg.nanosec, state.value, effort=(u_bar,))
         self._log_transition()
         elapsed = time.perf_counter() - started

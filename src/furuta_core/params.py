@@ -244,10 +244,7 @@ EXCITATION = (
 CONTROLLER = (PERIOD, *MODEL, *DESIGN,
               ParamSpec('gain', 'float_array', 'explicit L (empty: designed from design.*)',
                         '', -1e4, 1e4, read_only=True, length=4),
-              *SUPERVISOR, *EXCITATION,
-              _f('inject_delay', 'fault injection for tests: sleep this long in every state '
-                 'callback (0: off)', 's', 0.0, 0.1),
-              RELIABLE_PUBLISHER, *REALTIME)
+              *SUPERVISOR, *EXCITATION, RELIABLE_PUBLISHER, *REALTIME)
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,

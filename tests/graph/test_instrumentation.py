@@ -1,14 +1,17 @@
 """The timing instrumentation itself: a controller that is 2 ms late must show as misses.
 
 Realtime, composed (one process: the delayed callback also holds up the simulator's tick,
-the case where a miss is easy to overlook), once with ``controller.inject_delay`` = 2 ms
-and once without; the same on the driver and a board emulator. Only what the delay itself
+the case where a miss is easy to overlook), once with a controller 2 ms late in every
+callback (the test-only graph of ``delayed_graph.py``) and once without; the same on the
+driver and a board emulator. Only what the delay itself
 guarantees is asserted (the delayed run's misses and latency); the undelayed run is a
 figure of the machine and is printed, never compared.
 """
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -19,13 +22,34 @@ from furuta_bringup.graph import GraphRun, RunOptions
 pytestmark = pytest.mark.graph
 
 DELAY = 0.002       # s, twice the sampling period
+HERE = Path(__file__).resolve().parent
+#: the composed process runs the test-only graph with the delayed controller
+DELAYED = {'composed': 'delayed_graph'}
+#: delayed_graph.DELAY_ENV: the delay of its controller (s)
+DELAY_ENV = 'FURUTA_TEST_CONTROLLER_DELAY'
+
+
+@pytest.fixture(autouse=True)
+def environment(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """The run's processes find delayed_graph (GraphRun passes this environment on), and
+    whatever set_delay sets is undone after the test."""
+    monkeypatch.setenv('PYTHONPATH', os.pathsep.join(
+        [str(HERE), *filter(None, [os.environ.get('PYTHONPATH')])]))
+    monkeypatch.setenv(DELAY_ENV, '0')
+    yield
+
+
+def set_delay(delay: float) -> None:
+    """The delay of the next run's controller (s), through its environment."""
+    os.environ[DELAY_ENV] = repr(delay)
 
 
 def realtime_run(delay: float) -> dict[str, dict[str, float]]:
     """3 s of realtime sampling; the last diagnostics of the simulator and the controller."""
+    set_delay(delay)
     opts = RunOptions(compensator='none', mode='realtime', deploy='composed', duration=3.0,
-                      watch_loop=False, timeout=60.0,
-                      sets={'controller': {'inject_delay': delay, 'stale_after': 0.1}})
+                      watch_loop=False, timeout=60.0, modules=DELAYED,
+                      sets={'controller': {'stale_after': 0.1}})
     with GraphRun(opts) as run:
         result = run.run()
     assert not result.dead, result.problems
@@ -71,10 +95,11 @@ def driver_run(tmp_path: Path, delay: float) -> dict[str, float]:
     """3 s of the composed graph on the driver and a board emulator; the driver's report."""
     emulator = BoardEmulator(tmp_path / f'board-{delay:g}', ())
     try:
+        set_delay(delay)
         opts = RunOptions(compensator='none', mode='realtime', deploy='composed', duration=3.0,
                           watch_loop=False, timeout=60.0, driver='hw', port=str(emulator.link),
-                          sets={'controller': {'inject_delay': delay, 'stale_after': 0.1},
-                                'driver': dict(DRIVER_SETS)})
+                          modules=DELAYED, sets={'controller': {'stale_after': 0.1},
+                                                 'driver': dict(DRIVER_SETS)})
         with GraphRun(opts) as run:
             result = run.run()
     finally:

@@ -19,6 +19,7 @@ from furuta_core.filters import ThetaFilter
 from furuta_core.loop import period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
 from furuta_core.sensors import reading_violation
+from furuta_core.timing import StampCounter
 
 from .node_support import (
     CONTROL_QOS,
@@ -29,7 +30,6 @@ from .node_support import (
     JointSample,
     JointStateWriter,
     ParameterBinding,
-    StampCounter,
     apply_realtime_options,
     joint_state_subscription,
     run_nodes,

@@ -32,7 +32,6 @@ from furuta_control.node_support import (
     JointSample,
     JointStateWriter,
     ParameterBinding,
-    StampCounter,
     apply_realtime_options,
     joint_state_subscription,
     run_nodes,
@@ -43,6 +42,7 @@ from furuta_core.design import gain_from_params
 from furuta_core.errors import InputError
 from furuta_core.loop import actuator_command, period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
+from furuta_core.timing import StampCounter
 
 _PAIRING_DEPTH = 16
 

@@ -53,7 +53,6 @@ from furuta_control.node_support import (
     JointSample,
     JointStateWriter,
     ParameterBinding,
-    StampCounter,
     apply_realtime_options,
     as_sample,
     joint_state_subscription,
@@ -65,7 +64,7 @@ from furuta_core.errors import InputError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
-from furuta_core.timing import Histogram
+from furuta_core.timing import Histogram, StampCounter
 
 #: lockstep: resend a sample that got no command for this long (s, wall time)
 RETRY_S = 0.1

@@ -9,8 +9,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from furuta_bringup.recorder_node import TopicTally
-from furuta_control.node_support import StampCounter
 from furuta_core.analysis import stamp_gaps
+from furuta_core.timing import StampCounter
 
 PERIOD = 1_000_000
 

@@ -1,7 +1,8 @@
 # Build and test entry points of the Furuta stack.
 #
-#   make setup      create .venv (python3 -m venv), install the pinned requirements and the
-#                   six packages in editable mode; a no-op while nothing it depends on changed
+#   make setup      create .venv (python3 -m venv), install the pinned requirements, the
+#                   six packages and the example compensator plugin (examples/) in editable
+#                   mode; a no-op while nothing it depends on changed
 #   make test       setup, then ruff, mypy (src/furuta_core) and pytest; fails if any fails
 #   make test-under-load
 #                   make test with BUSY_LOOPS (default 2: one per core here) CPU-bound
@@ -28,6 +29,10 @@ LOCK := constraints.txt
 # colcon package roots: src/ holds the ROS-free core furuta_core.
 PKG_DIRS := src furuta_control furuta_sim furuta_friction furuta_hw furuta_bringup
 PKG_META := $(foreach d,$(PKG_DIRS),$(d)/setup.py $(d)/setup.cfg $(d)/package.xml)
+# Plugin packages installed beside them (not colcon packages: examples/ has COLCON_IGNORE);
+# the tests run the example compensator plugin through the graph (docs/compensators.md).
+PLUGIN_DIRS := examples/furuta_viscous_compensator
+PLUGIN_META := $(foreach d,$(PLUGIN_DIRS),$(d)/pyproject.toml)
 
 PIP := $(PY) -m pip --disable-pip-version-check
 PIP_INSTALL := $(PIP) install --progress-bar off
@@ -43,11 +48,11 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 setup: $(STAMP)
 
-$(STAMP): Makefile requirements.txt $(wildcard $(LOCK)) $(PKG_META)
+$(STAMP): Makefile requirements.txt $(wildcard $(LOCK)) $(PKG_META) $(PLUGIN_META)
 	@test -x $(PY) || { echo '$(PYTHON) -m venv $(VENV)'; $(PYTHON) -m venv $(VENV); }
 	@touch $(VENV)/COLCON_IGNORE
 	$(PIP_INSTALL) -r requirements.txt $(if $(wildcard $(LOCK)),-c $(LOCK))
-	$(PIP_INSTALL) --no-deps --no-build-isolation --use-pep517 $(foreach d,$(PKG_DIRS),-e $(d))
+	$(PIP_INSTALL) --no-deps --no-build-isolation --use-pep517 $(foreach d,$(PKG_DIRS) $(PLUGIN_DIRS),-e $(d))
 	@touch $@
 
 test: setup

@@ -26,4 +26,15 @@ setup(
     maintainer_email='furuta@example.com',
     description='ROS-free core of the Furuta-pendulum friction-compensation stack',
     license='Apache-2.0',
+    # The built-in friction compensators, registered as a plugin registers its own
+    # (furuta_core.plugins, docs/compensators.md): `method` is any name of this group.
+    entry_points={
+        'furuta.compensators': [
+            'none = furuta_core.compensators:NoCompensator',
+            'coulomb = furuta_core.compensators:CoulombCompensator',
+            'stiction = furuta_core.compensators:StictionCompensator',
+            'lugre = furuta_core.compensators:LuGreObserver',
+            'lugre_feedback = furuta_core.compensators:LuGreFeedbackObserver',
+        ],
+    },
 )

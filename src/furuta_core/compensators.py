@@ -4,13 +4,21 @@ Each compensator maps the state x = (phi, phi_dot, theta, theta_dot) of sample k
 rad/s) and the linear control u_bar of sample k (V) to F_hat_k (V), and advances its own
 state to sample k + 1. ``step`` is called at 1 kHz inside ROS callbacks: it uses plain
 floats and ``math`` only (no numpy, no python-control).
+
+The interface every compensator implements, the five built-in ones and any plugin
+(docs/compensators.md): :class:`Compensator` (the per-sample object) and
+:class:`CompensatorFactory` (what an entry point of the group ``furuta.compensators``
+names, usually the compensator class itself: its declared :class:`CompensatorParameter`
+list and ``from_params``). A plugin's compensator runs behind
+:class:`ContainedCompensator`. Discovery: :mod:`furuta_core.plugins`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import Any, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,9 +26,11 @@ from numpy.typing import NDArray
 from .design import cancel_pair, designed_observer_gain, spr_check
 from .errors import InputError, ParameterError, SPRError, check_range
 from .model import LinearModel
+from .params import ParamSpec, ParamValue
 
 __all__ = [
-    'Compensator', 'CoulombCompensator', 'LuGreFeedbackObserver', 'LuGreObserver',
+    'Compensator', 'CompensatorContext', 'CompensatorFactory', 'CompensatorParameter',
+    'ContainedCompensator', 'CoulombCompensator', 'LuGreFeedbackObserver', 'LuGreObserver',
     'NoCompensator', 'StateLike', 'StictionCompensator', 'compensator_from_params',
 ]
 
@@ -28,7 +38,6 @@ __all__ = [
 StateLike = Sequence[float] | NDArray[np.float64]
 
 _isfinite = math.isfinite
-_METHODS = "'none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'"
 
 
 def _state(x: StateLike, u_bar: float) -> tuple[float, float, float, float]:
@@ -70,7 +79,164 @@ class Compensator(Protocol):
         ...
 
 
-class NoCompensator:
+@dataclass(frozen=True)
+class CompensatorParameter:
+    """A parameter a compensator declares: ``<method>.<name>`` on the friction_compensator node.
+
+    kind: 'bool' | 'int' | 'float' | 'str' | 'float_array'; default: its value unless a
+    parameter file or ``set_parameters`` says otherwise (a float needs a float: ``1.0``);
+    low/high: inclusive bounds (for arrays, of each element); choices: the allowed strings
+    of a 'str'; read_only: set at start only; length: of a 'float_array' (or empty); unit
+    and description: shown by ``furuta params`` and in the ROS descriptor. The node
+    validates every value against these before the compensator is built.
+    """
+
+    name: str
+    kind: str
+    default: ParamValue
+    description: str
+    unit: str = ''
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    read_only: bool = False
+    length: int | None = None
+
+    def spec(self, prefix: str) -> ParamSpec:
+        """The node's ParamSpec of this parameter, named ``<prefix>.<name>``."""
+        return ParamSpec(f'{prefix}.{self.name}', self.kind, self.description, self.unit,
+                         self.low, self.high, self.choices, self.read_only, self.length)
+
+
+@dataclass(frozen=True)
+class CompensatorContext:
+    """What a compensator is built from besides its own parameters.
+
+    values: every friction_compensator parameter, validated, by its dotted name: the shared
+    ``period``, ``model.*`` and ``design.*``, the built-ins' ``coulomb.*``, ``lugre.*``...
+    and every plugin's ``<name>.<param>``. gain_L: the controller's L of u_bar = -L x
+    (V/rad, V s/rad, V/rad, V s/rad).
+    """
+
+    values: Mapping[str, Any]
+    gain_L: Sequence[float] | NDArray[np.float64]
+
+    @property
+    def period(self) -> float:
+        """The sampling period h (s): step() is called once per h."""
+        return float(_param(self.values, 'period'))
+
+    def model(self) -> LinearModel:
+        """The design model (2) at upright from ``model.*``."""
+        return LinearModel(a23=_param(self.values, 'model.a23'),
+                           a43=_param(self.values, 'model.a43'),
+                           b21=_param(self.values, 'model.b21'),
+                           b41=_param(self.values, 'model.b41'))
+
+
+class CompensatorFactory(Protocol):
+    """What an entry point of the group ``furuta.compensators`` names: usually the class.
+
+    ``parameters``: the compensator's own parameters; the node declares each as
+    ``<entry-point name>.<parameter name>`` with its descriptor (the built-ins declare none
+    this way: theirs are the node's own ``coulomb.*``, ``stiction.*``, ``lugre.*``).
+    ``from_params(params, context)``: a new compensator in its reset state, from ``params``
+    (its own parameters by their short names, validated against their declarations) and
+    the shared ``context``; raise ParameterError (furuta_core.errors) with the reason for
+    values that are wrong together. Called at start and on every accepted parameter
+    change, never from the 1 kHz loop.
+    """
+
+    @property
+    def parameters(self) -> Sequence[CompensatorParameter]:
+        """The compensator's own parameters (may be empty)."""
+        ...
+
+    def from_params(self, params: Mapping[str, ParamValue], context: CompensatorContext
+                    ) -> Compensator:
+        """A new compensator in its reset state."""
+        ...
+
+
+class ContainedCompensator:
+    """A plugin's compensator behind a guard: it never puts NaN on the actuator.
+
+    The input is checked as the built-ins check it (InputError for a non-finite x or
+    u_bar: the node commands 0 for that sample); the plugin then gets x as four floats.
+    An exception from its ``step`` (counted in ``errors``) or a result that is not a
+    finite number (``non_finite``) makes F_hat = 0 V for that sample, so u = u_bar: the
+    linear control alone. ``last_error`` says what happened last, naming the plugin.
+    """
+
+    def __init__(self, inner: Compensator, name: str, version: str) -> None:
+        self.inner = inner
+        self.name = name
+        self.version = version
+        self.errors = 0
+        self.non_finite = 0
+        self.last_error = ''
+
+    @property
+    def failures(self) -> int:
+        """Samples whose F_hat was replaced by 0 V."""
+        return self.errors + self.non_finite
+
+    def step(self, x: StateLike, u_bar: float) -> float:
+        """The plugin's F_hat (V), or 0.0 if it raised or returned no finite number."""
+        state = _state(x, u_bar)
+        try:
+            f_hat = self.inner.step(state, float(u_bar))
+        except Exception as exc:  # noqa: BLE001 - a plugin's defect is contained, counted
+            self.errors += 1
+            self.last_error = f'{self.name}.step raised {type(exc).__name__}: {exc}'[:300]
+            return 0.0
+        try:
+            value = float(f_hat)
+        except (TypeError, ValueError):
+            self.errors += 1
+            self.last_error = f'{self.name}.step returned {f_hat!r:.80}, not a number'
+            return 0.0
+        if not _isfinite(value):
+            self.non_finite += 1
+            self.last_error = f'{self.name}.step returned {value}'
+            return 0.0
+        return value
+
+    def reset(self) -> None:
+        """The plugin's reset(); an exception from it is counted in ``errors``."""
+        try:
+            self.inner.reset()
+        except Exception as exc:  # noqa: BLE001 - as in step
+            self.errors += 1
+            self.last_error = f'{self.name}.reset raised {type(exc).__name__}: {exc}'[:300]
+
+    @property
+    def observer_state(self) -> float | None:
+        """The plugin's observer state if it is a finite number, else None."""
+        try:
+            value = self.inner.observer_state
+            state = None if value is None else float(value)
+        except Exception:  # noqa: BLE001 - diagnostics only
+            return None
+        return state if state is not None and _isfinite(state) else None
+
+
+class _BuiltIn:
+    """The factory side of the five built-in methods: no parameters of their own prefix
+    (theirs are the node's coulomb.*, stiction.*, lugre.*), built by compensator_from_params'
+    arithmetic of the paper's (7), (9), (11), (12)."""
+
+    name: str
+    parameters: ClassVar[tuple[CompensatorParameter, ...]] = ()
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, ParamValue], context: CompensatorContext
+                    ) -> Compensator:
+        """The built-in ``cls.name`` from the node's shared parameters (``params`` is empty)."""
+        return _builtin(cls.name, context.values, context.gain_L)
+
+
+class NoCompensator(_BuiltIn):
     """No compensation: F_hat = 0 V (inputs still checked)."""
 
     name: str = 'none'
@@ -89,7 +255,7 @@ class NoCompensator:
         return None
 
 
-class CoulombCompensator:
+class CoulombCompensator(_BuiltIn):
     """Coulomb compensation (7): Fc sign(phi_dot), linear Fc phi_dot / delta_v inside delta_v.
 
     fc in V (>= 0) for phi_dot > 0, fc_neg for phi_dot < 0 (default: fc, the paper's
@@ -121,7 +287,7 @@ class CoulombCompensator:
         return None
 
 
-class StictionCompensator:
+class StictionCompensator(_BuiltIn):
     """Coulomb + stiction compensation (9).
 
     |phi_dot| <= velocity_threshold (rad/s) counts as phi_dot = 0: F_hat = Fs sign(F_bar)
@@ -175,7 +341,7 @@ class StictionCompensator:
         return None
 
 
-class LuGreObserver:
+class LuGreObserver(_BuiltIn):
     """Open-loop LuGre observer (11), discretised exactly for v = phi_dot held over a period.
 
     dz/dt = v - (epsilon + sigma0 |v| / g(v)) z,  g(v) = alpha0 + alpha1 exp(-(v/vs)^2),
@@ -301,14 +467,23 @@ def _directional(values: Mapping[str, Any], name: str) -> tuple[float, float | N
 
 def compensator_from_params(values: Mapping[str, Any],
                             gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
-    """Build the compensator chosen by ``method`` from friction_compensator parameters.
+    """Build the compensator chosen by ``method``: a built-in or a registered plugin.
 
-    ``values`` holds the dotted names of params.COMPENSATOR (e.g. from params.resolve);
-    ``gain_L`` is the controller's L. For 'lugre_feedback' an empty ``lugre.K`` is designed
-    by design.designed_observer_gain (lugre.spr_design: robust or cancel); an explicit K must make
-    G(s) of (14) SPR, else SPRError.
+    ``values`` holds the dotted names of the friction_compensator parameters (e.g. from
+    params.resolve); ``gain_L`` is the controller's L. ``method`` may be any name of the
+    entry-point group ``furuta.compensators`` (furuta_core.plugins); a plugin's
+    compensator comes wrapped in a ContainedCompensator. For 'lugre_feedback' an empty
+    ``lugre.K`` is designed by design.designed_observer_gain (lugre.spr_design: robust or
+    cancel); an explicit K must make G(s) of (14) SPR, else SPRError.
     """
-    method = _param(values, 'method')
+    from .plugins import registry
+
+    return registry().get(str(_param(values, 'method'))).build(values, gain_L)
+
+
+def _builtin(method: str, values: Mapping[str, Any],
+             gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
+    """One of the five built-in methods from the node's shared parameters."""
     if method == 'none':
         return NoCompensator()
     fc, fc_neg = _directional(values, 'coulomb.fc')
@@ -320,7 +495,7 @@ def compensator_from_params(values: Mapping[str, Any],
                                    _param(values, 'model.a23'), _param(values, 'model.b21'),
                                    fc_neg, fs_neg)
     if method not in ('lugre', 'lugre_feedback'):
-        raise ParameterError(f'method={method!r} is not allowed: one of {_METHODS}')
+        raise ParameterError(f'{method!r} is not a built-in compensator')
     alpha0, alpha0_neg = _directional(values, 'lugre.alpha0')
     alpha1, alpha1_neg = _directional(values, 'lugre.alpha1')
     common = dict(alpha0=alpha0, alpha1=alpha1,
@@ -347,3 +522,9 @@ def compensator_from_params(values: Mapping[str, Any],
             cancel = cancel_pair(model, gain_L, values['design.omega1'], values['design.zeta1'])
         gains = [float(v) for v in designed_observer_gain(values, model, gain_L, cancel)]
     return LuGreFeedbackObserver(**common, k=_param(values, 'lugre.k'), K=gains)
+
+
+#: The five built-ins implement the interface (mypy checks the class objects against it).
+BUILTIN_FACTORIES: tuple[CompensatorFactory, ...] = (
+    NoCompensator, CoulombCompensator, StictionCompensator, LuGreObserver,
+    LuGreFeedbackObserver)

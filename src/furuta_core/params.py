@@ -12,8 +12,8 @@ import difflib
 import math
 import os
 import re
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, replace
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -353,7 +353,8 @@ VIEWER = (
               'furuta_bringup/urdf/furuta.urdf)', read_only=True),
 )
 
-NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
+#: The built-in specs of every node: what paper.yaml and the README's tables document.
+BUILTIN_NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'simulator': SIMULATOR,
     'theta_filter': THETA_FILTER,
     'controller': CONTROLLER,
@@ -362,6 +363,37 @@ NODE_SPECS: dict[str, tuple[ParamSpec, ...]] = {
     'driver': DRIVER,
     'viewer': VIEWER,
 }
+
+
+@cache
+def compensator_specs() -> tuple[ParamSpec, ...]:
+    """The friction_compensator node's specs with the registered compensators: ``method``
+    allows every registered name, and every plugin's ``<name>.<param>`` is declared."""
+    from .plugins import registry
+
+    reg = registry()
+    return (*(replace(s, choices=reg.names()) if s.name == 'method' else s
+              for s in COMPENSATOR), *reg.specs())
+
+
+class _NodeSpecs(Mapping[str, tuple[ParamSpec, ...]]):
+    """Every node's specs; the compensator plugins are looked up at the first access to
+    'friction_compensator' (furuta_core.plugins), not at import."""
+
+    def __getitem__(self, node: str) -> tuple[ParamSpec, ...]:
+        if node == 'friction_compensator':
+            return compensator_specs()
+        return BUILTIN_NODE_SPECS[node]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(BUILTIN_NODE_SPECS)
+
+    def __len__(self) -> int:
+        return len(BUILTIN_NODE_SPECS)
+
+
+#: node name -> its declared specs, the registered compensator plugins' included.
+NODE_SPECS: Mapping[str, tuple[ParamSpec, ...]] = _NodeSpecs()
 
 
 # --- defaults: paper.yaml -----------------------------------------------------------
@@ -495,10 +527,21 @@ def check_params_file(path: str | Path) -> None:
                 known = sorted({s.name for s in specs} | ROS_OWNED.keys())
                 close = difflib.get_close_matches(name, known, n=1)
                 hint = f' (did you mean {close[0]!r}?)' if close else ''
+                if node in (ALL_NODES, 'friction_compensator'):
+                    hint = _plugin_hint(name) or hint
                 raise ParameterError(f'{where} has no parameter {name!r}{hint}; its parameters '
                                      f'are {", ".join(known)}')
             for spec in matching:
                 check_file_value(spec, value, where)
+
+
+def _plugin_hint(name: str) -> str:
+    """Why ``name`` is unknown if a compensator plugin that did not load would declare it."""
+    from .plugins import registry
+
+    reason = registry().broken.get(name.split('.', 1)[0])
+    return f' (the compensator plugin that would declare it cannot be used: {reason})' \
+        if reason else ''
 
 
 def check_file_value(spec: ParamSpec, value: Any, where: str) -> ParamValue:
@@ -523,12 +566,16 @@ def check_file_value(spec: ParamSpec, value: Any, where: str) -> ParamValue:
 
 @cache
 def paper_defaults() -> dict[str, dict[str, ParamValue]]:
-    """Validated defaults of every node from paper.yaml; every spec must have a value."""
+    """Validated defaults of every node from paper.yaml (a compensator plugin's: its declared
+    ones, unless paper.yaml sets them); every spec must have a value."""
     path = paper_yaml_path()
     tree = read_params_file(path)
     out: dict[str, dict[str, ParamValue]] = {}
     for node, specs in NODE_SPECS.items():
         values = {**tree.get('/**', {}), **tree.get(node, {})}
+        if node == 'friction_compensator':
+            from .plugins import registry
+            values = {**registry().defaults(), **values}
         names = {s.name for s in specs}
         missing = sorted(names - values.keys())
         if missing:
@@ -592,11 +639,16 @@ def get_floats(values: Mapping[str, ParamValue], name: str) -> list[float]:
     return [float(v) for v in value]
 
 
-def params_markdown() -> str:
-    """The README's parameter tables, generated from the specs and paper.yaml's defaults."""
+def params_markdown(plugins: bool = False) -> str:
+    """The README's parameter tables, generated from the specs and paper.yaml's defaults.
+
+    ``plugins``: the friction_compensator table as the node declares it, with the
+    installed compensator plugins' ``method`` names and parameters (``furuta params``);
+    else the built-in specs only, as the README documents them.
+    """
     defaults = paper_defaults()
     lines: list[str] = []
-    for node, specs in NODE_SPECS.items():
+    for node, specs in (NODE_SPECS if plugins else BUILTIN_NODE_SPECS).items():
         lines += [f'#### `{node}`', '',
                   '| parameter | default | allowed | unit | runtime | description |',
                   '|---|---|---|---|---|---|']

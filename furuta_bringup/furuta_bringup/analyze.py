@@ -212,6 +212,7 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
         'faults': faults, 'fault_reasons': reasons,
         'timing': timing, 'diagnostics': last,
         'run_info': run.run_info is not None,
+        'compensator_plugin': (run.run_info or {}).get('compensator_plugin'),
         'recorder_summary': run.recorder_summary,
         'undecodable': dict(run.undecodable),
         'unknowns': notes,
@@ -260,6 +261,12 @@ def print_row(row: Mapping[str, Any], out: Any = None) -> None:
     print(f'  compensator {row["compensator"] or "unknown"}, mode {row["mode"] or "unknown"}, '
           f'{row["samples"]} samples ({_fmt(row["duration"], ".3f")} s), '
           f'dropped {row["dropped"]}', file=out)
+    plugin = row.get('compensator_plugin')
+    if isinstance(plugin, Mapping) and not plugin.get('builtin', True):
+        own = ', '.join(f'{k}={v}' for k, v in (plugin.get('parameters') or {}).items())
+        print(f'  compensator plugin {plugin.get("name")} {plugin.get("version")} '
+              f'({plugin.get("distribution")}, entry point {plugin.get("entry_point")})'
+              f'{": " + own if own else ""}', file=out)
     if row['error']:
         print(f'  window: none ({row["error"]})', file=out)
     else:

@@ -712,9 +712,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--realtime', action='store_true',
                    help="every node (and the bare chain) with furuta run --realtime's "
                    'scheduling preset')
-    p.add_argument('--compensator', default='lugre',
-                   choices=('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'),
-                   help='friction compensator (default: %(default)s)')
+    p.add_argument('--compensator', default='lugre', metavar='NAME',
+                   help="friction compensator: a built-in or an installed plugin's name "
+                   '(default: %(default)s)')
     p.add_argument('--floor', choices=('before', 'concurrent'), default='concurrent',
                    help='run the floor loop while each configuration runs, under the same '
                    'load, or right before it (default: %(default)s)')
@@ -752,6 +752,8 @@ def run(args: argparse.Namespace) -> int:
     # refused before anything starts (FurutaError: exit 2, one line)
     check_params_files(args.params or ())
     parse_sets(args.set or [])
+    from furuta_core.plugins import check_method
+    check_method(args.compensator)
     choose_domain(args.domain_id)
     deploys = _choices(args.deploy, DEPLOYS)
     executors = _choices(args.executor, EXECUTORS)

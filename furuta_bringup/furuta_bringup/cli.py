@@ -96,10 +96,14 @@ def cmd_params(args: argparse.Namespace) -> int:
     """Print every node's parameters (from the descriptors) or refresh the README's tables."""
     from furuta_core.params import params_markdown
 
-    table = params_markdown()
     if not args.update:
-        print(table)
+        from furuta_core.plugins import markdown
+
+        # as the nodes declare them: with the installed compensator plugins
+        print(params_markdown(plugins=True))
+        print(markdown())
         return 0
+    table = params_markdown()
     path = Path(args.update)
     text = path.read_text()
     if README_BEGIN not in text or README_END not in text:
@@ -119,7 +123,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from furuta_core.closed_loop import STATE_CODES, simulate
     from furuta_core.supervisor import SupervisorState
 
-    methods = METHODS if args.compensator == 'all' else (args.compensator,)
+    methods = METHODS if args.compensator == 'all' else (_method(args.compensator),)
     base = _known_only(_file_overrides(args.params))
     for node, values in parse_sets(args.set or []).items():
         base.setdefault(node, {}).update(values)
@@ -134,6 +138,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         rows.append((method, stats))
     _print_table(rows, args.json)
     return 0
+
+
+def _method(name: str) -> str:
+    """``name`` if it is a usable compensator (a built-in or an installed plugin), else
+    ParameterError: one line saying which are registered, or why that one cannot be used."""
+    from furuta_core.plugins import check_method
+
+    return check_method(name).name
 
 
 def _print_table(rows: Sequence[tuple[str, RunStats]], as_json: bool) -> None:
@@ -196,6 +208,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     # refused before anything starts: exit 2, one line naming file, node and parameter
     check_params_files(args.params or ())
+    _method(args.compensator)
     sets = parse_sets(args.set or [])
     if args.driver == 'hw':
         if not args.port:
@@ -352,7 +365,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('simulate', help='ROS-free closed-loop simulation (lockstep reference)')
-    p.add_argument('--compensator', choices=(*METHODS, 'all'), default='all')
+    p.add_argument('--compensator', default='all', metavar='NAME',
+                   help="a built-in (none, coulomb, stiction, lugre, lugre_feedback), an "
+                   "installed plugin's name (furuta params lists them), or all: the five "
+                   'built-ins (default: %(default)s)')
     p.add_argument('--duration', type=float, default=30.0, help='s of sim time')
     p.add_argument('--settle', type=float, default=2.0, help='s cut after balancing starts')
     p.add_argument('--params', action='append', metavar='FILE')
@@ -362,7 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('run', help='run the node graph (launch-free bringup)')
     p.add_argument('--driver', choices=('sim', 'hw'), default='sim')
-    p.add_argument('--compensator', choices=METHODS, default='none')
+    p.add_argument('--compensator', default='none', metavar='NAME',
+                   help="friction compensator: a built-in (none, coulomb, stiction, lugre, "
+                   "lugre_feedback) or an installed plugin's name (default: %(default)s)")
     p.add_argument('--port', metavar='PATH', help='--driver hw: the serial port of the board')
     p.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
                    help='time mode (default: lockstep; realtime with --driver hw)')

@@ -226,13 +226,18 @@ def run_info(opts: RunOptions) -> str:
     import json
 
     from furuta_core import __version__
+    from furuta_core.plugins import check_method
 
+    parameters = resolved_parameters(opts)
     return json.dumps({
         'compensator': opts.compensator, 'mode': opts.mode, 'deploy': opts.deploy,
         'executor': opts.executor, 'duration': opts.duration, 'driver': opts.driver,
         'project_version': __version__,
         'start_time': datetime.datetime.now(datetime.UTC).isoformat(),
-        'parameters': resolved_parameters(opts),
+        'parameters': parameters,
+        # which code computed F_hat: entry point, distribution, version, own parameters
+        'compensator_plugin': check_method(opts.compensator).describe(
+            parameters['friction_compensator']),
     })
 
 

@@ -333,8 +333,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--params', action='append', metavar='FILE',
                    help='more parameter files, after the preset')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE')
-    p.add_argument('--methods', nargs='+', choices=METHODS, default=list(METHODS),
-                   metavar='METHOD', help='schemes to run (default: all five)')
+    p.add_argument('--methods', nargs='+', default=list(METHODS), metavar='METHOD',
+                   help="schemes to run: built-ins or installed plugins' names (default: "
+                   'the five built-ins)')
     p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], metavar='N',
                    help='simulator (sensor noise) seeds; every scheme runs once per seed '
                    '(default: 0 1 2)')
@@ -349,6 +350,9 @@ def run(args: argparse.Namespace) -> int:
     params = [str(preset_path(args.preset)), *(args.params or [])]
     # refused before anything starts (FurutaError: exit 2, one line)
     check_params_files(params)
+    from furuta_core.plugins import check_method
+    for method in args.methods:
+        check_method(method)
     sets = parse_sets(args.set or [])
     try:
         choose_domain(None)

@@ -122,7 +122,10 @@ def cmd_threshold(args: argparse.Namespace) -> int:
 def cmd_robustness(args: argparse.Namespace) -> int:
     """Every scheme on off-nominal plants (the compensators keep their parameters)."""
     from furuta_core.params import resolve
+    from furuta_core.plugins import check_method
 
+    for method in args.methods:
+        check_method(method)
     base = _base(args)
     simulator = resolve('simulator', base.get('simulator'))
     cases = [(f'{plant}: {method}', {'simulator': over,
@@ -178,8 +181,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     r = sub.add_parser('robustness', help='the schemes on off-nominal plants (b21 x 1.2, '
                        'b41 x 0.8, friction x 1.3 / x 0.7, tachometer noise x 2)')
     _common(r)
-    r.add_argument('--methods', nargs='+', choices=SCHEMES, default=list(SCHEMES),
-                   metavar='METHOD', help='schemes (default: all five)')
+    r.add_argument('--methods', nargs='+', default=list(SCHEMES), metavar='METHOD',
+                   help="schemes: built-ins or installed plugins' names (default: the five "
+                   'built-ins)')
     r.set_defaults(func=cmd_robustness)
     return p
 

@@ -9,6 +9,13 @@ Changing ``method`` or any compensator parameter at run time is allowed, also wh
 balancing: a new compensator is built from the new values and starts from its reset
 state (z_hat = 0), which is logged. A refused value changes nothing.
 
+``method`` may name any registered compensator (entry-point group ``furuta.compensators``:
+the five built-ins and the installed plugins, docs/compensators.md); a plugin's parameters
+are declared here as ``<name>.<param>``. A plugin's compensator is contained: a sample on
+which it raises or returns no finite number gets F_hat = 0 (u = u_bar), counted in the
+diagnostics (``plugin_errors``, ``plugin_non_finite``, ``last_plugin_error``). Plugins that
+failed to load are logged once at start, one line each.
+
 A state or u_bar stamped more than a few periods ahead of this node's own clock is refused
 and counted (``rejected_future_stamps``): it is never paired, answered or kept pending.
 """
@@ -37,11 +44,12 @@ from furuta_control.node_support import (
     joint_state_subscription,
     run_nodes,
 )
-from furuta_core.compensators import Compensator, compensator_from_params
+from furuta_core.compensators import Compensator, ContainedCompensator, compensator_from_params
 from furuta_core.design import gain_from_params
 from furuta_core.errors import InputError
 from furuta_core.loop import actuator_command, period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
+from furuta_core.plugins import registry
 
 BALANCING = 'balancing'
 _PAIRING_DEPTH = 16
@@ -58,9 +66,12 @@ class FrictionCompensatorNode(Node):
     def __init__(self, make_compensator: Callable[[Mapping[str, ParamValue]], Compensator]
                  = build_compensator, **kwargs: object) -> None:
         super().__init__('friction_compensator', **kwargs)  # type: ignore[arg-type]
+        for reason in registry().broken.values():
+            self.get_logger().warn(reason)
         self._params = ParameterBinding(self, 'friction_compensator', make_compensator,
                                         self._on_params)
         self.compensator: Compensator = self._params.config
+        self._plugin_failures = 0
         self.period_ns = period_ns(get_float(self._params.values, 'period'))
         self.states = StampCounter(self.period_ns)
         self.controls = StampCounter(self.period_ns)
@@ -87,7 +98,10 @@ class FrictionCompensatorNode(Node):
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator
-        self.get_logger().info(f'compensator now {compensator.name!r} (observer reset)')
+        self._plugin_failures = 0
+        version = getattr(compensator, 'version', '')
+        self.get_logger().info(f'compensator now {compensator.name!r}'
+                               f'{f" (plugin {version})" if version else ""} (observer reset)')
 
     def _repeat(self, stamp_ns: int) -> bool:
         """Lockstep resent a sample already answered: repeat the last outputs, no step."""
@@ -166,6 +180,13 @@ class FrictionCompensatorNode(Node):
         u = actuator_command(u_bar, f_hat, enabled)
         if enabled and u != u_bar + f_hat:
             self.clamped += 1
+        compensator = self.compensator
+        if type(compensator) is ContainedCompensator \
+                and compensator.failures != self._plugin_failures:
+            self._plugin_failures = compensator.failures
+            self.get_logger().error(f'{compensator.last_error}: F_hat = 0 for this sample '
+                                    '(counted: plugin_errors, plugin_non_finite)',
+                                    throttle_duration_sec=1.0)
         self._publish(msg, supervisor_state, u, f_hat)
         if time.perf_counter() - started > self.period_ns * 1e-9:
             self.overruns += 1
@@ -178,9 +199,17 @@ class FrictionCompensatorNode(Node):
         self._est.publish(msg.sec, msg.nanosec, '', effort=(estimate,))
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
-        level = WARN if self.rejected or self.rejected_future or self.unpaired else OK
-        return level, self.compensator.name, {
-            'method': self.compensator.name, 'state_rate_hz': self.states.rate(),
+        compensator = self.compensator
+        plugin = compensator if isinstance(compensator, ContainedCompensator) else None
+        level = WARN if (self.rejected or self.rejected_future or self.unpaired
+                         or (plugin is not None and plugin.failures)) else OK
+        return level, compensator.name, {
+            'method': compensator.name,
+            'compensator_version': plugin.version if plugin is not None else 'built-in',
+            'plugin_errors': plugin.errors if plugin is not None else 0,
+            'plugin_non_finite': plugin.non_finite if plugin is not None else 0,
+            'last_plugin_error': plugin.last_error if plugin is not None else '',
+            'state_rate_hz': self.states.rate(),
             'states': self.states.received, 'dropped_states': self.states.dropped,
             'controls': self.controls.received, 'dropped_controls': self.controls.dropped,
             'unpaired': self.unpaired, 'rejected_non_finite': self.rejected,

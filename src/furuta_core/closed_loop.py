@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compensators import Compensator, compensator_from_params
+from .compensators import Compensator, ContainedCompensator, compensator_from_params
 from .design import gain_from_params
 from .excitation import Prbs, PrbsConfig
 from .filters import ThetaFilter
@@ -107,9 +107,14 @@ class ClosedLoop:
             cols['u'][k] = u
             cols['friction'][k] = self.rig.plant.friction_force
             sup[k] = STATE_CODES[state]
+        meta: dict[str, Any] = {'compensator': self.compensator.name}
+        comp = self.compensator
+        if isinstance(comp, ContainedCompensator):   # a plugin: what it did is counted
+            meta['plugin'] = {'version': comp.version, 'errors': comp.errors,
+                              'non_finite': comp.non_finite, 'last_error': comp.last_error}
         return Trajectory(t=cols['t'], x=x, u_bar=cols['u_bar'], f_hat=cols['f_hat'],
                           u=cols['u'], truth=truth, friction=cols['friction'], supervisor=sup,
-                          meta={'compensator': self.compensator.name})
+                          meta=meta)
 
 
 def simulate(duration: float, overrides: Mapping[str, Mapping[str, Any]] | None = None

@@ -139,8 +139,10 @@ class Registry:
     notes: tuple[str, ...] = ()
 
     def names(self) -> tuple[str, ...]:
-        """Every registered name (unusable ones too): the built-ins first, then the rest."""
-        others = sorted((set(self.compensators) | set(self.broken)) - set(BUILTINS))
+        """Every registered name (unusable ones too, unless the name itself is not allowed):
+        the built-ins first, then the rest."""
+        others = sorted({n for n in (*self.compensators, *self.broken)
+                         if n not in BUILTINS and _NAME.fullmatch(n) and n not in _RESERVED})
         return (*(n for n in BUILTINS if n in self.compensators), *others)
 
     def get(self, name: str) -> RegisteredCompensator:
@@ -318,6 +320,7 @@ def markdown() -> str:
             "the node's own (above)" if c.builtin else 'none')
         lines.append(f'| `{name}` | {c.version} | {c.distribution} | `{c.entry_point}` | '
                      f'{own} |')
-    lines += ['', *(f'note: {n}' for n in reg.notes)]
+    lines += ['', *(f'note: {n}' for n in reg.notes),
+              *(f'note: {why}' for name, why in reg.broken.items() if name not in reg.names())]
     return '\n'.join(lines).rstrip() + '\n'
 

@@ -189,6 +189,9 @@ def test_invalid_declarations_and_reserved_names_are_refused(test_plugins: Regis
     assert "default of 'gain' is refused" in test_plugins.broken['test_bad_default']
     assert "the name is taken by the node's own parameters" in test_plugins.broken['model']
     assert 'model' not in test_plugins.compensators
+    assert 'model' not in test_plugins.names()   # never offered as a method
+    with pytest.raises(PluginError, match='the name is taken'):
+        check_method('model')
 
 
 def test_a_plugin_that_raises_in_construction_is_refused_naming_it(

@@ -59,6 +59,7 @@ def test_an_unknown_method_is_refused_before_anything_starts(
 @pytest.mark.parametrize('method, reason', [
     ('test_broken_import', 'entry point test_broken_import = furuta_test_broken:Anything'),
     ('test_bad_default', "the default of 'gain' is refused"),
+    ('test_raises_build', 'could not be built: RuntimeError: cannot build'),
 ])
 def test_an_unusable_plugin_is_refused_with_its_reason(
         test_plugins: None, capsys: pytest.CaptureFixture[str], method: str,

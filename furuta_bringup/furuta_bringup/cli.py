@@ -201,6 +201,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         BringupError,
         GraphRun,
         RunOptions,
+        check_compensator,
         check_params_files,
         parse_sets,
     )
@@ -233,6 +234,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       reliable_recording=args.reliable_recording,
                       port=args.port or '', realtime=args.realtime, foxglove=args.foxglove,
                       foxglove_port=args.foxglove_port, foxglove_host=args.foxglove_host)
+    check_compensator(opts)
     progress = None
     if sys.stderr.isatty() and args.duration > PROGRESS_AFTER_S:
         from furuta_bringup.paper import Progress

@@ -220,6 +220,22 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     return out
 
 
+def check_compensator(opts: RunOptions) -> None:
+    """A plugin compensator built once from this run's parameters, before anything starts:
+    PluginError (one line naming it) if it is unknown, unusable or its from_params raises.
+    The built-ins are checked by their nodes as before."""
+    import numpy as np
+
+    from furuta_core.design import gain_from_params
+    from furuta_core.plugins import check_method
+
+    plugin = check_method(opts.compensator)
+    if plugin.builtin:
+        return
+    values = resolved_parameters(opts)['friction_compensator']
+    plugin.build(values, np.asarray(gain_from_params(values), dtype=float))
+
+
 def run_info(opts: RunOptions) -> str:
     """The JSON description of a run that the recorder stores in its bag."""
     import datetime

@@ -79,7 +79,7 @@ def test_a_contained_plugin_in_the_graph_equals_the_reference_and_is_recorded(
     assert (plugin['name'], plugin['version'], plugin['builtin']) == (method, '0.0.1', False)
     assert plugin['distribution'] == 'furuta-test-plugins'
     assert plugin['parameters'] == {f'{method}.level': 0.05}
-    row = analyze_run(data)
+    row = analyze_run(data, settle=0.5)
     assert row['compensator'] == method and row['compensator_plugin'] == plugin
     # the bag holds every command (composed lockstep records on the loop's executor): all
     # finite, each the reference's

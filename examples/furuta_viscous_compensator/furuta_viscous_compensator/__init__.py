@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 
 from furuta_core.compensators import CompensatorContext, CompensatorParameter
 from furuta_core.errors import check_range
-from furuta_core.params import ParamValue
+from furuta_core.params import ParamValue, get_float
 
 __version__ = '0.1.0'
 
@@ -44,8 +44,8 @@ class ViscousCoulombCompensator:
     def from_params(cls, params: Mapping[str, ParamValue], context: CompensatorContext
                     ) -> ViscousCoulombCompensator:
         """From its own parameters (short names); the shared context is not needed here."""
-        return cls(float(params['fc']), float(params['viscous']),  # type: ignore[arg-type]
-                   float(params['delta_v']))  # type: ignore[arg-type]
+        return cls(get_float(params, 'fc'), get_float(params, 'viscous'),
+                   get_float(params, 'delta_v'))
 
     def step(self, x: Sequence[float], u_bar: float) -> float:
         """F_hat (V) at v = phi_dot = x[1] (rad/s)."""

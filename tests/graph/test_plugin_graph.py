@@ -4,8 +4,11 @@ the plugin, and ``furuta analyze`` reads it back."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -85,3 +88,19 @@ def test_a_contained_plugin_in_the_graph_equals_the_reference_and_is_recorded(
     # finite, each the reference's
     assert data.samples == len(traj.t) and np.all(np.isfinite(data.u))
     np.testing.assert_array_equal(data.u, traj.u)
+
+
+def test_furuta_paper_runs_a_plugin_as_a_row_of_its_own(tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, '-m', 'furuta_bringup.cli', 'paper', '--json', '--duration', '4',
+         '--seeds', '0', '--methods', 'viscous_coulomb', '--out', str(tmp_path)],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout)
+    (row,) = result['rows']
+    assert row['compensator'] == 'viscous_coulomb' and row['role'] == 'extension'
+    assert row['paper'] is None and row['ratio'] is None     # not in the paper's Table 1
+    assert row['samples'] == 4000 and row['dropped'] == 0 and row['sigma_phi'] > 0.0
+    assert row['compensator_plugin']['version'] == '0.1.0'
+    assert Path(row['figure']).is_file()
+    assert '| viscous_coulomb | extension |' in Path(result['report']).read_text()

@@ -21,17 +21,15 @@ entry-point name and the reason in one line, never a traceback: ``registry().bro
 
 from __future__ import annotations
 
+import importlib
 import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from importlib import metadata
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
-from numpy.typing import NDArray
-
-from .compensators import (
+from .compensator_api import (
     Compensator,
     CompensatorContext,
     CompensatorParameter,
@@ -39,6 +37,10 @@ from .compensators import (
 )
 from .errors import FurutaError, ParameterError
 from .params import COMPENSATOR, ParamSpec, ParamValue
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 __all__ = ['GROUP', 'BUILTINS', 'PluginError', 'RegisteredCompensator', 'Registry',
            'check_method', 'discover', 'refresh', 'registry']
@@ -81,7 +83,7 @@ class RegisteredCompensator:
     distribution: str
     version: str
     builtin: bool
-    factory: Any
+    factory: Any     # None for a built-in: imported when first built (design pulls scipy)
     parameters: tuple[ParamSpec, ...] = ()
     defaults: Mapping[str, ParamValue] = field(default_factory=dict)
 
@@ -100,7 +102,9 @@ class RegisteredCompensator:
         """
         context = CompensatorContext(values=values, gain_L=gain_L)
         if self.builtin:
-            built: Compensator = self.factory.from_params({}, context)
+            module, attr = self.entry_point.split(':')
+            factory = getattr(importlib.import_module(module), attr)
+            built: Compensator = factory.from_params({}, context)
             return built
         try:
             inner = self.factory.from_params(self.own(values), context)
@@ -177,10 +181,9 @@ def _dist(ep: metadata.EntryPoint) -> tuple[str, str]:
 
 def _builtin_fallback(name: str) -> RegisteredCompensator:
     """A built-in without its entry point (furuta_core imported from an uninstalled tree)."""
-    from . import __version__, compensators
+    from . import __version__
 
-    return RegisteredCompensator(name, BUILTINS[name], 'furuta_core', __version__, True,
-                                 getattr(compensators, BUILTINS[name].split(':')[1]))
+    return RegisteredCompensator(name, BUILTINS[name], 'furuta_core', __version__, True, None)
 
 
 def _declared(name: str, factory: Any) -> tuple[tuple[ParamSpec, ...], dict[str, ParamValue]]:
@@ -264,8 +267,7 @@ def discover(entry_points: Iterable[metadata.EntryPoint]) -> Registry:
                              f'{ep.value} from {_dist(ep)[0]} is ignored')
         if own:
             dist, version = _dist(own[0])
-            factory = own[0].load()   # furuta_core itself: an import error is a defect
-            found[name] = RegisteredCompensator(name, value, dist, version, True, factory)
+            found[name] = RegisteredCompensator(name, value, dist, version, True, None)
         else:
             found[name] = _builtin_fallback(name)
     for name, eps in sorted(by_name.items()):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-from furuta_core.compensators import CompensatorContext, CompensatorParameter
+from furuta_core.compensator_api import CompensatorContext, CompensatorParameter
 from furuta_core.params import ParamValue
 
 

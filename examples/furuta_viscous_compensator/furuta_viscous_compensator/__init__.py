@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from furuta_core.compensators import CompensatorContext, CompensatorParameter
+from furuta_core.compensator_api import CompensatorContext, CompensatorParameter
 from furuta_core.errors import check_range
 from furuta_core.params import ParamValue, get_float
 

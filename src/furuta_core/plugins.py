@@ -12,8 +12,9 @@ declared on the friction_compensator node as ``<name>.<param>``. The five built-
 registered the same way by furuta_core's own setup.py (and found without it, when
 furuta_core is imported from a source tree that was never installed).
 
-Every entry point is loaded once per process, at the first use of the registry (the
-friction_compensator node's specs, a parameter-file check, building a compensator). One
+Every plugin's entry point is loaded once per process, at the first use of the registry
+(the friction_compensator node's specs, a parameter-file check, building a compensator);
+the built-ins' modules only when one is built (they pull in scipy and python-control). One
 that fails to import or declares invalid parameters is kept out and reported, with its
 entry-point name and the reason in one line, never a traceback: ``registry().broken``,
 ``furuta params``, and the refusal of ``method`` set to it.

@@ -8,6 +8,8 @@ the misbehaving ones live in tests/plugin_site and are put on sys.path by a fixt
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
@@ -248,3 +250,14 @@ def test_a_name_registered_twice_is_refused_and_builtins_cannot_be_shadowed() ->
     assert 'the name is not allowed' in reg.broken['bad-name']
     # the built-ins are there without their entry points too (an uninstalled source tree)
     assert set(BUILTINS) <= set(reg.compensators)
+
+
+def test_discovery_imports_neither_the_design_code_nor_python_control() -> None:
+    # every node process reads the specs (paper_defaults): discovering the plugins must
+    # not add scipy.signal and python-control to a simulator's or a recorder's start
+    code = ('import sys; from furuta_core.params import paper_defaults; paper_defaults(); '
+            "print(sorted(m for m in ('control', 'furuta_core.design', "
+            "'furuta_viscous_compensator') if m in sys.modules))")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout
+    assert out.strip() == "['furuta_viscous_compensator']"

@@ -4,73 +4,59 @@ Each compensator maps the state x = (phi, phi_dot, theta, theta_dot) of sample k
 rad/s) and the linear control u_bar of sample k (V) to F_hat_k (V), and advances its own
 state to sample k + 1. ``step`` is called at 1 kHz inside ROS callbacks: it uses plain
 floats and ``math`` only (no numpy, no python-control).
+
+The interface every compensator implements, the five built-in ones and any plugin, is in
+:mod:`furuta_core.compensator_api` (re-exported here); discovery in
+:mod:`furuta_core.plugins` (docs/compensators.md).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .compensator_api import (
+    Compensator,
+    CompensatorContext,
+    CompensatorFactory,
+    CompensatorParameter,
+    ContainedCompensator,
+    StateLike,
+    _isfinite,
+    _param,
+    _state,
+)
 from .design import cancel_pair, designed_observer_gain, spr_check
 from .errors import InputError, ParameterError, SPRError, check_range
 from .model import LinearModel
+from .params import ParamValue
 
 __all__ = [
-    'Compensator', 'CoulombCompensator', 'LuGreFeedbackObserver', 'LuGreObserver',
+    'Compensator', 'CompensatorContext', 'CompensatorFactory', 'CompensatorParameter',
+    'ContainedCompensator', 'CoulombCompensator', 'LuGreFeedbackObserver', 'LuGreObserver',
     'NoCompensator', 'StateLike', 'StictionCompensator', 'compensator_from_params',
 ]
 
-#: What step() accepts as x: a list/tuple of floats or a float numpy array (rad, rad/s).
-StateLike = Sequence[float] | NDArray[np.float64]
-
-_isfinite = math.isfinite
-_METHODS = "'none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback'"
-
-
-def _state(x: StateLike, u_bar: float) -> tuple[float, float, float, float]:
-    """x as four finite floats; InputError otherwise (checked before any state changes)."""
-    try:
-        n = len(x)
-    except TypeError:
-        raise InputError(f'x must be a sequence of 4 numbers, got {x!r}') from None
-    if n != 4:
-        raise InputError(f'x must have 4 values (phi, phi_dot, theta, theta_dot), got {n}')
-    try:
-        phi, phi_dot, theta, theta_dot = float(x[0]), float(x[1]), float(x[2]), float(x[3])
-        ub = float(u_bar)
-    except (TypeError, ValueError):
-        raise InputError(f'x and u_bar must be numbers, got x={x!r}, u_bar={u_bar!r}') from None
-    if not (_isfinite(phi) and _isfinite(phi_dot) and _isfinite(theta) and _isfinite(theta_dot)
-            and _isfinite(ub)):
-        raise InputError(f'x and u_bar must be finite, got x={[phi, phi_dot, theta, theta_dot]}'
-                         f', u_bar={ub}')
-    return phi, phi_dot, theta, theta_dot
-
-
-class Compensator(Protocol):
-    """What the friction-compensator node calls once per sample."""
+class _BuiltIn:
+    """The factory side of the five built-in methods: no parameters of their own prefix
+    (theirs are the node's coulomb.*, stiction.*, lugre.*), built by compensator_from_params'
+    arithmetic of the paper's (7), (9), (11), (12)."""
 
     name: str
+    parameters: ClassVar[tuple[CompensatorParameter, ...]] = ()
 
-    def step(self, x: StateLike, u_bar: float) -> float:
-        """F_hat_k (V) for state x_k (rad, rad/s) and linear control u_bar_k (V)."""
-        ...
-
-    def reset(self) -> None:
-        """Restore the initial internal state."""
-        ...
-
-    @property
-    def observer_state(self) -> float | None:
-        """z_hat (rad) for the LuGre observers, None for memoryless compensators."""
-        ...
+    @classmethod
+    def from_params(cls, params: Mapping[str, ParamValue], context: CompensatorContext
+                    ) -> Compensator:
+        """The built-in ``cls.name`` from the node's shared parameters (``params`` is empty)."""
+        return _builtin(cls.name, context.values, context.gain_L)
 
 
-class NoCompensator:
+class NoCompensator(_BuiltIn):
     """No compensation: F_hat = 0 V (inputs still checked)."""
 
     name: str = 'none'
@@ -89,7 +75,7 @@ class NoCompensator:
         return None
 
 
-class CoulombCompensator:
+class CoulombCompensator(_BuiltIn):
     """Coulomb compensation (7): Fc sign(phi_dot), linear Fc phi_dot / delta_v inside delta_v.
 
     fc in V (>= 0) for phi_dot > 0, fc_neg for phi_dot < 0 (default: fc, the paper's
@@ -121,7 +107,7 @@ class CoulombCompensator:
         return None
 
 
-class StictionCompensator:
+class StictionCompensator(_BuiltIn):
     """Coulomb + stiction compensation (9).
 
     |phi_dot| <= velocity_threshold (rad/s) counts as phi_dot = 0: F_hat = Fs sign(F_bar)
@@ -175,7 +161,7 @@ class StictionCompensator:
         return None
 
 
-class LuGreObserver:
+class LuGreObserver(_BuiltIn):
     """Open-loop LuGre observer (11), discretised exactly for v = phi_dot held over a period.
 
     dz/dt = v - (epsilon + sigma0 |v| / g(v)) z,  g(v) = alpha0 + alpha1 exp(-(v/vs)^2),
@@ -278,13 +264,6 @@ class LuGreFeedbackObserver(LuGreObserver):
         return self._advance(v, -(k0 * phi + k1 * v + k2 * theta + k3 * theta_dot))
 
 
-def _param(values: Mapping[str, Any], name: str) -> Any:
-    try:
-        return values[name]
-    except KeyError:
-        raise ParameterError(f'missing parameter {name!r}') from None
-
-
 def _directional(values: Mapping[str, Any], name: str) -> tuple[float, float | None]:
     """(level towards +phi, level towards -phi or None) from ``name`` and ``name_dir``.
 
@@ -301,14 +280,23 @@ def _directional(values: Mapping[str, Any], name: str) -> tuple[float, float | N
 
 def compensator_from_params(values: Mapping[str, Any],
                             gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
-    """Build the compensator chosen by ``method`` from friction_compensator parameters.
+    """Build the compensator chosen by ``method``: a built-in or a registered plugin.
 
-    ``values`` holds the dotted names of params.COMPENSATOR (e.g. from params.resolve);
-    ``gain_L`` is the controller's L. For 'lugre_feedback' an empty ``lugre.K`` is designed
-    by design.designed_observer_gain (lugre.spr_design: robust or cancel); an explicit K must make
-    G(s) of (14) SPR, else SPRError.
+    ``values`` holds the dotted names of the friction_compensator parameters (e.g. from
+    params.resolve); ``gain_L`` is the controller's L. ``method`` may be any name of the
+    entry-point group ``furuta.compensators`` (furuta_core.plugins); a plugin's
+    compensator comes wrapped in a ContainedCompensator. For 'lugre_feedback' an empty
+    ``lugre.K`` is designed by design.designed_observer_gain (lugre.spr_design: robust or
+    cancel); an explicit K must make G(s) of (14) SPR, else SPRError.
     """
-    method = _param(values, 'method')
+    from .plugins import registry
+
+    return registry().get(str(_param(values, 'method'))).build(values, gain_L)
+
+
+def _builtin(method: str, values: Mapping[str, Any],
+             gain_L: Sequence[float] | NDArray[np.float64]) -> Compensator:
+    """One of the five built-in methods from the node's shared parameters."""
     if method == 'none':
         return NoCompensator()
     fc, fc_neg = _directional(values, 'coulomb.fc')
@@ -320,7 +308,7 @@ def compensator_from_params(values: Mapping[str, Any],
                                    _param(values, 'model.a23'), _param(values, 'model.b21'),
                                    fc_neg, fs_neg)
     if method not in ('lugre', 'lugre_feedback'):
-        raise ParameterError(f'method={method!r} is not allowed: one of {_METHODS}')
+        raise ParameterError(f'{method!r} is not a built-in compensator')
     alpha0, alpha0_neg = _directional(values, 'lugre.alpha0')
     alpha1, alpha1_neg = _directional(values, 'lugre.alpha1')
     common = dict(alpha0=alpha0, alpha1=alpha1,
@@ -347,3 +335,9 @@ def compensator_from_params(values: Mapping[str, Any],
             cancel = cancel_pair(model, gain_L, values['design.omega1'], values['design.zeta1'])
         gains = [float(v) for v in designed_observer_gain(values, model, gain_L, cancel)]
     return LuGreFeedbackObserver(**common, k=_param(values, 'lugre.k'), K=gains)
+
+
+#: The five built-ins implement the interface (mypy checks the class objects against it).
+BUILTIN_FACTORIES: tuple[CompensatorFactory, ...] = (
+    NoCompensator, CoulombCompensator, StictionCompensator, LuGreObserver,
+    LuGreFeedbackObserver)

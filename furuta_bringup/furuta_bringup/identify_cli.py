@@ -7,7 +7,11 @@ prints them with 95 % confidence half-widths, R^2 and residual std per equation,
 writes a ROS 2 parameter file the graph runs with: ``model.*`` under ``/**`` (the design
 model of the controller and the compensator), ``coulomb.fc``, ``stiction.fs``,
 ``lugre.alpha0`` = Fc and ``lugre.alpha1`` = Fs - Fc under ``friction_compensator``.
-The simulator's ``plant.*`` (the true plant) is not touched.
+The simulator's ``plant.*`` (the true plant) is not touched. The levels are also estimated
+per direction (towards +phi / -phi, paper 5.6) with 95 % intervals (Fc: delta method on
+the joint Newey-West covariance of both regressions; Fs: bootstrap over the stuck
+stretches); ``--dir-out FILE`` writes them as ``coulomb.fc_dir``, ``stiction.fs_dir``,
+``lugre.alpha0_dir`` and ``lugre.alpha1_dir``, a fragment to load after ``--out``.
 
 Signals used: phi and the tachometer phi_dot from /joint_states, the raw potentiometer
 theta from /joint_states (the filtered theta of /state lags and would bias the fit), u
@@ -28,7 +32,12 @@ from typing import Any
 import numpy as np
 
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.identify import Identification, identify, params_yaml
+from furuta_core.identify import (
+    Identification,
+    direction_params_yaml,
+    identify,
+    params_yaml,
+)
 from furuta_core.params import NODE_SPECS
 
 from .analyze import window_arg
@@ -78,17 +87,22 @@ def excitation_notes(run: RunData) -> list[str]:
 def check_parameters(ident: Identification) -> None:
     """ParameterError (with the reason) if a value would be refused by the nodes."""
     specs = {s.name: s for specs in NODE_SPECS.values() for s in specs}
-    for node, values in ident.parameters().items():
-        for name, value in values.items():
-            spec = specs.get(name)
-            if spec is None:
-                raise ParameterError(f'{node}: {name} is not a parameter of any node')
-            try:
-                spec.validate(value)
-            except ParameterError as exc:
-                raise ParameterError(f'the identified {name}={value:.6g} would be refused by '
-                                     f'the nodes ({exc}); the data do not support a usable '
-                                     'model: record a longer run with more excitation') from None
+    trees: list[dict[str, Any]] = [ident.parameters()]
+    if ident.per_direction:
+        trees.append(ident.direction_parameters())
+    for tree in trees:
+        for node, values in tree.items():
+            for name, value in values.items():
+                spec = specs.get(name)
+                if spec is None:
+                    raise ParameterError(f'{node}: {name} is not a parameter of any node')
+                try:
+                    spec.validate(value)
+                except ParameterError as exc:
+                    raise ParameterError(
+                        f'the identified {name}={value} would be refused by the nodes '
+                        f'({exc}); the data do not support a usable model: record a longer '
+                        'run with more excitation') from None
 
 
 def print_report(ident: Identification, out: Any = None) -> None:
@@ -104,8 +118,24 @@ def print_report(ident: Identification, out: Any = None) -> None:
           'stretches)', file=out)
     print(f'  fv   {ident.fv:>10.5g} +- {ident.ci95["fv"]:<9.3g} V s/rad (viscous; reported, '
           'not written: no compensator uses it)', file=out)
-    print(f'  friction asymmetry: fc_pos {ident.fc_pos:.4g} V, fc_neg {ident.fc_neg:.4g} V; '
-          f'theta offset {ident.theta_offset:.3g} rad', file=out)
+    print(f'  theta offset {ident.theta_offset:.3g} rad', file=out)
+    d = ident.per_direction
+    if d:
+        print('per direction (towards +phi / towards -phi; 95 % intervals: Fc from the joint '
+              'Newey-West covariance by the delta method, Fs by a bootstrap over the stuck '
+              'stretches):', file=out)
+        for key, word in (('pos', '+'), ('neg', '-')):
+            fc, fs = d['fc'][key], d['fs'][key]
+            print(f'  fc{word}  {fc["value"]:>10.5g}  [{fc["ci95"][0]:.5g}, {fc["ci95"][1]:.5g}] V'
+                  f';  breakaway {fs["breakaway_level"]:.4g} [{fs["breakaway_ci95"][0]:.4g}, '
+                  f'{fs["breakaway_ci95"][1]:.4g}] V over {fs["stretches"]} stretches: fs{word} '
+                  f'{fs["value"]:.5g} V' + ('' if fs['resolved'] else ' (= fc, not resolved)'),
+                  file=out)
+        a = d['fc_asymmetry']
+        verdict = ('significant' if a['significant']
+                   else 'not significant: the interval holds 0')
+        print(f'  fc+ - fc- {a["value"]:.4g} V [{a["ci95"][0]:.4g}, {a["ci95"][1]:.4g}]: '
+              f'{verdict}', file=out)
     print(f"fit: R^2 phi'' {ident.r2_phi:.5f}, theta'' {ident.r2_theta:.5f}; residual std "
           f'{ident.residual_std_phi:.3g}, {ident.residual_std_theta:.3g} rad/s^2; '
           f'{ident.samples_used} of {ident.samples} balancing samples used', file=out)
@@ -124,7 +154,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('bag', metavar='BAG', help='rosbag2 bag of a run with excitation')
     p.add_argument('--out', metavar='FILE', help='write the ROS 2 parameter file here')
-    p.add_argument('--force', action='store_true', help='replace an existing --out file')
+    p.add_argument('--dir-out', metavar='FILE',
+                   help='also write the per-direction levels (coulomb.fc_dir, stiction.fs_dir, '
+                   'lugre.alpha0_dir, lugre.alpha1_dir) as a parameter file fragment, to load '
+                   'after --out: furuta run --params OUT --params FILE')
+    p.add_argument('--force', action='store_true', help='replace existing --out/--dir-out files')
     p.add_argument('--json', action='store_true', help='print the result as JSON')
     p.add_argument('--window', type=window_arg, metavar='START:END',
                    help='use only samples in this window (s from the first sample)')
@@ -142,9 +176,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Identify, report, write the parameter file; 0 on success, 2 on unusable input."""
     out = Path(args.out) if args.out else None
-    if out is not None and out.exists() and not args.force:
-        print(f'furuta identify: {out} exists; use --force to replace it', file=sys.stderr)
-        return 2
+    dir_out = Path(args.dir_out) if args.dir_out else None
+    for path in (out, dir_out):
+        if path is not None and path.exists() and not args.force:
+            print(f'furuta identify: {path} exists; use --force to replace it', file=sys.stderr)
+            return 2
     try:
         data = load_run(args.bag, namespace=args.namespace,
                         require=('state', 'linear_control', 'command'))
@@ -155,22 +191,29 @@ def run(args: argparse.Namespace) -> int:
         print(f'furuta identify: {args.bag}: {exc}', file=sys.stderr)
         return 2
     text = params_yaml(ident, source=str(args.bag))
-    if out is not None:
+    for path, content in ((out, text), (dir_out, direction_params_yaml(ident, str(args.bag)))):
+        if path is None:
+            continue
         try:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(text)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(content)
         except OSError as exc:
-            print(f'furuta identify: cannot write {out}: {exc}', file=sys.stderr)
+            print(f'furuta identify: cannot write {path}: {exc}', file=sys.stderr)
             return 2
     if args.json:
         print(json.dumps({'bag': str(args.bag), **ident.as_dict(),
                           'parameters': ident.parameters(),
-                          'out': None if out is None else str(out)}, indent=2,
+                          'parameters_per_direction': ident.direction_parameters(),
+                          'out': None if out is None else str(out),
+                          'dir_out': None if dir_out is None else str(dir_out)}, indent=2,
                          allow_nan=False))
         return 0
     print_report(ident)
+    if dir_out is not None:
+        print(f'per-direction fragment written: {dir_out}')
     if out is not None:
-        print(f'parameter file written: {out}  (run with: furuta run --params {out})')
+        tail = f' --params {dir_out}' if dir_out is not None else ''
+        print(f'parameter file written: {out}  (run with: furuta run --params {out}{tail})')
     else:
         print('\n# parameter file (use --out FILE to write it):')
         print(text, end='')

@@ -46,10 +46,31 @@ Fit quality: R^2 and residual std (rad/s^2) per equation; 95 % confidence half-w
 a Newey-West (Bartlett) covariance, because the filtered residuals are strongly correlated
 from sample to sample (the plain least-squares formula would understate them ~10x). Fc is
 estimated from both equations and combined with inverse-variance weights (delta method).
+
+Per-direction levels (paper 5.6, a brushed motor is asymmetric): Fc+ = Fc + dF (motion
+towards +phi) and Fc- = Fc - dF. Their 95 % intervals come from the *joint* Newey-West
+covariance of both regressions (the two equations share the samples, so their
+coefficients are correlated) by the delta method with a numerical Jacobian of
+(coefficients -> Fc+, Fc-, Fc+ - Fc-); the asymmetry is called significant when the
+interval of Fc+ - Fc- excludes 0.
+
 Fs (for the stiction compensator) is the upper quartile of the largest holding torque of
-each stuck stretch (see :func:`_holding_level`); when fewer than ``min_breakaways``
-stretches are seen or the level is within 15 % of Fc (the detection puts slow sliding
-in with sticking and reads ~5-10 % high), Fs = Fc is written and a note says so.
+each stuck stretch (see :func:`_holding_maxima`), overall and per direction (the sign
+of the holding torque at its maximum is the direction the arm would break away to); its
+95 % interval is a percentile bootstrap over the stuck stretches (``bootstrap``
+resamples, fixed seed). Fs is written only when that interval lies above 1.15 Fc (of
+the same direction); otherwise Fs = Fc (and lugre.alpha1 = 0) is written and a note
+gives the level, its interval and why. Why it is usually not seen from the PRBS
+excitation: most stuck stretches end with a PRBS step of u (2 x amplitude, 1 V) far past
+Fs, so the largest torque a stretch held scatters anywhere below Fs; and u carries the
+tachometer noise through L, so a stretch's maximum includes micro-slips above the true
+level. Measured on the simulator (0.5 V, 0.1 s bits, 30 s, seeds 0 1 2): a Coulomb plant
+(Fs = Fc = 0.21) reads 0.220-0.226 V, the default plant (Fc 0.21, Fs 0.25) 0.237-0.254 V
+with intervals from 0.213 V up: a Fs - Fc of 20 % of Fc is inside the statistic's
+scatter. A slow torque ramp through breakaway from rest (the arm alone, the pendulum
+hanging, u ramped at ~0.1 V/s in both directions: the breakaway torque is then u at the
+first motion) would show Fs; balancing without excitation does not (the same plants read
+0.230 and 0.224 V).
 
 Excitation: the controller's PRBS on u_bar (``excitation.*`` parameters,
 furuta_core.excitation), e.g. 0.5 V with 0.1 s bits (:func:`excitation_overrides`); 30 s of
@@ -87,6 +108,8 @@ _DETECT_HZ = 100.0
 _TRIM = 0.003
 #: Passes of the fixed-point iteration at most.
 _MAX_PASSES = 50
+#: Fs is written only when its bootstrap interval lies above this multiple of Fc.
+STICTION_MARGIN = 1.15
 
 
 # --- simulated data -------------------------------------------------------------------
@@ -193,6 +216,8 @@ class Identification:
     stuck_stretches: int            # stretches where the arm stuck (for Fs)
     settings: dict[str, float]
     notes: list[str] = field(default_factory=list)
+    #: fc / fs / alpha0 / alpha1 per direction with 95 % intervals (see per_direction())
+    per_direction: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None)."""
@@ -208,6 +233,23 @@ class Identification:
             'friction_compensator': {'coulomb.fc': self.fc, 'stiction.fs': fs,
                                      'lugre.alpha0': self.fc, 'lugre.alpha1': fs - self.fc},
         }
+
+    def direction_parameters(self) -> dict[str, dict[str, list[float]]]:
+        """The ``*_dir`` values [towards +phi, towards -phi] (V) for friction_compensator.
+
+        Fc+- are the per-direction Coulomb levels; Fs+- the breakaway levels where they
+        were resolved (else Fc+-); alpha0 = Fc, alpha1 = Fs - Fc per direction.
+        """
+        d = self.per_direction
+        if not d:
+            raise InputError('no per-direction levels were identified')
+
+        def pair(name: str) -> list[float]:
+            return [float(d[name]['pos']['value']), float(d[name]['neg']['value'])]
+
+        return {'friction_compensator': {
+            'coulomb.fc_dir': pair('fc'), 'stiction.fs_dir': pair('fs'),
+            'lugre.alpha0_dir': pair('alpha0'), 'lugre.alpha1_dir': pair('alpha1')}}
 
 
 def _json_ready(value: Any) -> Any:
@@ -268,7 +310,7 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
              u: FloatArray, valid: BoolArray, *, cutoff: float = 15.0,
              stick_velocity: float = 0.02, stick_time: float = 0.02,
              margin: float | None = None, edge: float | None = None, nonlinear: bool = True,
-             min_breakaways: int = 3) -> Identification:
+             min_breakaways: int = 3, bootstrap: int = 2000) -> Identification:
     """Identify (a23, a43, b21, b41, Fc, Fs) from sampled data (see the module docstring).
 
     t: sample times (s), uniformly spaced where valid; phi (rad, encoder), phi_dot (rad/s,
@@ -276,7 +318,8 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     potentiometer), u (V, the applied command); valid: samples to use (balancing).
     cutoff: filter corner (Hz); stick_velocity (rad/s); margin, edge (s): default 2 / cutoff
     and 3 / cutoff; nonlinear: correct for the terms of the nonlinear model that vanish
-    at upright (fixed-point iteration).
+    at upright (fixed-point iteration); min_breakaways: stuck stretches needed for Fs (per
+    direction too); bootstrap: resamples of the Fs interval.
     """
     n = t.shape[0]
     for name, arr in (('phi', phi), ('phi_dot', phi_dot), ('theta', theta), ('u', u),
@@ -291,6 +334,8 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     check_range('cutoff', cutoff, 0.0, 0.2 / h, low_open=True)
     check_range('stick_velocity', stick_velocity, 0.0, low_open=True)
     margin = 2.0 / cutoff if margin is None else check_range('margin', margin, 0.0)
+    if bootstrap < 100:
+        raise ParameterError(f'bootstrap must be >= 100 resamples, got {bootstrap}')
     edge = 3.0 / cutoff if edge is None else check_range('edge', edge, 0.0)
     notes: list[str] = []
 
@@ -403,8 +448,10 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     converged = False
     while iterations < _MAX_PASSES and not converged:
         iterations += 1
-        fit_phi = _fit(x1, cat['phi_dd'] - corr1, lengths, lag)
-        fit_theta = _fit(x2, cat['theta_dd'] - corr2 - kappa * cat['theta_k'], lengths, lag)
+        y1 = cat['phi_dd'] - corr1
+        y2 = cat['theta_dd'] - corr2 - kappa * cat['theta_k']
+        fit_phi = _fit(x1, y1, lengths, lag)
+        fit_theta = _fit(x2, y2, lengths, lag)
         # stuck: theta'' = kappa theta, kappa = G / J1 = a43 - b41 a23 / b21 (moved to the
         # left-hand side with the current estimate, like the nonlinear terms)
         (p_a23, p_b21), (p_a43, p_b41) = fit_phi.coefficients[:2], fit_theta.coefficients[:2]
@@ -435,27 +482,55 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
     det = a23 * b41 - a43 * b21
     if abs(det) > 1e-12:
         th0 = (k1 * b41 - k2 * b21) / det
-        d_f = (a23 * k2 - a43 * k1) / det
     else:
-        th0, d_f = math.nan, math.nan
+        th0 = math.nan
         notes.append('the two offset equations are singular: asymmetry not separated')
-    fs, holds = _holding_level(w_filtered, theta - (th0 if math.isfinite(th0) else 0.0), u,
-                               usable, a23, b21, v_threshold,
-                               min_len=max(2, int(round(0.02 / h))),
-                               tail=int(round(0.01 / h)))
-    if holds < min_breakaways:
-        notes.append(f'{holds} stuck stretches (< {min_breakaways}): Fs not identified, '
-                     'Fs = Fc written')
-        fs = fc
-    elif not fs > 1.15 * fc:
-        notes.append(f'breakaway level {fs:.3g} V is within 15 % of Fc: no stiction seen, '
-                     'Fs = Fc written')
-        fs = fc
+    # per direction: both regressions' coefficients jointly (they share the samples)
+    p_all = np.array([*fit_phi.coefficients, *fit_theta.coefficients])
+    cov_all = _joint_covariance([x1, x2], [y1 - x1 @ p_all[:5], y2 - x2 @ p_all[5:]],
+                                lengths, lag)
+    w_phi = (1.0 / max(v1[2], 1e-300)) / (1.0 / max(v1[2], 1e-300) + 1.0 / max(v2[2], 1e-300))
+    levels, levels_cov = _delta_method(lambda p: _direction_levels(p, w_phi), p_all, cov_all)
+    levels_half = _Z95 * np.sqrt(np.maximum(np.diag(levels_cov), 0.0))
+    maxima, signs = _holding_maxima(w_filtered, theta - (th0 if math.isfinite(th0) else 0.0),
+                                    u, usable, a23, b21, v_threshold,
+                                    min_len=max(2, int(round(0.02 / h))),
+                                    tail=int(round(0.01 / h)))
+    holds = int(maxima.size)
+    rng = np.random.default_rng(0)
+    fs_stat = _breakaway(maxima, rng, bootstrap)
+    fs, fs_note = _decide_fs(fs_stat, holds, fc, min_breakaways, '')
+    if fs_note:
+        notes.append(fs_note)
+    per_dir: dict[str, Any] = {
+        'method': {
+            'fc': 'delta method on the joint Newey-West covariance of both regressions',
+            'fs': f'percentile bootstrap over the stuck stretches ({bootstrap} resamples)'},
+        'fc': {}, 'fs': {}, 'alpha0': {}, 'alpha1': {}}
+    for i, (key, direction) in enumerate((('pos', 1.0), ('neg', -1.0))):
+        fc_d = float(levels[i])
+        fc_lo, fc_hi = fc_d - float(levels_half[i]), fc_d + float(levels_half[i])
+        m = maxima[signs == direction]
+        stat = _breakaway(m, rng, bootstrap)
+        fs_d, note = _decide_fs(stat, int(m.size), fc_d, min_breakaways,
+                                'towards +phi: ' if direction > 0 else 'towards -phi: ')
+        if note:
+            notes.append(note)
+        per_dir['fc'][key] = {'value': fc_d, 'ci95': [fc_lo, fc_hi]}
+        per_dir['fs'][key] = {'value': fs_d, 'breakaway_level': stat[0],
+                              'breakaway_ci95': [stat[1], stat[2]], 'stretches': int(m.size),
+                              'resolved': fs_d != fc_d}
+        per_dir['alpha0'][key] = {'value': fc_d, 'ci95': [fc_lo, fc_hi]}
+        per_dir['alpha1'][key] = {'value': fs_d - fc_d}
+    diff, diff_half = float(levels[2]), float(levels_half[2])
+    per_dir['fc_asymmetry'] = {'value': diff, 'ci95': [diff - diff_half, diff + diff_half],
+                               'significant': bool(abs(diff) > diff_half)}
     if fit_phi.r2 < 0.9 or fit_theta.r2 < 0.9:
         notes.append('R^2 below 0.9: the excitation may be too small for the noise')
     ci = {'a23': fit_phi.half_widths_95[0], 'b21': fit_phi.half_widths_95[1],
           'a43': fit_theta.half_widths_95[0], 'b41': fit_theta.half_widths_95[1],
-          'fc': _Z95 * math.sqrt(fc_var), 'fv': _Z95 * math.sqrt(fv_var)}
+          'fc': _Z95 * math.sqrt(fc_var), 'fv': _Z95 * math.sqrt(fv_var),
+          'fc_pos': float(levels_half[0]), 'fc_neg': float(levels_half[1])}
     for name, value in (('a23', a23), ('a43', a43), ('b21', b21), ('b41', b41), ('fc', fc)):
         if ci[name] > 0.1 * abs(value):
             notes.append(f'{name} is poorly determined (95 % half-width '
@@ -463,7 +538,7 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
                          'longer run would help')
     return Identification(
         a23=a23, a43=a43, b21=b21, b41=b41, fc=fc, fs=fs, fv=fv,
-        fc_pos=fc + d_f, fc_neg=fc - d_f, theta_offset=th0, ci95=ci,
+        fc_pos=float(levels[0]), fc_neg=float(levels[1]), theta_offset=th0, ci95=ci,
         r2_phi=fit_phi.r2, r2_theta=fit_theta.r2, residual_std_phi=fit_phi.residual_std,
         residual_std_theta=fit_theta.residual_std, samples=int(usable.sum()),
         samples_used=used, stuck_stretches=holds,
@@ -472,8 +547,10 @@ def identify(t: FloatArray, phi: FloatArray, phi_dot: FloatArray, theta: FloatAr
                   'tach_gain': gain, 'tach_offset': offset, 'nonlinear': float(nonlinear),
                   'iterations': float(iterations), 'stuck_samples': float(n_stuck),
                   'velocity_noise': noise,
-                  'ambiguous_samples': float(n_amb), 'kappa_g_over_j1': kappa},
-        notes=notes)
+                  'ambiguous_samples': float(n_amb), 'kappa_g_over_j1': kappa,
+                  'fs_breakaway_level': fs_stat[0], 'fs_breakaway_ci95_low': fs_stat[1],
+                  'fs_breakaway_ci95_high': fs_stat[2]},
+        notes=notes, per_direction=per_dir)
 
 
 def _nonlinear_terms(fit_phi: EquationFit, fit_theta: EquationFit,
@@ -518,25 +595,115 @@ def _fit(x: FloatArray, y: FloatArray, lengths: Sequence[int], lag: int) -> Equa
                        float(np.std(resid)))
 
 
-def _holding_level(w: FloatArray, theta: FloatArray, u: FloatArray, usable: BoolArray,
-                   a23: float, b21: float, stick_velocity: float, min_len: int = 20,
-                   tail: int = 10) -> tuple[float, int]:
-    """Breakaway level Fs (V) from the holding torque |u + (a23 / b21) theta| when stuck.
+def _joint_covariance(xs: Sequence[FloatArray], resids: Sequence[FloatArray],
+                      lengths: Sequence[int], lag: int) -> FloatArray:
+    """Newey-West covariance of the OLS coefficients of several regressions on the same
+    samples, jointly (cross-equation terms included); no lags across stretches."""
+    z = np.column_stack([x * r[:, None] for x, r in zip(xs, resids, strict=True)])
+    dims = [x.shape[1] for x in xs]
+    a = np.zeros((sum(dims), sum(dims)))
+    at = 0
+    for x, d in zip(xs, dims, strict=True):
+        a[at:at + d, at:at + d] = np.linalg.pinv(x.T @ x)
+        at += d
+    s = np.zeros_like(a)
+    start = 0
+    for length in lengths:
+        zz = z[start:start + length]
+        start += length
+        s += zz.T @ zz
+        for j in range(1, min(lag, length - 1) + 1):
+            g = zz[j:].T @ zz[:-j]
+            s += (1.0 - j / (lag + 1.0)) * (g + g.T)
+    cov: FloatArray = a @ s @ a
+    return cov
+
+
+def _direction_levels(p: FloatArray, w_phi: float) -> FloatArray:
+    """(Fc+, Fc-, Fc+ - Fc-) in V from the 11 coefficients of both regressions.
+
+    Fc is the w_phi-weighted mean of the two equations' c / b; dF (half the asymmetry)
+    and th0 solve k1 = a23 th0 + b21 dF, k2 = a43 th0 + b41 dF.
+    """
+    a23, b21, c1, k1 = p[0], p[1], p[2], p[3]
+    a43, b41, c2, k2 = p[5], p[6], p[7], p[8]
+    fc = w_phi * c1 / b21 + (1.0 - w_phi) * c2 / b41
+    det = a23 * b41 - a43 * b21
+    d_f = (a23 * k2 - a43 * k1) / det if abs(det) > 1e-12 else math.nan
+    return np.array([fc + d_f, fc - d_f, 2.0 * d_f])
+
+
+def _delta_method(func: Any, p: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """func(p) and its covariance J cov J^T (central-difference Jacobian J)."""
+    value = np.asarray(func(p), dtype=np.float64)
+    jac = np.zeros((value.size, p.size))
+    for j in range(p.size):
+        step = 1e-6 * max(abs(float(p[j])), 1e-3)
+        hi, lo = p.copy(), p.copy()
+        hi[j] += step
+        lo[j] -= step
+        jac[:, j] = (np.asarray(func(hi)) - np.asarray(func(lo))) / (2.0 * step)
+    out: FloatArray = jac @ cov @ jac.T
+    return value, out
+
+
+def _holding_maxima(w: FloatArray, theta: FloatArray, u: FloatArray, usable: BoolArray,
+                    a23: float, b21: float, stick_velocity: float, min_len: int = 20,
+                    tail: int = 10) -> tuple[FloatArray, FloatArray]:
+    """Largest holding torque |u + (a23 / b21) theta| (V) of each stuck stretch, and its sign.
 
     Stuck stretches: at least ``min_len`` samples (20 ms) with |w| < stick_velocity / 2
     (w: the 100 Hz velocity, rad/s). The last ``tail`` samples (10 ms) of each are dropped
-    (the arm may already be breaking loose below the velocity noise); the maximum of the
-    rest is the largest torque that stretch held.
-    Returns (upper quartile of those maxima, number of stretches): with a PRBS input most
-    stretches end by a jump of u well past Fs, so their maxima scatter below Fs.
+    (the arm may already be breaking loose below the velocity noise). The sign (+1, -1) of
+    the torque at the maximum is the direction the arm would break away to.
     """
     stuck = (np.abs(w) < 0.5 * stick_velocity) & usable & np.isfinite(w)
-    runs = [(a, b) for a, b in _segments(stuck, min_len) if b - tail > a]
-    if not runs:
-        return math.nan, 0
-    maxima = [float(np.abs(u[a:b - tail] + a23 / b21 * theta[a:b - tail]).max())
-              for a, b in runs]
-    return float(np.percentile(maxima, 75.0)), len(runs)
+    maxima: list[float] = []
+    signs: list[float] = []
+    for a, b in _segments(stuck, min_len):
+        if b - tail <= a:
+            continue
+        torque = u[a:b - tail] + a23 / b21 * theta[a:b - tail]
+        i = int(np.argmax(np.abs(torque)))
+        maxima.append(float(abs(torque[i])))
+        signs.append(1.0 if torque[i] >= 0.0 else -1.0)
+    return np.asarray(maxima, dtype=np.float64), np.asarray(signs, dtype=np.float64)
+
+
+def _breakaway(maxima: FloatArray, rng: np.random.Generator, resamples: int
+               ) -> tuple[float, float, float]:
+    """(upper quartile of ``maxima``, 95 % percentile-bootstrap interval); NaN if empty.
+
+    With a PRBS input most stretches end by a jump of u well past Fs, so their maxima
+    scatter below Fs: the upper quartile, not the median.
+    """
+    if maxima.size == 0:
+        return math.nan, math.nan, math.nan
+    level = float(np.percentile(maxima, 75.0))
+    draws = rng.choice(maxima, size=(resamples, maxima.size), replace=True)
+    boot = np.percentile(draws, 75.0, axis=1)
+    return level, float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
+
+
+def _decide_fs(stat: tuple[float, float, float], stretches: int, fc: float,
+               min_breakaways: int, where: str) -> tuple[float, str]:
+    """(Fs to write, note or ''): the breakaway level when its interval is above
+    STICTION_MARGIN x fc, else fc (see the module docstring for why it usually is not)."""
+    level, lo, hi = stat
+    if stretches < min_breakaways:
+        return fc, (f'{where}{stretches} stuck stretches (< {min_breakaways}): Fs not '
+                    f'identified, Fs = Fc written{" for this direction" if where else ""}')
+    if lo > STICTION_MARGIN * fc:
+        return level, ''
+    text = (f'{where}breakaway level {level:.3g} V (95 % bootstrap interval {lo:.3g} to '
+            f'{hi:.3g} V, {stretches} stretches) is not resolved above {STICTION_MARGIN:g} '
+            f'x Fc = {STICTION_MARGIN * fc:.3g} V: Fs = Fc (and lugre.alpha1 = 0) written')
+    if not where:
+        text += ('. From a PRBS excitation the stretches end by u steps past Fs and u '
+                 'carries the tachometer noise, so Fs - Fc below ~20 % of Fc is within the '
+                 'scatter; a slow torque ramp through breakaway from rest would show it '
+                 '(furuta_core.identify, docs/observer.md)')
+    return fc, text
 
 
 def trajectory_arrays(traj: Trajectory) -> dict[str, FloatArray | BoolArray]:
@@ -559,20 +726,63 @@ def params_yaml(ident: Identification, source: str = '') -> str:
         '# 95 % half-widths: ' + ', '.join(f'{k} {v:.3g}' for k, v in ident.ci95.items()
                                           if not k.startswith('fc_from')),
         f'# friction asymmetry: fc_pos {ident.fc_pos:.4g} V, fc_neg {ident.fc_neg:.4g} V '
-        '(the compensators take one symmetric level: their mean is written)',
+        '(the symmetric levels below are their mean; furuta identify --dir-out writes '
+        'the *_dir values)',
     ]
     lines += [f'# note: {n}' for n in ident.notes]
-    for node, values in ident.parameters().items():
+    lines += _tree_lines(ident.parameters())
+    return '\n'.join(lines) + '\n'
+
+
+def direction_params_yaml(ident: Identification, source: str = '') -> str:
+    """A parameter file fragment with the ``*_dir`` values, to load after params_yaml's.
+
+    E.g. ``furuta run --params identified.yaml --params identified_dir.yaml``.
+    """
+    d = ident.per_direction
+
+    def ci(name: str, key: str) -> str:
+        lo, hi = d[name][key]['ci95']
+        return f'{d[name][key]["value"]:.4g} V [{lo:.4g}, {hi:.4g}]'
+
+    asym = d['fc_asymmetry']
+    lines = [
+        '# Per-direction friction levels [towards +phi, towards -phi] identified by '
+        '`furuta identify`' + (f' from {source}' if source else ''),
+        f'# Fc+ {ci("fc", "pos")}, Fc- {ci("fc", "neg")} (95 %, {d["method"]["fc"]})',
+        f'# Fc+ - Fc- = {asym["value"]:.4g} V [{asym["ci95"][0]:.4g}, {asym["ci95"][1]:.4g}]'
+        + (': significant' if asym['significant'] else ': not significant (0 inside)'),
+    ]
+    for key, word in (('pos', '+'), ('neg', '-')):
+        f = d['fs'][key]
+        lo, hi = f['breakaway_ci95']
+        lines.append(f'# Fs{word}: breakaway level {f["breakaway_level"]:.4g} V [{lo:.4g}, '
+                     f'{hi:.4g}] ({d["method"]["fs"]}), '
+                     + ('written' if f['resolved'] else 'not resolved: Fs = Fc written'))
+    lines += _tree_lines(ident.direction_parameters())
+    return '\n'.join(lines) + '\n'
+
+
+def _tree_lines(tree: Mapping[str, Mapping[str, float | Sequence[float]]]) -> list[str]:
+    """{node: {dotted name: value}} as ROS 2 parameter file lines."""
+    lines: list[str] = []
+    for node, values in tree.items():
         lines.append(f'{node}:')
         lines.append('  ros__parameters:')
-        groups: dict[str, list[tuple[str, float]]] = {}
+        groups: dict[str, list[tuple[str, float | Sequence[float]]]] = {}
         for name, v in values.items():
             group, leaf = name.split('.', 1)
             groups.setdefault(group, []).append((leaf, v))
         for group, items in groups.items():
             lines.append(f'    {group}:')
-            lines += [f'      {leaf}: {_yaml_float(v)}' for leaf, v in items]
-    return '\n'.join(lines) + '\n'
+            lines += [f'      {leaf}: {_yaml_value(v)}' for leaf, v in items]
+    return lines
+
+
+def _yaml_value(v: float | Sequence[float]) -> str:
+    if isinstance(v, (int, float)):
+        return _yaml_float(float(v))
+    return '[' + ', '.join(_yaml_float(float(x)) for x in v) + ']'
 
 
 def _yaml_float(v: float) -> str:

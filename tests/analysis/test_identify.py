@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -110,3 +111,102 @@ def test_recording_loop_keeps_the_raw_potentiometer() -> None:
     assert traj.meta['parameters']['controller']['excitation.amplitude'] == 0.0
     arrays = trajectory_arrays(traj)
     assert arrays['theta'] is raw or np.array_equal(arrays['theta'], raw)
+
+
+#: Asymmetric Coulomb levels of the plant [towards +phi, towards -phi] (a brushed motor, 5.6).
+FC_POS, FC_NEG = 0.25, 0.17
+
+
+@pytest.fixture(scope='module')
+def asymmetric_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """As excited_bag, with Fc = 0.25 V towards +phi and 0.17 V towards -phi."""
+    overrides = {'simulator': {**{f'plant.{k}': v for k, v in PLANT.items()},
+                               'friction.law': 'coulomb', 'friction.fc_pos': FC_POS,
+                               'friction.fc_neg': FC_NEG, 'friction.fs_pos': FC_POS,
+                               'friction.fs_neg': FC_NEG,
+                               'initial_state': [0.0, 0.0, 0.02, 0.0]},
+                 **excitation_overrides(0.5, 0.1)}
+    traj = simulate_recorded(30.0, overrides)
+    assert (traj.supervisor == 2).mean() > 0.99
+    return write_trajectory_bag(traj, tmp_path_factory.mktemp('identify') / 'asymmetric')
+
+
+def _interval(level: dict[str, Any]) -> tuple[float, float]:
+    lo, hi = level['ci95']
+    assert lo <= level['value'] <= hi
+    return lo, hi
+
+
+def test_identify_per_direction_levels_hold_the_asymmetric_truth(
+        asymmetric_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    frag = tmp_path / 'dir.yaml'
+    assert furuta('identify', str(asymmetric_bag), '--dir-out', str(frag), '--json') == 0
+    result = json.loads(capsys.readouterr().out)
+    d = result['per_direction']
+    assert 'delta method' in d['method']['fc'] and 'bootstrap' in d['method']['fs']
+    for key, truth in (('pos', FC_POS), ('neg', FC_NEG)):
+        lo, hi = _interval(d['fc'][key])
+        assert lo <= truth <= hi, (key, lo, hi)
+        assert hi - lo < 0.05 * truth                 # informative, not absurdly wide
+        assert d['alpha0'][key]['value'] == d['fc'][key]['value']
+        # a Coulomb plant: the breakaway level is not resolved above Fc, so Fs = Fc
+        assert d['fs'][key]['value'] == d['fc'][key]['value']
+        assert d['alpha1'][key]['value'] == 0.0
+    assert result['fc_pos'] == d['fc']['pos']['value']
+    assert result['ci95']['fc_pos'] > 0.0
+    # the two intervals are apart: the asymmetry is seen
+    assert _interval(d['fc']['neg'])[1] < _interval(d['fc']['pos'])[0]
+    asym = d['fc_asymmetry']
+    assert asym['significant'] and asym['ci95'][0] <= FC_POS - FC_NEG <= asym['ci95'][1]
+
+    # the fragment: the *_dir values, accepted by the compensator node
+    tree = read_params_file(frag)
+    comp = tree['friction_compensator']
+    assert set(comp) == {'coulomb.fc_dir', 'stiction.fs_dir', 'lugre.alpha0_dir',
+                         'lugre.alpha1_dir'}
+    assert comp['coulomb.fc_dir'] == pytest.approx([FC_POS, FC_NEG], rel=0.01)
+    assert comp == result['parameters_per_direction']['friction_compensator']
+    assert resolve('friction_compensator', comp)['coulomb.fc_dir'] == comp['coulomb.fc_dir']
+    assert 'significant' in frag.read_text()
+    assert furuta('identify', str(asymmetric_bag), '--dir-out', str(frag)) == 2  # no overwrite
+    assert 'exists' in capsys.readouterr().err
+
+
+def test_identify_symmetric_plant_gives_overlapping_direction_intervals(
+        excited_bag: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert furuta('identify', str(excited_bag), '--json') == 0
+    d = json.loads(capsys.readouterr().out)['per_direction']
+    pos, neg = _interval(d['fc']['pos']), _interval(d['fc']['neg'])
+    assert pos[0] <= neg[1] and neg[0] <= pos[1], (pos, neg)
+    for lo, hi in (pos, neg):
+        assert lo <= FC <= hi
+    assert not d['fc_asymmetry']['significant']
+    assert d['fc_asymmetry']['ci95'][0] <= 0.0 <= d['fc_asymmetry']['ci95'][1]
+
+
+def test_identify_text_report_per_direction(asymmetric_bag: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert furuta('identify', str(asymmetric_bag)) == 0
+    out = capsys.readouterr().out
+    for text in ('per direction', 'fc+', 'fc-', 'significant', 'breakaway'):
+        assert text in out, text
+
+
+def test_stiction_of_the_default_plant_is_not_resolved_by_the_prbs() -> None:
+    """The default plant has Fs = 0.25, Fc = 0.21 V. From the PRBS excitation the breakaway
+    statistic scatters over more than Fs - Fc, so Fs = Fc (alpha1 = 0) is written and the
+    note says why; the reported interval of the breakaway level still holds the true Fs."""
+    plant = resolve('simulator')
+    fc_true, fs_true = plant['friction.fc_pos'], plant['friction.fs_pos']
+    assert plant['friction.law'] == 'stiction' and fs_true > 1.15 * fc_true
+    traj = simulate_recorded(30.0, excitation_overrides(0.5, 0.1))
+    ident = identify(**trajectory_arrays(traj))
+    assert ident.fc == pytest.approx(fc_true, rel=0.01)
+    assert ident.fs == ident.fc
+    assert ident.parameters()['friction_compensator']['lugre.alpha1'] == 0.0
+    lo = ident.settings['fs_breakaway_ci95_low']
+    hi = ident.settings['fs_breakaway_ci95_high']
+    assert lo <= fs_true <= hi                       # the interval is honest ...
+    assert lo < 1.15 * ident.fc                      # ... and too wide to resolve Fs
+    note = next(n for n in ident.notes if n.startswith('breakaway level'))
+    assert 'not resolved' in note and 'slow torque ramp' in note and 'PRBS' in note

@@ -1,6 +1,7 @@
 """``furuta paper``: the paper's experiment on the simulator, recorded and analysed.
 
-Runs none, coulomb, stiction, lugre and lugre_feedback on the simulator in lockstep with
+Runs none, coulomb, stiction, lugre, lugre_asymmetric (LuGre (11) with per-direction
+alpha0, paper 5.6) and lugre_feedback on the simulator in lockstep with
 the paper-rig plant preset (config/paper_rig.yaml), once per seed, records a bag per run
 under ``OUT/<timestamp>/<scheme>`` (``<scheme>-seed<N>`` after the first seed), analyses
 them like ``furuta analyze``, prints Table 1 (mean and spread over the seeds) beside the
@@ -36,7 +37,17 @@ from furuta_core.params import paper_yaml_path
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 COLUMNS = (('sigma_phi', 0), ('sigma_theta', 1), ('sigma_u_bar', 2))
 LABELS = {'none': 'None', 'coulomb': 'Coulomb', 'stiction': 'Coulomb + Stiction',
-          'lugre': 'LuGre', 'lugre_feedback': 'LuGre + robust SPR feedback (12)'}
+          'lugre': 'LuGre', 'lugre_feedback': 'LuGre + robust SPR feedback (12)',
+          'lugre_asymmetric': 'LuGre, per-direction alpha0'}
+#: Rows that run a compensator with other parameters: row -> (method, friction_compensator
+#: overrides, the row it is compared with). lugre_asymmetric: the observer (11) with the
+#: per-direction alpha0 [v > 0, v < 0] that `furuta identify --dir-out` finds on the
+#: paper-rig preset (a 30 s run with a 0.5 V PRBS, docs/observer.md); alpha1 stays the
+#: paper's (the PRBS does not resolve Fs).
+VARIANTS: dict[str, tuple[str, dict[str, Any], str]] = {
+    'lugre_asymmetric': ('lugre', {'lugre.alpha0_dir': [0.247, 0.198]}, 'lugre')}
+#: The rows of ``furuta paper`` by default.
+ROWS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_asymmetric', 'lugre_feedback')
 
 
 def preset_path(name: str = 'paper_rig') -> Path:
@@ -92,9 +103,12 @@ def _bag_name(method: str, seed: int, first: bool) -> str:
     return method if first else f'{method}-seed{seed}'
 
 
-def _with_seed(sets: Mapping[str, Mapping[str, Any]], seed: int) -> dict[str, dict[str, Any]]:
+def _with_seed(sets: Mapping[str, Mapping[str, Any]], seed: int,
+               compensator: Mapping[str, Any] | None = None) -> dict[str, dict[str, Any]]:
     out = {node: dict(values) for node, values in sets.items()}
     out.setdefault('simulator', {})['seed'] = int(seed)
+    if compensator:
+        out.setdefault('friction_compensator', {}).update(compensator)
     return out
 
 
@@ -133,15 +147,17 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
     rows: list[dict[str, Any]] = []
     runs = []
     for method in methods:
+        compensator, extra, _ = VARIANTS.get(method, (method, {}, ''))
         per_seed = []
         first_row: dict[str, Any] = {}
         for i, seed in enumerate(seeds):
             name = _bag_name(method, seed, i == 0)
             progress.begin(name)
             bag = run_dir / name
-            opts = RunOptions(compensator=method, mode='lockstep', deploy=deploy,
+            opts = RunOptions(compensator=compensator, mode='lockstep', deploy=deploy,
                               duration=duration, params=list(params),
-                              sets=_with_seed(sets, seed), bag=str(bag), watch_loop=False,
+                              sets=_with_seed(sets, seed, extra), bag=str(bag),
+                              watch_loop=False,
                               log_dir=str(run_dir / 'logs' / name), progress=progress.update)
             with GraphRun(opts) as graph:
                 outcome = graph.run()
@@ -159,6 +175,10 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
             if i == 0:
                 first_row = row
                 first_row['bag'] = str(bag)
+                first_row['scheme'] = method
+                if method in VARIANTS:       # not a row of the paper's Table 1
+                    first_row['compensator_overrides'] = extra
+                    first_row['paper'] = first_row['ratio_to_paper'] = None
                 runs.append(data)
         row = first_row
         for col, _ in COLUMNS:
@@ -175,15 +195,22 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
     figures.mkdir()
     for data, row, method in zip(runs, rows, methods, strict=True):
         row['figure'] = str(plot_run(data, row, figures / f'{method}.png'))
-        row['figure_signals'] = str(plot_signals(data, row, LABELS.get(method, method),
+        row['figure_signals'] = str(plot_signals(data, row, _label(row),
                                                  figures / f'{method}_signals.png'))
     compare = plot_overlay(runs, rows, figures / 'compare.png')
     for row in rows:
-        paper = PAPER_TABLE1.get(row['compensator'])
+        paper = _paper(row)
         row['paper'] = None if paper is None else dict(zip([c for c, _ in COLUMNS], paper,
                                                             strict=True))
         row['ratio'] = None if paper is None else {
             c: (row[c] / paper[i] if row[c] is not None else None) for c, i in COLUMNS}
+        base = next((r for r in rows if r['scheme'] == VARIANTS[row['scheme']][2]),
+                    None) if row['scheme'] in VARIANTS else None
+        if base is not None:
+            row['compared_with'] = base['scheme']
+            row['ratio_to_compared'] = {
+                c: (row[c] / base[c] if row[c] is not None and base[c] else None)
+                for c, _ in COLUMNS}
     context = {'preset': [str(p) for p in params], 'plant': _preset_context(params),
                'seeds': [int(s) for s in seeds], 'version': project_version(),
                'date': datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds')}
@@ -234,6 +261,17 @@ def plot_signals(data: Any, row: Mapping[str, Any], label: str, path: Path) -> P
     return path
 
 
+def _paper(row: Mapping[str, Any]) -> tuple[float, ...] | None:
+    """The paper's Table 1 values of the row (None for rows the paper does not have)."""
+    scheme = row.get('scheme', row['compensator'])
+    return None if scheme in VARIANTS else PAPER_TABLE1.get(row['compensator'])
+
+
+def _label(row: Mapping[str, Any]) -> str:
+    scheme = row.get('scheme', row['compensator'])
+    return str(LABELS.get(scheme, scheme))
+
+
 def _mean_spread(row: Mapping[str, Any], col: str) -> str:
     ours = row[col]
     if ours is None:
@@ -249,15 +287,30 @@ def table_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
                                          for _ in COLUMNS)]
     for row in rows:
         cells = []
-        paper = PAPER_TABLE1.get(row['compensator'])
+        paper = _paper(row)
         for col, i in COLUMNS:
             text = _mean_spread(row, col)
             if paper is not None and row[col] is not None:
                 text += f' ({paper[i]:.4g}) {row[col] / paper[i]:.2f}'
             cells.append(text)
-        lines.append(f'{LABELS.get(row["compensator"], row["compensator"]):<33}'
+        lines.append(f'{_label(row):<33}'
                      + ''.join(f'{c:>30}' for c in cells) + f'  {row.get("role", "")}')
+    lines += _compared_lines(rows)
     return lines
+
+
+def _compared_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """One line per variant row: its sigmas as ratios of the row it is compared with."""
+    out = []
+    by_scheme = {r.get('scheme', r['compensator']): r for r in rows}
+    for row in rows:
+        ratio = row.get('ratio_to_compared')
+        if not ratio:
+            continue
+        base = by_scheme[row['compared_with']]
+        cells = ', '.join(f'{c} {ratio[c]:.2f}x' for c, _ in COLUMNS if ratio[c] is not None)
+        out.append(f'{_label(row)} against {_label(base)} (same plant, same seeds): {cells}')
+    return out
 
 
 def markdown_report(result: Mapping[str, Any]) -> str:
@@ -280,28 +333,34 @@ def markdown_report(result: Mapping[str, Any]) -> str:
            '| sigma_u_bar (paper) | ratio | faults |', '|---|---|---|---|---|---|---|---|---|']
     for row in rows:
         cells = []
-        paper = PAPER_TABLE1.get(row['compensator'])
+        paper = _paper(row)
         for col, i in COLUMNS:
             text = _mean_spread(row, col)
             cells.append(f'{text} ({paper[i]:.4g})' if paper else f'{text} (-)')
             cells.append(f'{row[col] / paper[i]:.2f}' if paper and row[col] is not None
                          else '-')
-        out.append(f'| {LABELS.get(row["compensator"], row["compensator"])} | '
+        out.append(f'| {_label(row)} | '
                    f'{row.get("role", "")} | ' + ' | '.join(cells) + f' | {row["faults"]} |')
-    out += ['', 'Cells: mean ± half the spread (max - min) over the seeds.', '',
+    out += ['', 'Cells: mean ± half the spread (max - min) over the seeds.']
+    for row in rows:
+        if row.get('compensator_overrides'):
+            sets = ', '.join(f'`{k}: {v}`' for k, v in row['compensator_overrides'].items())
+            out.append(f'{_label(row)}: the {row["compensator"]} compensator with {sets}.')
+    out += [f'{line}.' for line in _compared_lines(rows)]
+    out += ['',
             '## Limit cycle and smoothness (first seed)', '',
             '| compensation | limit-cycle amplitude [rad] | period [s] | F_hat TV [V/s] '
             '| samples | dropped |', '|---|---|---|---|---|---|']
     for row in rows:
         amp, per = row.get('limit_cycle_amplitude'), row.get('limit_cycle_period')
         tv = row.get('f_hat_total_variation_per_s')
-        out.append(f'| {LABELS.get(row["compensator"], row["compensator"])} | '
+        out.append(f'| {_label(row)} | '
                    f'{_f(amp)} | {_f(per)} | {_f(tv)} | {row["samples"]} | '
                    f'{row["dropped"]} |')
     out += ['', '## Figures (Figures 6-9 of the paper; first seed)', '']
     for row in rows:
         rel = Path(row['figure']).relative_to(result['run_dir'])
-        label = LABELS.get(row['compensator'], row['compensator'])
+        label = _label(row)
         out.append(f'![{label}]({rel})')
         if row.get('figure_signals'):
             sig = Path(row['figure_signals']).relative_to(result['run_dir'])
@@ -318,7 +377,7 @@ def _f(v: Any) -> str:
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add ``paper`` to the ``furuta`` subcommands."""
     p: argparse.ArgumentParser = subparsers.add_parser(
-        'paper', help="run the paper's five schemes, record, analyse: Table 1 and Figures 6-9",
+        'paper', help="run the paper's schemes and the extensions, record, analyse: Table 1",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument('--out', default='bags', metavar='DIR',
                    help='bags, figures and report go to DIR/<timestamp>/ (default: %(default)s)')
@@ -333,8 +392,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--params', action='append', metavar='FILE',
                    help='more parameter files, after the preset')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE')
-    p.add_argument('--methods', nargs='+', choices=METHODS, default=list(METHODS),
-                   metavar='METHOD', help='schemes to run (default: all five)')
+    p.add_argument('--methods', nargs='+', choices=(*METHODS, *VARIANTS), default=list(ROWS),
+                   metavar='METHOD', help='schemes to run (default: %(default)s; '
+                   'lugre_asymmetric: lugre with per-direction alpha0)')
     p.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], metavar='N',
                    help='simulator (sensor noise) seeds; every scheme runs once per seed '
                    '(default: 0 1 2)')

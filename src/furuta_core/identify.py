@@ -64,13 +64,14 @@ gives the level, its interval and why. Why it is usually not seen from the PRBS
 excitation: most stuck stretches end with a PRBS step of u (2 x amplitude, 1 V) far past
 Fs, so the largest torque a stretch held scatters anywhere below Fs; and u carries the
 tachometer noise through L, so a stretch's maximum includes micro-slips above the true
-level. Measured on the simulator (0.5 V, 0.1 s bits, 30 s, seeds 0 1 2): a Coulomb plant
-(Fs = Fc = 0.21) reads 0.220-0.226 V, the default plant (Fc 0.21, Fs 0.25) 0.237-0.254 V
-with intervals from 0.213 V up: a Fs - Fc of 20 % of Fc is inside the statistic's
-scatter. A slow torque ramp through breakaway from rest (the arm alone, the pendulum
-hanging, u ramped at ~0.1 V/s in both directions: the breakaway torque is then u at the
-first motion) would show Fs; balancing without excitation does not (the same plants read
-0.230 and 0.224 V).
+level. Measured on the simulator (0.5 V, 0.1 s bits, 30 s, seeds 0 1 2; docs/observer.md):
+a Coulomb plant (Fs = Fc = 0.21) reads 0.216-0.226 V, the default plant (Fc 0.21, Fs
+0.25) 0.237-0.254 V with interval lower ends 0.212-0.236 V: a Fs - Fc of 20 % of Fc is
+inside the statistic's scatter. Balancing without excitation does not resolve it either
+(0.230-0.233 against 0.221-0.224 V, both below the true 0.25). A slow torque ramp through
+breakaway from rest (the arm alone, the pendulum hanging, u ramped at ~0.1 V/s in both
+directions, so that the torque at the first motion is the breakaway torque) would show
+Fs; that is not an experiment the balancing loop can run (not tried here).
 
 Excitation: the controller's PRBS on u_bar (``excitation.*`` parameters,
 furuta_core.excitation), e.g. 0.5 V with 0.1 s bits (:func:`excitation_overrides`); 30 s of

@@ -1,4 +1,4 @@
-"""`furuta paper --json` on a shortened run: five rows with the contract's keys."""
+"""`furuta paper --json` on a shortened run: six rows with the contract's keys."""
 
 from __future__ import annotations
 
@@ -22,8 +22,10 @@ def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(proc.stdout)
     rows = result['rows']
+    schemes = ['none', 'coulomb', 'stiction', 'lugre', 'lugre_asymmetric', 'lugre_feedback']
+    assert [r['scheme'] for r in rows] == schemes
     assert [r['compensator'] for r in rows] == ['none', 'coulomb', 'stiction', 'lugre',
-                                                'lugre_feedback']
+                                                'lugre', 'lugre_feedback']
     for row in rows:
         assert KEYS <= set(row), KEYS - set(row)
         assert row['samples'] == 4000 and row['dropped'] == 0
@@ -35,7 +37,16 @@ def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
         assert 0 < timing['latency_p50_us'] <= timing['latency_p99_us']
     assert rows[0]['ratio']['sigma_phi'] > 0
     assert [r['role'] for r in rows] == ['fitted', 'predicted', 'predicted', 'predicted',
-                                         'extension']
+                                         'extension', 'extension']
+    # the asymmetric LuGre row: the lugre compensator with per-direction alpha0, compared
+    # with the symmetric row, not with the paper
+    asym, sym = rows[4], rows[3]
+    assert asym['compensator_overrides']['lugre.alpha0_dir'] == [0.247, 0.198]
+    assert asym['paper'] is None and asym['ratio'] is None and asym['compared_with'] == 'lugre'
+    assert asym['ratio_to_compared']['sigma_phi'] == pytest.approx(
+        asym['sigma_phi'] / sym['sigma_phi'])
+    assert asym['sigma_phi'] != sym['sigma_phi']        # the levels reached the node
+    assert 'ratio_to_compared' not in sym
     for row in rows:
         assert [s['seed'] for s in row['seeds']] == [0]
         assert row['sigma_phi'] == row['seeds'][0]['sigma_phi']
@@ -43,9 +54,11 @@ def test_paper_json_on_a_short_run(tmp_path: Path) -> None:
     assert context['seeds'] == [0] and context['plant']['friction.law'] == 'lugre'
     report = Path(result['report']).read_text()
     assert 'none: none' not in report and 'fitted' in report and 'predicted' in report
+    assert 'LuGre, per-direction alpha0 | extension' in report
+    assert 'lugre.alpha0_dir' in report and 'against LuGre' in report
     assert Path(result['report']).is_file()
     figures = sorted(p.name for p in Path(result['figures']).glob('*.png'))
     assert figures == sorted(['compare.png', *(f'{m}{tail}.png' for m in (
-        'none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback') for tail in ('', '_signals'))])
+        *schemes,) for tail in ('', '_signals'))])
     for method in ('none', 'lugre'):
         assert (Path(result['run_dir']) / method / 'metadata.yaml').is_file()

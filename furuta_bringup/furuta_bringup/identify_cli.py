@@ -36,6 +36,7 @@ from furuta_core.identify import (
     Identification,
     direction_params_yaml,
     identify,
+    json_ready,
     params_yaml,
 )
 from furuta_core.params import NODE_SPECS
@@ -84,11 +85,12 @@ def excitation_notes(run: RunData) -> list[str]:
     return []
 
 
-def check_parameters(ident: Identification) -> None:
-    """ParameterError (with the reason) if a value would be refused by the nodes."""
+def check_parameters(ident: Identification, per_direction: bool = False) -> None:
+    """ParameterError (with the reason) if a value would be refused by the nodes
+    (the ``*_dir`` values too with ``per_direction``)."""
     specs = {s.name: s for specs in NODE_SPECS.values() for s in specs}
     trees: list[dict[str, Any]] = [ident.parameters()]
-    if ident.per_direction:
+    if per_direction:
         trees.append(ident.direction_parameters())
     for tree in trees:
         for node, values in tree.items():
@@ -186,12 +188,13 @@ def run(args: argparse.Namespace) -> int:
                         require=('state', 'linear_control', 'command'))
         ident = identify_run(data, args.window, cutoff=args.cutoff,
                              stick_velocity=args.stick_velocity, nonlinear=not args.linear)
-        check_parameters(ident)
+        check_parameters(ident, per_direction=dir_out is not None)
+        text = params_yaml(ident, source=str(args.bag))
+        dir_text = direction_params_yaml(ident, str(args.bag)) if dir_out is not None else ''
     except FurutaError as exc:
         print(f'furuta identify: {args.bag}: {exc}', file=sys.stderr)
         return 2
-    text = params_yaml(ident, source=str(args.bag))
-    for path, content in ((out, text), (dir_out, direction_params_yaml(ident, str(args.bag)))):
+    for path, content in ((out, text), (dir_out, dir_text)):
         if path is None:
             continue
         try:
@@ -203,7 +206,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({'bag': str(args.bag), **ident.as_dict(),
                           'parameters': ident.parameters(),
-                          'parameters_per_direction': ident.direction_parameters(),
+                          'parameters_per_direction': json_ready(
+                              ident.direction_parameters()),
                           'out': None if out is None else str(out),
                           'dir_out': None if dir_out is None else str(dir_out)}, indent=2,
                          allow_nan=False))

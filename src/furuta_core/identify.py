@@ -222,7 +222,7 @@ class Identification:
 
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready dict (NaN becomes None)."""
-        out: dict[str, Any] = _json_ready(asdict(self))
+        out: dict[str, Any] = json_ready(asdict(self))
         return out
 
     def parameters(self) -> dict[str, dict[str, float]]:
@@ -253,13 +253,14 @@ class Identification:
             'lugre.alpha0_dir': pair('alpha0'), 'lugre.alpha1_dir': pair('alpha1')}}
 
 
-def _json_ready(value: Any) -> Any:
+def json_ready(value: Any) -> Any:
+    """``value`` with every non-finite float replaced by None (for JSON)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {k: _json_ready(v) for k, v in value.items()}
+        return {k: json_ready(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_json_ready(v) for v in value]
+        return [json_ready(v) for v in value]
     return value
 
 

@@ -217,7 +217,8 @@ class Identification:
     stuck_stretches: int            # stretches where the arm stuck (for Fs)
     settings: dict[str, float]
     notes: list[str] = field(default_factory=list)
-    #: fc / fs / alpha0 / alpha1 per direction with 95 % intervals (see per_direction())
+    #: fc / fs / alpha0 / alpha1 per direction with 95 % intervals (module docstring;
+    #: direction_parameters() gives the *_dir values)
     per_direction: dict[str, Any] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:

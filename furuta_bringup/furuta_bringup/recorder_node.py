@@ -8,6 +8,11 @@ Loss on a crash: rosbags writes an MCAP bag in chunks of 1 MiB, so SIGKILL or po
 loses at most the chunk being filled (about 1.5 s of the loop's data at 1 kHz) plus the
 metadata.yaml, which :func:`repair_bag` rebuilds from what reached the disk. SIGINT or
 SIGTERM flush and close the bag completely.
+
+The bag is written as rosbag2 on Jazzy writes it (:mod:`furuta_bringup.bagwriter`):
+metadata version 9, ``ros_distro``, and per topic the QoS its publishers offer, asked of
+the graph when the topic's first message arrives (``ros2 bag play`` offers them again).
+docs/recording.md describes what is recorded.
 """
 
 from __future__ import annotations
@@ -17,10 +22,7 @@ import shutil
 import struct
 import sys
 import time
-from collections import defaultdict
-from collections.abc import Callable, Sequence
-from io import BytesIO
-from itertools import chain
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +31,21 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import (
+    Connection,
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import StoragePlugin
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from furuta_bringup.bagwriter import BagWriter
 from furuta_control.node_support import (
     ERROR,
     OK,
@@ -69,6 +81,10 @@ RELIABLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
+_INFINITE = QosTime(9_223_372_036, 854_775_807)    # rmw's RMW_DURATION_INFINITE
+RUN_INFO_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
+                   QosDurability.TRANSIENT_LOCAL, _INFINITE, _INFINITE,
+                   QosLiveliness.AUTOMATIC, _INFINITE, False)
 _STAMP = struct.Struct('<iI')     # Header.stamp right after the 4-byte CDR encapsulation
 
 
@@ -129,141 +145,41 @@ def decodable(msg_type: Any) -> Callable[[bytes], bool]:
     return by_rclpy
 
 
-def open_writer(path: Path, storage: str, overwrite: bool) -> Writer:
-    """An open rosbags Writer at ``path``; refuses an existing path unless ``overwrite``."""
+def open_writer(path: Path, storage: str, overwrite: bool) -> BagWriter:
+    """An open BagWriter at ``path``; refuses an existing path unless ``overwrite``."""
     if path.exists():
         if not overwrite:
             raise RecorderError(f'bag {path} exists already; choose another path or set '
                                 'overwrite:=true')
         shutil.rmtree(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    writer = Writer(path, version=9, storage_plugin=STORAGES[storage])
+    writer = BagWriter(path, version=9, storage_plugin=STORAGES[storage])
     writer.open()
-    install_fast_chunk_close(writer)
-    install_fast_write(writer)
     return writer
 
 
-#: rosbags versions whose McapWriter.close_chunk _close_chunk reproduces byte for byte
-#: (tests/graph/test_recorder_chunks.py checks it against the installed version)
-_FAST_CLOSE_VERSIONS = ('0.11.',)
+def _duration(duration: Any) -> QosTime:
+    """An rclpy Duration as rmw's (sec, nsec) pair (infinite: 9223372036 s 854775807 ns)."""
+    sec, nsec = divmod(int(duration.nanoseconds), 1_000_000_000)
+    return QosTime(sec, nsec)
 
 
-def install_fast_chunk_close(writer: Writer) -> bool:
-    """Give an MCAP writer a chunk close that packs the message index in bulk.
-
-    rosbags writes the index of a closing 1 MiB chunk (~7000 loop messages) with two
-    small writes per message: 10-20 ms in which the recorder's callbacks wait, every
-    ~1.2 s; in the composed deployment the whole loop waits, and misses its deadlines.
-    The replacement writes the same bytes in ~1 ms. Only for the rosbags versions it was
-    checked against; otherwise the writer is left as it is. True if installed.
-    """
-    storage = _checked_mcap_storage(writer, ('chunk', 'chunks', 'bio', 'compressor',
-                                             'compression', 'close_chunk'))
-    if storage is None:
-        return False
-    storage.close_chunk = lambda: _close_chunk(storage)
-    return True
+def _policy(enum: Any, policy: Any) -> Any:
+    """The rosbags enum member named like the rclpy policy (UNKNOWN if it has none)."""
+    return enum.__members__.get(getattr(policy, 'name', ''), enum.UNKNOWN)
 
 
-def _checked_mcap_storage(writer: Writer, attributes: Sequence[str]) -> Any | None:
-    """The writer's McapWriter if it is a rosbags version the fast paths were checked
-    against and has ``attributes``, else None (the writer is then left as it is)."""
-    from importlib.metadata import version
-
-    storage = getattr(writer, 'storage', None)
-    if (type(storage).__name__ != 'McapWriter'
-            or not version('rosbags').startswith(_FAST_CLOSE_VERSIONS)
-            or not all(hasattr(storage, a) for a in attributes)):
-        return None
-    return storage
-
-
-_MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # op 0x05, length, channel, sequence, log/publish time
-
-
-def install_fast_write(writer: Writer) -> bool:
-    """Give an MCAP writer a write() that packs each Message record with one struct.
-
-    rosbags' Writer.write checks the connection against its list (a dataclass comparison
-    per connection) and builds every record from five small writes: ~6 us of Python per
-    message, eight messages per sample. The replacement does the same bookkeeping and
-    writes the same bytes in ~2 us; anything unusual (a closed writer, a connection it
-    does not know) goes to rosbags' own write and its errors. True if installed.
-    """
-    from rosbags.rosbag2.enums import CompressionMode
-
-    storage = _checked_mcap_storage(writer, ('chunk', 'channel_stats', 'message_start_time',
-                                             'message_end_time'))
-    if storage is None or writer.compression_mode == CompressionMode.MESSAGE:
-        return False
-    original = writer.write
-    counts = writer.counts
-    stats = storage.channel_stats
-    pack = _MESSAGE_HEAD.pack
-
-    def write(connection: Any, timestamp: int, data: bytes | memoryview) -> None:
-        cid = connection.id
-        if writer.storage is not storage or cid not in counts:
-            original(connection, timestamp, data)
-            return
-        counts[cid] += 1
-        stats[cid] += 1
-        if timestamp < writer.min_timestamp:
-            writer.min_timestamp = timestamp
-        if timestamp > writer.max_timestamp:
-            writer.max_timestamp = timestamp
-        if timestamp < storage.message_start_time:
-            storage.message_start_time = timestamp
-        if timestamp > storage.message_end_time:
-            storage.message_end_time = timestamp
-        chunk = storage.chunk
-        if timestamp < chunk.message_start_time:
-            chunk.message_start_time = timestamp
-        if timestamp > chunk.message_end_time:
-            chunk.message_end_time = timestamp
-        bio = chunk.bio
-        chunk.msgs[cid].append((timestamp, bio.tell()))
-        bio.write(pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp))
-        bio.write(data)
-        if bio.tell() > 2**20:
-            storage.close_chunk()
-    writer.write = write  # type: ignore[method-assign]
-    return True
-
-
-def _close_chunk(storage: Any) -> None:
-    """rosbags 0.11 McapWriter.close_chunk, same records, index packed with struct."""
-    chunk = storage.chunk
-    bio = storage.bio
-    size = chunk.bio.tell()
-    compressed = storage.compressor(chunk.bio.getvalue())
-    compression = storage.compression.encode()
-    head = (struct.pack('<QQQI', chunk.message_start_time, chunk.message_end_time, size, 0)
-            + struct.pack('<I', len(compression)) + compression
-            + struct.pack('<Q', len(compressed)))
-    chunk_start = bio.tell()
-    bio.write(struct.pack('<BQ', 0x06, len(head) + len(compressed)))   # Chunk record
-    bio.write(head)
-    bio.write(compressed)
-    chunk_end = bio.tell()
-    offsets: list[tuple[int, int]] = []
-    for cid, msgs in chunk.msgs.items():                                # MessageIndex
-        offsets.append((cid, bio.tell()))
-        body = (struct.pack('<HI', cid, len(msgs) * 16)
-                + struct.pack(f'<{2 * len(msgs)}Q', *chain.from_iterable(msgs)))
-        bio.write(struct.pack('<BQ', 0x07, len(body)))
-        bio.write(body)
-    index = BytesIO()                                                   # ChunkIndex, kept
-    index.write(struct.pack('<QQQQI', chunk.message_start_time, chunk.message_end_time,
-                            chunk_start, chunk_end - chunk_start, len(offsets) * 10))
-    for cid, offset in offsets:
-        index.write(struct.pack('<HQ', cid, offset))
-    index.write(struct.pack('<Q', bio.tell() - chunk_end))
-    index.write(struct.pack('<I', len(compression)) + compression)
-    index.write(struct.pack('<QQ', len(compressed), size))
-    storage.chunks.append(index)
-    storage.chunk = type(chunk)(2**63 - 1, 0, BytesIO(), defaultdict(list))
+def offered_qos(profiles: Iterable[QoSProfile]) -> list[Qos]:
+    """rclpy QoS profiles (as ``get_publishers_info_by_topic`` reports them) as rosbags
+    ``Qos``: the publishers' offered QoS that rosbag2 stores per topic. DDS does not
+    announce a writer's history, so a remote publisher reports history UNKNOWN, depth 0;
+    stored as reported, like rosbag2 does."""
+    return [Qos(_policy(QosHistory, p.history), int(p.depth),
+                _policy(QosReliability, p.reliability),
+                _policy(QosDurability, p.durability),
+                _duration(p.deadline), _duration(p.lifespan),
+                _policy(QosLiveliness, p.liveliness), _duration(p.liveliness_lease_duration),
+                bool(p.avoid_ros_namespace_conventions)) for p in profiles]
 
 
 class RecorderNode(Node):
@@ -275,13 +191,16 @@ class RecorderNode(Node):
         values = self._params.values
         self.path = Path(get_str(values, 'bag_path'))
         self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self.writer: Writer | None = open_writer(self.path, get_str(values, 'storage'),
+        self.writer: BagWriter | None = open_writer(self.path, get_str(values, 'storage'),
                                                  get_bool(values, 'overwrite'))
         self.failure = ''
         self.written = 0
         self._guard = CallbackGuard(self)
         self.tallies: dict[str, TopicTally] = {}
-        self._connections: dict[str, Any] = {}
+        #: recorded topic -> its type; its bag connection is added on its first message,
+        #: when its publishers are known (rosbag2 stores their offered QoS per topic)
+        self._types: dict[str, str] = {}
+        self._connections: dict[str, Connection] = {}
         period = period_ns(get_float(values, 'period'))
         self.reliable = get_bool(values, 'reliable_recording')
         for topic in LOOP_TOPICS:
@@ -297,12 +216,11 @@ class RecorderNode(Node):
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)
         ros_type = msg_type.__module__.split('.')[0] + '/msg/' + msg_type.__name__
-        assert self.writer is not None
-        conn = self.writer.add_connection(name, ros_type, typestore=self.typestore)
         tally = TopicTally(period)
         self.tallies[name] = tally
-        self._connections[name] = conn
+        self._types[name] = ros_type
         check = decodable(msg_type)
+        connections = self._connections
 
         def on_raw(data: bytes) -> None:
             if check(data):
@@ -311,13 +229,33 @@ class RecorderNode(Node):
                 tally.undecodable += 1
                 self.get_logger().warn(f'{name}: a message that is not valid '
                                        f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
-            self._write(conn, data)
+            self._write(connections.get(name) or self._connect(name), data)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
             incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
         self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
                                  event_callbacks=events)
+
+    def _connect(self, name: str) -> Connection | None:
+        """Add the bag connection of recorded topic ``name`` with the QoS its publishers
+        offer now (None once the writer is gone)."""
+        if self.writer is None:
+            return None
+        try:
+            profiles = [info.qos_profile for info in self.get_publishers_info_by_topic(name)]
+        except Exception:  # noqa: BLE001 - the context is gone (closing after a signal)
+            profiles = []
+        conn = self.writer.add_connection(name, self._types[name], typestore=self.typestore,
+                                          offered_qos_profiles=offered_qos(profiles))
+        self._connections[name] = conn
+        return conn
+
+    def recorded_qos(self, name: str) -> list[Qos]:
+        """The publishers' QoS recorded for topic ``name`` (empty before its first message)."""
+        conn = self._connections.get(name)
+        ext = getattr(conn, 'ext', None)
+        return list(getattr(ext, 'offered_qos_profiles', []))
 
     def _incompatible(self, topic: str, info: Any) -> None:
         policy = getattr(info.last_policy_kind, 'name', str(info.last_policy_kind))
@@ -334,14 +272,17 @@ class RecorderNode(Node):
             raise RecorderError(f'parameter run_info is not JSON: {exc}') from None
         assert self.writer is not None
         self.writer.set_custom_data(RUN_INFO_KEY, text)
+        # no publisher offers it (the recorder writes it itself): the QoS a replay should
+        # offer it with, latched, so that a late subscriber of `ros2 bag play` gets it
         conn = self.writer.add_connection(RUN_INFO_TOPIC, 'std_msgs/msg/String',
-                                          typestore=self.typestore)
+                                          typestore=self.typestore,
+                                          offered_qos_profiles=[RUN_INFO_QOS])
         msg = self.typestore.types['std_msgs/msg/String'](data=text)
         self._write(conn, bytes(self.typestore.serialize_cdr(msg, 'std_msgs/msg/String')))
 
-    def _write(self, conn: Any, data: bytes) -> None:
+    def _write(self, conn: Connection | None, data: bytes) -> None:
         writer = self.writer
-        if writer is None:
+        if writer is None or conn is None:
             return
         try:
             writer.write(conn, time.time_ns(), data)
@@ -358,6 +299,10 @@ class RecorderNode(Node):
 
     def close(self) -> None:
         """Flush and close the bag (idempotent)."""
+        if self.writer is not None:
+            for name in self._types:       # a topic nobody sent: in the bag, no messages
+                if name not in self._connections:
+                    self._connect(name)
         writer, self.writer = self.writer, None
         if writer is not None:
             summary = {name: {'messages': t.count, 'sample_gaps': t.gaps,
@@ -422,6 +367,17 @@ def repair_bag(path: str | Path) -> int:
     return count
 
 
+def _channel_qos(metadata: Mapping[str, str]) -> list[Qos]:
+    """The offered QoS an MCAP channel record carries (none if it carries none readable)."""
+    from rosbags.rosbag2 import ReaderError
+    from rosbags.rosbag2.metadata import parse_qos
+
+    try:
+        return parse_qos(metadata.get('offered_qos_profiles', ''))
+    except (ReaderError, KeyError, TypeError, ValueError):
+        return []
+
+
 def _rewrite(damaged: Path, bag: Path, name: str, typestore: Any) -> int:
     """Copy every complete record of ``damaged`` into a new complete bag at ``bag``."""
     from mcap.exceptions import McapError
@@ -433,7 +389,7 @@ def _rewrite(damaged: Path, bag: Path, name: str, typestore: Any) -> int:
     connections: dict[int, Any] = {}
     count = 0
     tmp = bag.with_name(bag.name + '.repairing')
-    writer = Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer = BagWriter(tmp, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     try:
         with damaged.open('rb') as stream:
@@ -448,7 +404,8 @@ def _rewrite(damaged: Path, bag: Path, name: str, typestore: Any) -> int:
                             ch = channels[record.channel_id]
                             connections[record.channel_id] = writer.add_connection(
                                 ch.topic, schemas[ch.schema_id].name, typestore=typestore,
-                                serialization_format=ch.message_encoding)
+                                serialization_format=ch.message_encoding,
+                                offered_qos_profiles=_channel_qos(ch.metadata))
                         writer.write(connections[record.channel_id], record.log_time,
                                      record.data)
                         count += 1

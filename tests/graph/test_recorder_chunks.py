@@ -1,52 +1,156 @@
-"""The recorder's fast MCAP write and chunk close write the very bytes rosbags writes."""
+"""The recorder's BagWriter: its fast MCAP path writes the very bytes rosbags writes, and
+its bags name the distro as rosbag2 does."""
 
 from __future__ import annotations
 
+import sqlite3
 import time
 from pathlib import Path
+from typing import Any
 
+import pytest
+import yaml
+from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.interfaces import (
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
-from furuta_bringup.recorder_node import install_fast_chunk_close, install_fast_write
+from furuta_bringup.bagwriter import (
+    ROS_DISTRO,
+    BagWriter,
+    FastMcapWriter,
+    fast_path_verified,
+    reproduces_rosbags,
+    unverified,
+)
+
+_INFINITE = QosTime(9_223_372_036, 854_775_807)
+QOS = [Qos(QosHistory.UNKNOWN, 0, QosReliability.BEST_EFFORT, QosDurability.VOLATILE,
+           _INFINITE, _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False),
+       Qos(QosHistory.KEEP_LAST, 7, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,
+           QosTime(0, 5_000_000), _INFINITE, QosLiveliness.AUTOMATIC, _INFINITE, False)]
 
 
-def write_bag(path: Path, fast: bool) -> tuple[Path, float]:
-    """Three topics, ~3.5 MiB of messages: several chunks; returns the file, worst close (s)."""
+def timed(storage: type[McapWriter], worst: list[float]) -> type[McapWriter]:
+    """``storage`` with its chunk closes timed (CPU s) into ``worst[0]``."""
+    class Timed(storage):  # type: ignore[misc, valid-type]
+        def close_chunk(self) -> None:
+            started = time.thread_time()
+            super().close_chunk()
+            worst[0] = max(worst[0], time.thread_time() - started)
+    return Timed
+
+
+def write_bag(writer: Writer, worst: list[float]) -> Path:
+    """Three topics, ~3.5 MiB of messages: several chunks; returns the file."""
     typestore = get_typestore(Stores.ROS2_JAZZY)
-    path.parent.mkdir(parents=True)
-    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.STORAGE_PLUGINS = {  # type: ignore[misc]
+        StoragePlugin.MCAP: timed(writer.STORAGE_PLUGINS[StoragePlugin.MCAP], worst)}
     writer.open()
-    if fast:
-        assert install_fast_chunk_close(writer)
-        assert install_fast_write(writer)
-    storage = writer.storage
-    close = storage.close_chunk
-    worst = [0.0]
-
-    def timed() -> None:
-        started = time.perf_counter()
-        close()
-        worst[0] = max(worst[0], time.perf_counter() - started)
-    storage.close_chunk = timed
-    conns = [writer.add_connection(f'/t{i}', 'sensor_msgs/msg/JointState', typestore=typestore)
-             for i in range(3)]
+    conns = [writer.add_connection(f'/t{i}', 'sensor_msgs/msg/JointState', typestore=typestore,
+                                   offered_qos_profiles=QOS[:i]) for i in range(3)]
     for k in range(30_000):
         data = bytes((k + i) % 256 for i in range(100 + k % 40))
         # not monotonic (the recorder stamps with the system clock): min/max bookkeeping
         writer.write(conns[k % 3], 1_000_000_000 + (k * 7919) % 30_000 * 333_333, data)
     writer.close()
-    return path / f'{path.name}.mcap', worst[0]
+    return writer.path / f'{writer.path.name}.mcap'
 
 
-def test_fast_write_and_chunk_close_are_byte_identical(tmp_path: Path) -> None:
+def test_fast_path_is_byte_identical_to_rosbags(tmp_path: Path) -> None:
+    assert fast_path_verified()             # the installed rosbags: the recorder takes it
     # the same bag name: the file embeds it
-    original, slow = write_bag(tmp_path / 'original' / 'bag', fast=False)
-    fast, quick = write_bag(tmp_path / 'fast' / 'bag', fast=True)
+    slow: list[float] = [0.0]
+    quick: list[float] = [0.0]
+    original = write_bag(Writer(tmp_path / 'original' / 'bag', version=9,
+                                storage_plugin=StoragePlugin.MCAP), slow)
+    fast = write_bag(unverified(tmp_path / 'fast' / 'bag'), quick)
     assert original.read_bytes() == fast.read_bytes()
     assert ((tmp_path / 'original' / 'bag' / 'metadata.yaml').read_text()
             == (tmp_path / 'fast' / 'bag' / 'metadata.yaml').read_text())
     with AnyReader([tmp_path / 'fast' / 'bag']) as reader:
         assert sum(1 for _ in reader.messages()) == 30_000
-    print(f'\nworst chunk close: rosbags {slow * 1e3:.1f} ms, bulk {quick * 1e3:.1f} ms')
+        assert [c.ext.offered_qos_profiles for c in reader.connections] == [[], QOS[:1], QOS]
+    print(f'\nworst chunk close (CPU): rosbags {slow[0] * 1e3:.1f} ms, '
+          f'fast path {quick[0] * 1e3:.1f} ms')
+
+
+def test_the_check_refuses_a_fast_path_that_writes_other_bytes() -> None:
+    class OffByOne(FastMcapWriter):
+        def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+            super().write(connection, timestamp + 1, data)
+
+    class Broken(FastMcapWriter):
+        def close_chunk(self) -> None:
+            raise AttributeError('chunk')     # a rosbags whose fields changed
+
+    assert reproduces_rosbags(FastMcapWriter)
+    assert not reproduces_rosbags(OffByOne)
+    assert not reproduces_rosbags(Broken)
+
+
+def test_unknown_connections_still_get_rosbags_errors(tmp_path: Path) -> None:
+    from rosbags.rosbag2 import WriterError
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    writer = BagWriter(tmp_path / 'bag')
+    writer.open()
+    conn = writer.add_connection('/a', 'std_msgs/msg/String', typestore=typestore)
+    other = BagWriter(tmp_path / 'other')
+    other.open()
+    stranger = other.add_connection('/a', 'std_msgs/msg/String', typestore=typestore)
+    with pytest.raises(WriterError, match='unknown connection'):
+        writer.write(stranger, 1, b'\x00\x01\x00\x00\x01\x00\x00\x00\x00')
+    writer.write(conn, 1, b'\x00\x01\x00\x00\x01\x00\x00\x00\x00')
+    writer.close()
+    other.close()
+    with pytest.raises(WriterError, match='not opened'):
+        writer.write(conn, 2, b'')
+
+
+@pytest.mark.parametrize('storage', [StoragePlugin.MCAP, StoragePlugin.SQLITE3])
+def test_bags_name_the_distro_as_rosbag2_does(tmp_path: Path, storage: StoragePlugin) -> None:
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'bag'
+    writer = BagWriter(bag, storage_plugin=storage)
+    writer.set_custom_data('k', 'v')
+    writer.open()
+    conn = writer.add_connection('/a', 'std_msgs/msg/String', typestore=typestore,
+                                 offered_qos_profiles=QOS)
+    writer.write(conn, 5, bytes(typestore.serialize_cdr(
+        typestore.types['std_msgs/msg/String'](data='x'), 'std_msgs/msg/String')))
+    writer.close()
+    assert ROS_DISTRO != 'rosbags'
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['ros_distro'] == ROS_DISTRO and meta['version'] == 9
+    assert meta['custom_data'] == {'k': 'v'}
+    topic = meta['topics_with_message_count'][0]['topic_metadata']
+    assert topic['offered_qos_profiles'][1] == {
+        'history': 'keep_last', 'depth': 7, 'reliability': 'reliable',
+        'durability': 'transient_local', 'deadline': {'sec': 0, 'nsec': 5_000_000},
+        'lifespan': {'sec': 9_223_372_036, 'nsec': 854_775_807}, 'liveliness': 'automatic',
+        'liveliness_lease_duration': {'sec': 9_223_372_036, 'nsec': 854_775_807},
+        'avoid_ros_namespace_conventions': False}
+    # the storage's own copy of the metadata, which rosbag2 reads without metadata.yaml
+    if storage == StoragePlugin.MCAP:
+        with (bag / 'bag.mcap').open('rb') as stream:
+            records = {m.name: m.metadata for m in make_reader(stream).iter_metadata()}
+        stored = yaml.safe_load(records['rosbag2']['serialized_metadata'])
+    else:
+        with sqlite3.connect(bag / 'bag.db3') as db:
+            assert db.execute('SELECT ros_distro FROM schema').fetchall() == [(ROS_DISTRO,)]
+            stored = yaml.safe_load(db.execute('SELECT metadata FROM metadata').fetchone()[0])
+    assert stored == meta
+    with Reader(bag) as reader:
+        assert reader.ros_distro == ROS_DISTRO
+        assert reader.connections[0].ext.offered_qos_profiles == QOS
+        assert [m[1] for m in reader.messages()] == [5]

@@ -50,6 +50,8 @@ from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
+from furuta_control.cdr import JointSample, decode_joint_state
+from furuta_control.cdr import as_sample as as_sample  # the nodes import it from here
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import (
     NODE_SPECS,
@@ -241,85 +243,10 @@ class StampCounter:
 
 # --- JointState from its CDR bytes ---------------------------------------------------
 
-class JointSample:
-    """What the loop nodes read from a sensor_msgs/JointState: stamp, frame_id, arrays.
+# JointSample, as_sample and decode_joint_state live in the ROS-free furuta_control.cdr
+# (the one CDR decoder: the bag reader uses it too); imported here for the nodes
 
-    position, velocity and effort are tuples of float (rad, rad/s, V); ``name`` is not
-    decoded (no loop node reads it).
-    """
-
-    __slots__ = ('sec', 'nanosec', 'frame_id', 'position', 'velocity', 'effort')
-
-    def __init__(self, sec: int, nanosec: int, frame_id: str, position: Sequence[float],
-                 velocity: Sequence[float], effort: Sequence[float]) -> None:
-        self.sec = sec
-        self.nanosec = nanosec
-        self.frame_id = frame_id
-        self.position = position
-        self.velocity = velocity
-        self.effort = effort
-
-    @property
-    def stamp_ns(self) -> int:
-        """header.stamp as integer ns."""
-        return self.sec * 1_000_000_000 + self.nanosec
-
-    @classmethod
-    def from_msg(cls, msg: JointState) -> JointSample:
-        """From a deserialized message."""
-        return cls(msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
-                   tuple(msg.position), tuple(msg.velocity), tuple(msg.effort))
-
-
-def as_sample(msg: JointSample | JointState) -> JointSample:
-    """A JointSample from either a JointSample (as is) or a deserialized JointState."""
-    return msg if isinstance(msg, JointSample) else JointSample.from_msg(msg)
-
-
-_CDR_LE = b'\x00\x01'                      # XCDR1 little endian, what Fast DDS sends
-_HEAD = struct.Struct('<iII')               # stamp.sec, stamp.nanosec, len(frame_id)
 _U32 = struct.Struct('<I')
-_DOUBLES = [struct.Struct(f'<{n}d') for n in range(9)]
-
-
-def decode_joint_state(data: bytes) -> JointSample:
-    """A JointState's fields from its serialized bytes (XCDR1 little endian).
-
-    Reads exactly what rclpy's deserializer would (doubles bit for bit) at a tenth of the
-    cost of building the Python message. ValueError for another encoding or bad data.
-    """
-    if data[:2] != _CDR_LE:
-        raise ValueError('not little-endian XCDR1')
-    end = len(data)
-    sec, nanosec, n = _HEAD.unpack_from(data, 4)
-    off = 16 + n
-    if off > end:
-        raise ValueError('truncated frame_id')
-    frame_id = data[16:off - 1].decode() if n else ''
-    off = (off + 3) & ~3                    # body offsets are relative to byte 4: 4-aligned
-    (count,) = _U32.unpack_from(data, off)  # name: sequence<string>, skipped
-    off += 4
-    for _ in range(count):
-        off = (off + 3) & ~3
-        (n,) = _U32.unpack_from(data, off)
-        off += 4 + n
-    arrays: list[tuple[float, ...]] = []
-    for _ in range(3):                      # position, velocity, effort: sequence<double>
-        off = (off + 3) & ~3
-        (count,) = _U32.unpack_from(data, off)
-        off += 4
-        if count:
-            off = 4 + ((off - 4 + 7) & ~7)  # doubles are 8-aligned (relative to the body)
-            fmt = _DOUBLES[count] if count < len(_DOUBLES) else struct.Struct(f'<{count}d')
-            arrays.append(fmt.unpack_from(data, off))
-            off += 8 * count
-        else:
-            arrays.append(())
-    if off > end:
-        raise ValueError('truncated JointState')
-    return JointSample(sec, nanosec, frame_id, arrays[0], arrays[1], arrays[2])
-
-
 _ENCAPSULATION = b'\x00\x01\x00\x00'      # XCDR1 little endian, options 0
 
 

@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from furuta_bringup.bagio import write_trajectory_bag
 from furuta_core.closed_loop import STATE_CODES, Trajectory
 from furuta_core.supervisor import SupervisorState
+
+from .trajectory_bag import write_trajectory_bag
 
 #: The synthetic run: 6 s at 1 kHz, waiting for 1 s, then balancing; with the default
 #: 2 s settling the balancing window is 3..5.999 s.

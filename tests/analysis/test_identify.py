@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from furuta_bringup.bagio import load_run, write_trajectory_bag
+from furuta_bringup.bagio import load_run
 from furuta_bringup.identify_cli import identify_run, print_report
 from furuta_core.errors import InputError, ParameterError
 from furuta_core.identify import (
@@ -21,6 +21,7 @@ from furuta_core.identify import (
 from furuta_core.params import read_params_file, resolve
 
 from .conftest import furuta, synthetic_trajectory
+from .trajectory_bag import write_trajectory_bag
 
 #: The plant of the test (not the paper's, so that nothing can come from paper.yaml).
 PLANT = {'a23': -10.0, 'a43': 30.0, 'b21': 40.0, 'b41': -26.0}

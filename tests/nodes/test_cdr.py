@@ -108,3 +108,52 @@ def test_the_writer_publishes_bytes_and_republishes_the_last() -> None:
     assert [decode_joint_state(d).frame_id for d in sent] == ['balancing', 'fault', 'fault']
     with pytest.raises(struct.error):
         writer.encode(1, 2, 'balancing', effort=(0.5, 0.6))   # not the declared length
+
+
+def test_one_decoder_for_nodes_and_bags_names_and_strictness() -> None:
+    import numpy as np
+    from rosbags.typesys import Stores, get_typestore
+
+    from furuta_bringup import bagio
+    from furuta_control import cdr
+
+    assert decode_joint_state is cdr.decode_joint_state        # node_support's is cdr's
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    m = ts.types
+
+    def by_rosbags(msg: JointState) -> bytes:
+        return bytes(ts.serialize_cdr(m['sensor_msgs/msg/JointState'](
+            header=m['std_msgs/msg/Header'](stamp=m['builtin_interfaces/msg/Time'](
+                sec=msg.header.stamp.sec, nanosec=msg.header.stamp.nanosec),
+                frame_id=msg.header.frame_id),
+            name=list(msg.name), position=np.array(msg.position, dtype=np.float64),
+            velocity=np.array(msg.velocity, dtype=np.float64),
+            effort=np.array(msg.effort, dtype=np.float64)), 'sensor_msgs/msg/JointState'))
+
+    rnd = random.Random(11)
+    for _ in range(300):
+        msg = random_joint_state(rnd)
+        data = bytes(serialize_message(msg))
+        assert cdr.decode_joint_state(data, names=True).name == tuple(msg.name)
+        assert cdr.decode_joint_state(data).name == ()          # the loop nodes skip names
+        got = bagio.decode_joint_state(by_rosbags(msg))         # what a bag holds
+        assert got is not None
+        assert got[:3] == (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                           msg.header.frame_id, list(msg.name))
+        assert bits(got[3]) == bits(msg.position) and bits(got[5]) == bits(msg.effort)
+    data = by_rosbags(JointState(position=[1.0]))
+    # the loop nodes take trailing bytes as they always did; the bag reader refuses them
+    # as rosbags' deserializer does (and then counts the message as undecodable)
+    assert cdr.decode_joint_state(data + bytes(16)).position == (1.0,)
+    with pytest.raises(ValueError, match='bytes after'):
+        cdr.decode_joint_state(data + bytes(16), strict=True)
+    assert bagio.decode_joint_state(data + bytes(16)) is None
+    huge = bytearray(data)
+    huge[24:28] = struct.pack('<I', 2**31)                      # position count past the end
+    with pytest.raises(ValueError, match='truncated'):
+        cdr.decode_joint_state(bytes(huge))
+    empty = by_rosbags(JointState())
+    no_nul = empty[:12] + bytes(4) + empty[20:]                 # frame_id '' without its NUL
+    assert cdr.decode_joint_state(no_nul).frame_id == ''
+    with pytest.raises(ValueError):
+        cdr.decode_joint_state(no_nul, strict=True)

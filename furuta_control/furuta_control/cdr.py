@@ -1,0 +1,114 @@
+"""sensor_msgs/JointState from its CDR bytes: the one decoder of the stack (no rclpy).
+
+The loop nodes decode what their raw subscriptions deliver (node_support's
+``joint_state_subscription``), the recorder checks what it stores, and the bag reader
+(furuta_bringup.bagio) reads the recorded loop topics, all with
+:func:`decode_joint_state`. It imports no ROS, so ``furuta analyze`` and other tools load
+it without rclpy. It lives beside node_support (the ROS support layer it belongs to and
+moves with) rather than in furuta_bringup: node_support's users (simulator, driver,
+compensator) must not depend on the bringup package.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from sensor_msgs.msg import JointState
+
+
+class JointSample:
+    """What is read from a sensor_msgs/JointState: stamp, frame_id, arrays (and names).
+
+    position, velocity and effort are tuples of float (rad, rad/s, V); ``name`` is a tuple
+    of str, empty unless asked for (no loop node reads it).
+    """
+
+    __slots__ = ('sec', 'nanosec', 'frame_id', 'position', 'velocity', 'effort', 'name')
+
+    def __init__(self, sec: int, nanosec: int, frame_id: str, position: Sequence[float],
+                 velocity: Sequence[float], effort: Sequence[float],
+                 name: Sequence[str] = ()) -> None:
+        self.sec = sec
+        self.nanosec = nanosec
+        self.frame_id = frame_id
+        self.position = position
+        self.velocity = velocity
+        self.effort = effort
+        self.name = name
+
+    @property
+    def stamp_ns(self) -> int:
+        """header.stamp as integer ns."""
+        return self.sec * 1_000_000_000 + self.nanosec
+
+    @classmethod
+    def from_msg(cls, msg: JointState) -> JointSample:
+        """From a deserialized message."""
+        return cls(msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id,
+                   tuple(msg.position), tuple(msg.velocity), tuple(msg.effort),
+                   tuple(msg.name))
+
+
+def as_sample(msg: JointSample | JointState) -> JointSample:
+    """A JointSample from either a JointSample (as is) or a deserialized JointState."""
+    return msg if isinstance(msg, JointSample) else JointSample.from_msg(msg)
+
+
+_CDR_LE = b'\x00\x01'                      # XCDR1 little endian, what Fast DDS sends
+_HEAD = struct.Struct('<iII')               # stamp.sec, stamp.nanosec, len(frame_id)
+_U32 = struct.Struct('<I')
+_DOUBLES = [struct.Struct(f'<{n}d') for n in range(9)]
+
+
+def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
+                       ) -> JointSample:
+    """A JointState's fields from its serialized bytes (XCDR1 little endian).
+
+    Reads exactly what rclpy's deserializer would (doubles bit for bit) at a tenth of the
+    cost of building the Python message. ``names``: decode ``name`` too. ``strict``: also
+    refuse what rosbags' deserializer refuses (a string without its NUL, more than 7 bytes
+    after the last field), so that a bag reader falling back to rosbags counts the same
+    messages as undecodable. ValueError (or struct.error) for another encoding or bad data.
+    """
+    if data[:2] != _CDR_LE:
+        raise ValueError('not little-endian XCDR1')
+    end = len(data)
+    sec, nanosec, n = _HEAD.unpack_from(data, 4)
+    off = 16 + n
+    if off > end or (strict and n < 1):
+        raise ValueError('truncated frame_id')
+    frame_id = data[16:off - 1].decode() if n else ''
+    off = (off + 3) & ~3                    # body offsets are relative to byte 4: 4-aligned
+    (count,) = _U32.unpack_from(data, off)  # name: sequence<string>
+    off += 4
+    decoded: list[str] = []
+    for _ in range(count):
+        off = (off + 3) & ~3
+        (n,) = _U32.unpack_from(data, off)
+        if names or strict:
+            if off + 4 + n > end or (strict and n < 1):
+                raise ValueError('truncated name')
+            if names:
+                decoded.append(data[off + 4:off + 3 + n].decode())
+        off += 4 + n
+    arrays: list[tuple[float, ...]] = []
+    for _ in range(3):                      # position, velocity, effort: sequence<double>
+        off = (off + 3) & ~3
+        (count,) = _U32.unpack_from(data, off)
+        off += 4
+        if count:
+            off = 4 + ((off - 4 + 7) & ~7)  # doubles are 8-aligned (relative to the body)
+            if off + 8 * count > end:
+                raise ValueError('truncated JointState')
+            fmt = _DOUBLES[count] if count < len(_DOUBLES) else struct.Struct(f'<{count}d')
+            arrays.append(fmt.unpack_from(data, off))
+            off += 8 * count
+        else:
+            arrays.append(())
+    if off > end or (strict and end - off > 7):
+        raise ValueError('truncated JointState' if off > end else 'bytes after JointState')
+    return JointSample(sec, nanosec, frame_id, arrays[0], arrays[1], arrays[2],
+                       tuple(decoded))

@@ -217,12 +217,14 @@ class BagWriter(Writer):
         tmp.replace(self.metapath)
 
 
-def sample_bag(writer: Writer, messages: int = 1_900) -> None:
-    """Write a bag that takes every branch of the fast path to an open ``writer``: a chunk
-    closed full and one at close, stamps out of order (the recorder stamps with the system
-    clock), a connection added mid-chunk; then close it. QoS and metadata are rosbags' own
-    code on both paths and left out (their YAML is most of the check's cost)."""
-    pattern = bytes(range(256)) * 4
+def sample_bag(writer: Writer, messages: int = 300) -> None:
+    """Write a bag that takes every branch of the fast path to an open MCAP ``writer``:
+    chunks closed mid-bag (directly: a full 1 MiB chunk would cost the check ~100 ms; the
+    byte-for-byte test writes full ones) and at close, stamps out of order (the recorder
+    stamps with the system clock), a connection added mid-chunk; then close it. QoS and
+    metadata are rosbags' own code on both paths and left out (YAML is slow)."""
+    pattern = bytes(range(256)) * 2
+    storage: Any = writer.storage
     conns = [writer.add_connection(f'/t{i}', 'std_msgs/msg/Int32', msgdef='int32 data\n',
                                    rihs01='RIHS01_' + '0' * 64) for i in range(2)]
     for k in range(messages):
@@ -230,16 +232,18 @@ def sample_bag(writer: Writer, messages: int = 1_900) -> None:
             conns.append(writer.add_connection('/late', 'std_msgs/msg/String',
                                                msgdef='string data\n',
                                                rihs01='RIHS01_' + '1' * 64))
-        data = pattern[k % 256:k % 256 + 600 + k % 40]
+        data = pattern[k % 256:k % 256 + 100 + k % 40]
         writer.write(conns[k % len(conns)], 1_000_000_000 + (k * 7919) % messages * 333_333,
                      data)
+        if k % 120 == 119:
+            storage.close_chunk()
     writer.close()
 
 
 @cache
 def fast_path_verified() -> bool:
     """True if :class:`FastMcapWriter` writes the very bytes the installed rosbags writes
-    (checked once per process, on a ~1.2 MiB bag in a temporary directory)."""
+    (checked once per process, on a small bag in a temporary directory, ~30 ms)."""
     return (package_version('rosbags').startswith(CHECKED_ROSBAGS)
             and reproduces_rosbags(FastMcapWriter))
 

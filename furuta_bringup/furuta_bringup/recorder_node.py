@@ -195,6 +195,12 @@ class RecorderNode(Node):
                                                  get_bool(values, 'overwrite'))
         self.failure = ''
         self.written = 0
+        self._fast = self.writer.fast
+        if self.writer.storage_plugin == StoragePlugin.MCAP and not self._fast:
+            self.get_logger().warn(
+                'the fast MCAP write path does not reproduce the installed rosbags byte for '
+                "byte (furuta_bringup.bagwriter.fast_path_verified): writing with rosbags' "
+                'own, slower code')
         self._guard = CallbackGuard(self)
         self.tallies: dict[str, TopicTally] = {}
         #: recorded topic -> its type; its bag connection is added on its first message,
@@ -332,7 +338,8 @@ class RecorderNode(Node):
                                      'written': self.written, 'gaps': self.gaps(),
                                      'undecodable': sum(t.undecodable
                                                         for t in self.tallies.values()),
-                                     'failure': self.failure, 'reliable': self.reliable}
+                                     'failure': self.failure, 'reliable': self.reliable,
+                                     'fast_writer': self._fast}
         for name, tally in self.tallies.items():
             values[f'{name}.count'] = tally.count
             values[f'{name}.undecodable'] = tally.undecodable

@@ -89,12 +89,18 @@ def test_the_check_refuses_a_fast_path_that_writes_other_bytes() -> None:
         def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
             super().write(connection, timestamp + 1, data)
 
+    class LateEnd(FastMcapWriter):
+        def close_chunk(self) -> None:
+            self.chunk.message_end_time += 1      # a chunk record a byte apart
+            super().close_chunk()
+
     class Broken(FastMcapWriter):
         def close_chunk(self) -> None:
             raise AttributeError('chunk')     # a rosbags whose fields changed
 
     assert reproduces_rosbags(FastMcapWriter)
     assert not reproduces_rosbags(OffByOne)
+    assert not reproduces_rosbags(LateEnd)
     assert not reproduces_rosbags(Broken)
 
 

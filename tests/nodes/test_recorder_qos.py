@@ -109,6 +109,7 @@ def test_metadata_holds_distro_and_the_publishers_qos(harness: Harness, tmp_path
         assert len(by_topic['/joint_states'].ext.offered_qos_profiles) == 2
         assert sum(1 for _ in reader.messages()) == 5 * 4 + 1 + by_topic['/diagnostics'].msgcount
     assert recorder.recorded_qos('/state')[0].reliability.name == 'BEST_EFFORT'
+    assert recorder._report()[2]['fast_writer'] is True     # the checked fast MCAP path
     run = load_run(bag, require=('state', 'linear_control'))
     assert run.topics['/state'] == ('sensor_msgs/msg/JointState', 5)
     assert run.run_info == {'a': 1}

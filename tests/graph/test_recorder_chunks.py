@@ -160,3 +160,25 @@ def test_bags_name_the_distro_as_rosbag2_does(tmp_path: Path, storage: StoragePl
         assert reader.ros_distro == ROS_DISTRO
         assert reader.connections[0].ext.offered_qos_profiles == QOS
         assert [m[1] for m in reader.messages()] == [5]
+
+
+def test_repair_keeps_the_distro_and_the_qos_of_a_killed_bag(tmp_path: Path) -> None:
+    from furuta_bringup.recorder_node import repair_bag
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    bag = tmp_path / 'bag'
+    writer = BagWriter(bag)
+    writer.open()
+    conns = [writer.add_connection(f'/t{i}', 'sensor_msgs/msg/JointState', typestore=typestore,
+                                   offered_qos_profiles=QOS[:i + 1]) for i in range(2)]
+    for k in range(12_000):                 # ~1.8 MiB: one chunk on disk, one being filled
+        writer.write(conns[k % 2], 1_000 + k, bytes(150))
+    writer.abort()                          # as SIGKILL: no summary, no metadata.yaml
+    assert not (bag / 'metadata.yaml').exists()
+    recovered = repair_bag(bag)
+    assert 0 < recovered < 12_000
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['ros_distro'] == ROS_DISTRO
+    with AnyReader([bag]) as reader:
+        assert {c.topic: c.ext.offered_qos_profiles for c in reader.connections} == {
+            '/t0': QOS[:1], '/t1': QOS}

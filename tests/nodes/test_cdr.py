@@ -157,3 +157,16 @@ def test_one_decoder_for_nodes_and_bags_names_and_strictness() -> None:
     assert cdr.decode_joint_state(no_nul).frame_id == ''
     with pytest.raises(ValueError):
         cdr.decode_joint_state(no_nul, strict=True)
+
+
+def test_the_decoder_the_writer_and_the_bag_reader_load_without_rclpy() -> None:
+    import subprocess
+    import sys
+
+    code = ('import sys, furuta_control.cdr, furuta_bringup.bagwriter, furuta_bringup.bagio; '
+            'print(sorted(m for m in sys.modules if m.split(".")[0] in '
+            '("rclpy", "furuta_control") and m != "furuta_control.cdr" '
+            'and m != "furuta_control"))')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.strip()
+    assert out == '[]'          # neither rclpy nor node_support came with them

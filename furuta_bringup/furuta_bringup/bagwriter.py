@@ -25,7 +25,9 @@ This module does not import rclpy: the QoS profiles come in as rosbags ``Qos`` t
 
 from __future__ import annotations
 
+import json
 import os
+import re
 import struct
 import tempfile
 from collections import defaultdict
@@ -63,16 +65,35 @@ def _yaml() -> YAML:
     return yaml
 
 
-def with_distro(metadata: str, distro: str) -> str:
-    """``metadata`` (the YAML rosbags hands its storage) with ``ros_distro: distro``."""
+def with_distro(metadata: str, distro: str, indent: str = '') -> str:
+    """``metadata`` (YAML as rosbags writes it) with ``ros_distro: distro``.
+
+    rosbags writes the key once, on a line of its own at the mapping's ``indent``: that
+    line is replaced (a YAML load and dump of the metadata costs ~50 ms per copy). If it
+    is not there exactly once, the YAML is loaded, changed and dumped again.
+    """
     if distro == ROSBAGS_DISTRO:
         return metadata
+    value = distro if re.fullmatch(r'[A-Za-z][\w.-]*', distro) else json.dumps(distro)
+    line = re.compile(rf'^{indent}ros_distro: {ROSBAGS_DISTRO}$', re.MULTILINE)
+    text, count = line.subn(f'{indent}ros_distro: {value}', metadata)
+    if count == 1 and _yaml_distro(text, indent) == distro:
+        return text
     yaml = _yaml()
     info = yaml.load(metadata)
-    info['ros_distro'] = distro
+    (info['rosbag2_bagfile_information'] if indent else info)['ros_distro'] = distro
     out = StringIO()
     yaml.dump(info, out)
-    return out.getvalue().strip()
+    return out.getvalue() if indent else out.getvalue().strip()
+
+
+def _yaml_distro(text: str, indent: str) -> Any:
+    """The ros_distro a YAML text holds (the replaced line read back by a YAML parser,
+    alone: the whole text would cost what the replacement saves)."""
+    match = re.search(rf'^{indent}ros_distro: .*$', text, re.MULTILINE)
+    if match is None:
+        return None
+    return _yaml().load(match.group(0).strip()).get('ros_distro')
 
 
 class DistroMcapWriter(McapWriter):
@@ -207,13 +228,9 @@ class BagWriter(Writer):
         super().close()
         if self.ros_distro == ROSBAGS_DISTRO:
             return
-        yaml = _yaml()
-        meta = yaml.load(self.metapath.read_text('utf8'))
-        meta['rosbag2_bagfile_information']['ros_distro'] = self.ros_distro
-        out = StringIO()
-        yaml.dump(meta, out)
+        text = with_distro(self.metapath.read_text('utf8'), self.ros_distro, indent='  ')
         tmp = self.metapath.with_suffix('.yaml.tmp')
-        tmp.write_text(out.getvalue(), 'utf8')
+        tmp.write_text(text, 'utf8')
         tmp.replace(self.metapath)
 
 

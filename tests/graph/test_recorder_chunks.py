@@ -182,3 +182,16 @@ def test_repair_keeps_the_distro_and_the_qos_of_a_killed_bag(tmp_path: Path) -> 
     with AnyReader([bag]) as reader:
         assert {c.topic: c.ext.offered_qos_profiles for c in reader.connections} == {
             '/t0': QOS[:1], '/t1': QOS}
+
+
+def test_with_distro_replaces_the_one_line_or_rewrites_the_yaml() -> None:
+    from furuta_bringup.bagwriter import with_distro
+
+    text = 'custom_data:\n  k: "x\\nros_distro: rosbags"\nros_distro: rosbags\nversion: 9'
+    assert yaml.safe_load(with_distro(text, 'jazzy')) == {
+        'custom_data': {'k': 'x\nros_distro: rosbags'}, 'ros_distro': 'jazzy', 'version': 9}
+    assert yaml.safe_load(with_distro(text, 'odd: "name"'))['ros_distro'] == 'odd: "name"'
+    # not in rosbags' layout (a flow mapping): loaded, changed and dumped again
+    assert yaml.safe_load(with_distro('{ros_distro: rosbags, version: 9}', 'jazzy')) == {
+        'ros_distro': 'jazzy', 'version': 9}
+    assert with_distro(text, 'rosbags') is text

@@ -118,10 +118,11 @@ def main() -> int:
     parser.add_argument('--samples', type=int, default=10_000, help='1 ms samples per run')
     parser.add_argument('--repeats', type=int, default=3)
     args = parser.parse_args()
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     verified = fast_path_verified()
-    print(f'fast path verified: {verified} ({(time.perf_counter() - started) * 1e3:.0f} ms, '
-          'once per process)')
+    print(f'fast path verified: {verified} (once per process: '
+          f'{(time.process_time() - cpu_started) * 1e3:.0f} ms CPU, '
+          f'{(time.perf_counter() - started) * 1e3:.0f} ms wall)')
     messages = _messages(args.samples)
     cpu: dict[str, list[float]] = {name: [] for name in ('floor', *WRITERS)}
     worst: dict[str, list[float]] = {name: [] for name in WRITERS}

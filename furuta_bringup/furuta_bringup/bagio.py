@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from furuta_control.cdr import decode_joint_state as _decode
 from furuta_core.analysis import StampGaps, align_to, loop_drops, stamp_gaps
-from furuta_core.contract import JOINTS, LOOP_TOPICS
+from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError
 
 FloatArray = NDArray[np.float64]

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import json
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from io import BytesIO
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ import pytest
 import yaml
 from rosbags.highlevel import AnyReader
 
-from furuta_bringup.graph import BringupError, GraphRun, RunOptions
+from furuta_bringup.graph import BringupError, GraphRun, RunOptions, RunResult
 from furuta_bringup.recorder_node import LOOP_TOPICS, repair_bag
 from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 from furuta_core.closed_loop import ClosedLoop, resolve_all
@@ -43,26 +45,39 @@ def read_topic(bag: Path, topic: str) -> dict[int, object]:
 
 def run_with_bag(bag: Path, storage: str, duration: float, kill: signal.Signals | None = None,
                  kill_at_bytes: int = 0, deploy: str = 'processes',
-                 reliable: bool | None = None):
+                 reliable: bool | None = None,
+                 kill_when: Callable[[Path], bool] | None = None) -> RunResult:
+    """One graph run recording to ``bag``; with ``kill``, the recorder gets that signal
+    mid-run: once the bag has grown past ``kill_at_bytes``, or once ``kill_when(bag)``
+    holds (polled; the test fails if neither happens within 90 s)."""
     opts = RunOptions(compensator='lugre', duration=duration, sets=START, bag=str(bag),
                       storage=storage, timeout=120.0, deploy=deploy,
                       reliable_recording=reliable)
     run = GraphRun(opts)
+    killed: list[bool] = []
     if kill is not None:
+        def ready() -> bool:
+            if kill_when is not None:
+                return bag.exists() and kill_when(bag)
+            size = sum(f.stat().st_size for f in bag.glob('*.*')) if bag.exists() else 0
+            return size > kill_at_bytes
+
         def killer() -> None:
-            deadline = time.monotonic() + 60
+            deadline = time.monotonic() + 90
             while 'recorder' not in run.procs and time.monotonic() < deadline:
                 time.sleep(0.05)
-            # kill once the bag has grown past a size, i.e. mid-run whatever the load
+            # mid-run whatever the load: on what the bag holds, not after a time
             while time.monotonic() < deadline:
-                size = sum(f.stat().st_size for f in bag.glob('*.*')) if bag.exists() else 0
-                if size > kill_at_bytes:
-                    break
-                time.sleep(0.05)
-            run.procs['recorder'].send_signal(kill)
+                if ready():
+                    run.procs['recorder'].send_signal(kill)
+                    killed.append(True)
+                    return
+                time.sleep(0.2)
         threading.Thread(target=killer, daemon=True).start()
     with run:
-        return run.run()
+        result = run.run()
+    assert kill is None or killed, 'the recorder was never signalled: its condition never held'
+    return result
 
 
 def assert_loss_is_counted(bag: Path, topic: str, stamps: list[int]) -> int:
@@ -139,10 +154,63 @@ def test_sigint_mid_run_leaves_a_complete_bag(tmp_path: Path) -> None:
     assert_loss_is_counted(bag, '/state', list(states))
 
 
+def mcap_records(path: Path) -> Iterator[tuple[str, bytes]]:
+    """(topic, CDR bytes) of every message in an MCAP file in the order it was written, up
+    to the first incomplete record (a file still being written, or cut by a kill)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channels: dict[int, str] = {}
+    stream = BytesIO(path.read_bytes())
+    try:
+        for record in StreamReader(stream).records:
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message) and record.channel_id in channels:
+                yield channels[record.channel_id], record.data
+    except (McapError, EOFError, ValueError, struct.error):
+        return
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """The header stamp (ns) of a serialized stamped message (after the 4-byte CDR head)."""
+    sec, nanosec = struct.unpack_from('<iI', data, 4)
+    return int(sec) * 10**9 + int(nanosec)
+
+
+def recorder_reports(path: Path) -> list[tuple[int, dict[str, str]]]:
+    """The recorder's own statuses among the /diagnostics an MCAP file holds, each with the
+    number of /state messages written before it."""
+    from rosbags.typesys import Stores, get_typestore
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    out: list[tuple[int, dict[str, str]]] = []
+    states = 0
+    for topic, data in mcap_records(path):
+        if topic == '/state':
+            states += 1
+        elif topic == '/diagnostics':
+            msg = typestore.deserialize_cdr(data, 'diagnostic_msgs/msg/DiagnosticArray')
+            out += [(states, {kv.key: kv.value for kv in s.values})
+                    for s in msg.status if s.name.rsplit('/', 1)[-1] == 'recorder']
+    return out
+
+
+#: the kill waits until a flushed recorder status covers at least this many /state samples
+COVERED = 3000
+
+
+def covered_by_a_flushed_status(bag: Path) -> bool:
+    files = list(bag.glob('*.mcap'))
+    return bool(files) and any(int(values.get('/state.count', 0)) >= COVERED
+                               for _n, values in recorder_reports(files[0]))
+
+
 def test_sigkill_mid_run_leaves_what_was_flushed_readable(tmp_path: Path) -> None:
     bag = tmp_path / 'run'
     result = run_with_bag(bag, 'mcap', 20.0, kill=signal.SIGKILL,
-                          kill_at_bytes=5 * 2**20 // 2)
+                          kill_when=covered_by_a_flushed_status)
     assert 'recorder' in result.dead
     # the run repaired it (repair_bag): the killed recorder wrote no metadata.yaml
     assert result.bag_repaired is not None and result.bag_repaired > 0
@@ -150,8 +218,29 @@ def test_sigkill_mid_run_leaves_what_was_flushed_readable(tmp_path: Path) -> Non
     assert repair_bag(bag) == 0                 # nothing left to repair
     states = read_topic(bag, '/state')
     assert len(states) > 0
-    ks = sorted(states)
-    assert ks == list(range(ks[0], ks[-1] + 1, 1_000_000)), 'the recovered prefix has gaps'
+    # SIGKILL leaves no summary: what best effort lost is judged against the last status
+    # the recorder flushed. Its counts were taken after it had written its first
+    # `count` /state messages (tally and write are one callback) and before the status
+    # itself came back to it, so those messages are the first `count` in the bag, and
+    # the samples missing among them are exactly its `/state.gaps`. What the kill cut
+    # after that status was never counted by anyone and is not asserted.
+    path = next(bag.glob('*.mcap'))
+    reports = recorder_reports(path)
+    assert reports, 'the recovered bag holds no status of the recorder'
+    written_before, last = reports[-1]
+    counted, gaps = int(last['/state.count']), int(last['/state.gaps'])
+    assert counted >= COVERED and written_before >= counted
+    first = [header_stamp_ns(data) for topic, data in mcap_records(path)
+             if topic == '/state'][:counted]
+    assert len(first) == counted
+    assert first == sorted(first), 'the recorder wrote /state out of order'
+    ks = [(s - EPOCH_NS) // 1_000_000 for s in first]
+    missing = ks[-1] - ks[0] + 1 - len(set(ks))
+    assert missing == gaps, f'{missing} samples missing, the recorder counted {gaps}'
+    tail = sorted(states)[counted - 1:]
+    uncounted = (tail[-1] - tail[0]) // 1_000_000 + 1 - len(tail)
+    print(f'\nSIGKILL after {len(states)} /state samples; best effort lost {gaps} of the '
+          f'first {counted} (counted), {uncounted} after the last status (not counted)')
 
 
 @pytest.fixture

@@ -40,8 +40,15 @@ Fault injection (times in s of board time since the first HELLO_ACK): ``--corrup
 stops both ways, the board's timer and watchdog keep running), ``--disconnect-at/
 --disconnect-for`` (the pty is closed and the link removed, then a new pty appears at the
 same link: an unplug and re-plug of a self-powered board), ``--fault-at/--fault-for``
-(BOARD_FAULT, latched); SIGUSR1 unplugs at once (for ``--disconnect-for``). Events go to
-stderr, one line each, with the board time.
+(BOARD_FAULT, latched), ``--deaf-at/--deaf-for`` (the board hears nothing the PC sends, a
+PC that stopped sending or a broken RX line: samples go on, the watchdog trips); SIGUSR1
+unplugs at once (for ``--disconnect-for``). Events go to stderr, one line each, with the
+board time. ``--faults-after-release``: the fault times count from the release (the first
+enabled command) instead; with ``--lockstep`` a fault then comes at a given sample of the
+run, ``--fault-at 0.3`` at sample 300 after the release (trace row k = 300), whatever the
+PC's start-up took. While the link is stalled, unplugged or deaf, the lockstep board runs on
+its timer (the PC cannot answer), so the durations are board time at the wall clock's pace
+and the watchdog trips at an exact tick.
 """
 
 from __future__ import annotations
@@ -114,6 +121,10 @@ class FaultPlan:
     disconnect_for: float = 0.0
     fault_at: float | None = None
     fault_for: float = 0.5
+    deaf_at: float | None = None
+    deaf_for: float = 0.0
+    #: the times count from the release (first enabled command), not the first HELLO_ACK
+    after_release: bool = False
 
 
 class Pty:
@@ -197,6 +208,9 @@ class BoardEmulator:
         self._disconnect_state = 0    # 0 before, 1 unplugged, 2 re-plugged
         self._unplug_requested = False
         self._fault_state = 0         # 0 before, 1 cause present, 2 cause gone
+        self.deaf = False
+        self._deaf_done = False
+        self.release_tick: int | None = None
         self.fault_latched = False
         # counters (printed at exit)
         self.sessions = 0
@@ -209,6 +223,7 @@ class BoardEmulator:
         self.watchdog_trips = 0
         self.late_ticks = 0
         self.skipped_ticks = 0
+        self.unheard = 0
         self._late_logged = 0
         # lockstep (see the module docstring)
         self.lockstep = lockstep
@@ -288,13 +303,14 @@ class BoardEmulator:
                        f'{self.corrupted} corrupted, {self.commands} commands, '
                        f'{self.decoder.stats().errors} bad frames received, '
                        f'{self.watchdog_trips} watchdog trips, {self.late_ticks} late ticks, '
-                       f'{self.skipped_ticks} skipped'
+                       f'{self.skipped_ticks} skipped, {self.unheard} frames unheard'
                        + (f', {self.lockstep_misses} lockstep misses' if self.lockstep else ''))
         return 0
 
     def _streaming(self) -> bool:
         """A session is on and the link is up: the PC can answer samples."""
-        return self.session is not None and self.pty is not None and not self.stalled
+        return (self.session is not None and self.pty is not None and not self.stalled
+                and not self.deaf)
 
     def _lockstep_wait_ns(self, now: int) -> int:
         """ns until the next lockstep sample is due (<= 0: now)."""
@@ -371,6 +387,9 @@ class BoardEmulator:
     # --- received frames ------------------------------------------------------------
 
     def _on_frame(self, frame: object) -> None:
+        if self.deaf:
+            self.unheard += 1          # --deaf-at: nothing the PC sends reaches the board
+            return
         if isinstance(frame, Hello):
             self._on_hello(frame)
         elif isinstance(frame, ForeignHandshake) and frame.frame_type == FrameType.HELLO \
@@ -450,6 +469,7 @@ class BoardEmulator:
         self._set_output(True, cmd.dac)
         if self.held:
             self.held = False
+            self.release_tick = self.tick
             self.event('first enabled command: the operator lets go of the pendulum')
 
     def _set_output(self, amp: bool, dac: int) -> None:
@@ -566,10 +586,11 @@ class BoardEmulator:
             self._unanswerable = True
 
     def _faults(self) -> None:
-        t = self.board_time()
-        if t is None:
-            return
         p = self.plan
+        start = self.release_tick if p.after_release else self.t0_tick
+        if start is None:
+            return
+        t = (self.tick - start) * self.period_ns * 1e-9
         if self._unplug_requested and self._disconnect_state != 1:
             self._unplug_requested = False
             p.disconnect_at = t            # SIGUSR1: unplug now
@@ -591,6 +612,15 @@ class BoardEmulator:
                 self._disconnect_state = 2
                 self._plug()
                 self.event('plugged in again')
+        if p.deaf_at is not None and not self._deaf_done:
+            if not self.deaf and t >= p.deaf_at:
+                self.deaf = True
+                self.event(f'deaf for {p.deaf_for:g} s (the board hears no frame; samples go '
+                           'on)')
+            elif self.deaf and t >= p.deaf_at + p.deaf_for:
+                self.deaf = False
+                self._deaf_done = True
+                self.event(f'hearing again ({self.unheard} frames unheard)')
         if p.fault_at is not None:
             if self._fault_state == 0 and t >= p.fault_at:
                 self._fault_state = 1
@@ -641,7 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
                '  furuta board-emulator --link /tmp/furuta-board --initial-theta 0.02 &\n'
                '  python -m furuta_hw.driver_node --ros-args -p port:=/tmp/furuta-board\n'
                '\nFault times are seconds of board time since the first HELLO_ACK (the\n'
-               'driver connecting); `kill -USR1 PID` unplugs at once. The pendulum is\n'
+               'driver connecting), or since the release with --faults-after-release;\n'
+               '`kill -USR1 PID` unplugs at once. The pendulum is\n'
                'held at its initial state until the first command that enables the\n'
                'amplifier, unless --no-hold.')
     parser.add_argument('--link', type=Path, metavar='PATH',
@@ -701,6 +732,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help='raise BOARD_FAULT (latched) at S')
     faults.add_argument('--fault-for', type=_seconds, default=0.5, metavar='S',
                         help="how long the fault's cause lasts (default: %(default)s s)")
+    faults.add_argument('--deaf-at', type=_seconds, metavar='S',
+                        help='from S the board hears nothing the PC sends (samples go on; '
+                             'the watchdog trips)')
+    faults.add_argument('--deaf-for', type=_seconds, default=0.2, metavar='S',
+                        help='how long the board is deaf (default: %(default)s s)')
+    faults.add_argument('--faults-after-release', action='store_true',
+                        help='count the fault times from the release (the first enabled '
+                             'command) instead of the first HELLO_ACK: with --lockstep, '
+                             'S s is sample S/h of the run')
     parser.add_argument('--quiet', action='store_true', help='no event log on stderr')
     return parser
 
@@ -760,7 +800,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     plan = FaultPlan(corrupt=opts.corrupt, drop=opts.drop, stall_at=opts.stall_at,
                      stall_for=opts.stall_for, disconnect_at=opts.disconnect_at,
                      disconnect_for=opts.disconnect_for, fault_at=opts.fault_at,
-                     fault_for=opts.fault_for)
+                     fault_for=opts.fault_for, deaf_at=opts.deaf_at, deaf_for=opts.deaf_for,
+                     after_release=opts.faults_after_release)
     if opts.lockstep_timeout <= 0.0:
         parser.error('--lockstep-timeout must be > 0 s')
     seed = opts.seed if opts.seed is not None else 0

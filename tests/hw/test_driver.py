@@ -2,11 +2,12 @@
 
 Every process a test starts is stopped by that test (``Proc`` context managers, SIGINT,
 then SIGKILL of its process group), also when the test fails. The whole-graph tests are
-marked ``graph``. This machine (2 shared cores) stalls whole processes for tens of ms now
-and then, so the balancing runs relax the two timeouts such a stall trips at once: the
-controller's stale-state fault and the board watchdog (the watchdogs themselves are tested
-below with 50 and 100 ms); the PC watchdog holds a command for 0.1 s instead of 5 ms and the
-driver sends a new HELLO only after 2 s without samples.
+marked ``graph``. The loop and every fault path (watchdogs, corruption, drops, deaf board,
+stall, unplug, board fault) run on the lockstep board emulator, which waits for the PC's
+answer to each sample: what they assert is counted in samples and board ticks, so a busy
+machine (2 shared cores, processes stalled for tens of ms now and then) changes how long
+they take, not what they see. Only the stall and the unplug take wall time (the board's
+timer while the PC cannot answer), with 1 s of margin to the driver's timeouts.
 """
 
 from __future__ import annotations
@@ -124,9 +125,8 @@ class Observer:
     """/diagnostics by node, joint_states counts, and optionally a stand-in controller.
 
     The stand-in answers every joint_states sample with ``u`` V and ``frame_id = mode``,
-    as the compensator does. With ``auto_rearm`` it re-arms (0.1 s of 'waiting') when the
-    driver reports that it waits for a re-arm, as an operator would after a stall on this
-    noisy machine tripped a watchdog, until the driver reports ``disconnected``.
+    as the compensator does, until it has sent ``answer_limit`` commands (None: no limit):
+    a lockstep board then waits for it (one sample per lockstep timeout).
     """
 
     def __init__(self, fake_controller: bool = False, u: float = 0.0) -> None:
@@ -146,8 +146,7 @@ class Observer:
         self.samples = 0
         self.mode = 'waiting'
         self.u = u
-        self.auto_rearm = False
-        self._back_at = 0.0
+        self.answer_limit: int | None = None
         self.modes: list[tuple[float, str]] = []   # (time, mode) when the stand-in's changed
         self.sent: dict[str, int] = {}             # commands the stand-in sent, per mode
         self.phi_max = 0.0        # largest abs(phi), abs(theta) seen on joint_states (rad)
@@ -163,20 +162,13 @@ class Observer:
         for s in msg.status:
             values = {kv.key: kv.value for kv in s.values}
             self.diags.append((time.monotonic(), s.name, s.message, values))
-            if s.name == '/driver' and s.message == 'disconnected':
-                self.auto_rearm = False     # from here on the test watches the re-arm rule
-            if self.auto_rearm and s.name == '/driver' and self.mode == 'balancing' \
-                    and 're-arm' in values.get('output_inhibited', ''):
-                self.mode = 'waiting'
-                self._back_at = time.monotonic() + 0.1
 
     def _on_joint_states(self, msg: Any) -> None:
         self.samples += 1
         self.phi_max = max(self.phi_max, abs(msg.position[0]))
         self.theta_max = max(self.theta_max, abs(msg.position[1]))
-        if self._back_at and time.monotonic() > self._back_at:
-            self.mode, self._back_at = 'balancing', 0.0
-        if self._pub is not None:
+        if self._pub is not None and (self.answer_limit is None
+                                      or sum(self.sent.values()) < self.answer_limit):
             out = self._js()
             out.header.stamp = msg.header.stamp
             out.header.frame_id = self.mode
@@ -353,7 +345,8 @@ def test_emulator_help_and_bad_options() -> None:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0
     for option in ('--link', '--corrupt', '--drop', '--stall-at', '--disconnect-at',
-                   '--fault-at', '--initial-theta', '--seed', '--set'):
+                   '--fault-at', '--deaf-at', '--faults-after-release', '--initial-theta',
+                   '--seed', '--set'):
         assert option in out.stdout
     bad = subprocess.run([sys.executable, '-m', 'furuta_hw.board_emulator', '--corrupt', '2'],
                          capture_output=True, text=True, timeout=60)
@@ -581,109 +574,6 @@ def amp_at(events: list[tuple[float, str]], t: float) -> bool:
     return on
 
 
-@pytest.mark.graph
-def test_disconnect_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) -> None:
-    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
-        link = start_emulator(procs, tmp_path, '--disconnect-for', '1.5', '--initial-theta',
-                              '0.0')
-        emulator = procs[-1]
-        # a 50 ms PC watchdog: the stand-in in this process is often more than 5 ms late
-        overrides = write_overrides(tmp_path, {'driver': {
-            'port': str(link), 'retry_interval': 0.1, 'board_watchdog_ms': 100,
-            'command_timeout': 0.05}})
-        ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
-        obs.spin_until(lambda: obs.samples > 200, 30.0, 'samples', procs)
-        obs.mode = 'balancing'          # the stand-in drives the arm with U_STILL
-        obs.auto_rearm = True
-        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
-                       'the output to be on', procs)
-        obs.spin_for(0.3)
-        emulator.popen.send_signal(signal.SIGUSR1)  # unplug now, for 1.5 s
-        obs.spin_until(lambda: any(m == 'disconnected' for _, m, _ in obs.of('/driver')),
-                       20.0, 'the driver to report disconnected', procs)
-        obs.auto_rearm = False
-        obs.mode = 'balancing'
-        obs.spin_until(lambda: int(obs.last('/driver').get('reconnects', 0)) == 1
-                       and obs.of('/driver')[-1][1] == 'running', 20.0,
-                       'the driver to reconnect', procs)
-        # after the reconnect the output stays 0 while the controller says 'balancing'
-        n = obs.samples
-        obs.spin_until(lambda: obs.samples > n + 300, 10.0, 'samples after the reconnect',
-                       procs)
-        after = obs.report_after('/driver', time.monotonic(), procs)
-        why = (f'{after}\n{procs[-1].output()[-3000:]}\nmodes {obs.modes}\n'
-               + '\n'.join(f'{t:.3f} {m} {v.get("output_inhibited")}'
-                           for t, m, v in obs.of('/driver')))
-        assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0, why
-        assert 're-arm' in after['output_inhibited'], why
-        # the controller re-arms: waiting, then balancing again -> the output follows
-        obs.mode = 'waiting'
-        waited = obs.sent.get('waiting', 0)
-        obs.spin_until(lambda: obs.sent.get('waiting', 0) > waited + 50, 10.0,
-                       "50 samples answered with 'waiting'", procs)
-        obs.mode = 'balancing'
-        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
-                       'the output to follow the re-armed controller', procs)
-    events = emulator_events(tmp_path)
-    unplug = next(t for t, e in events if e.startswith('unplugged'))
-    assert amp_at(events, unplug), 'the output was not on when the board was unplugged'
-    trip = next((t, e) for t, e in events if t >= unplug and 'WATCHDOG_TRIPPED' in e)
-    last = float(re.search(r'last at t=([\d.]+)', trip[1]).group(1))  # type: ignore[union-attr]
-    print(f'\nunplugged at {unplug:.3f} s, last command at {last:.3f} s, output 0 at '
-          f'{trip[0]:.3f} s')
-    assert last <= unplug
-    # the board's output goes to 0 one watchdog time (100 ms) after the last command,
-    # so at most 100 ms after the unplug
-    assert trip[0] - last == pytest.approx(0.100, abs=0.0015)
-    assert trip[0] - unplug <= 0.1005
-    assert not amp_at(events, trip[0])
-    replug = next(t for t, e in events if e == 'plugged in again')
-    second = next(t for t, e in events if t > replug and e.startswith('session 2'))
-    assert any(t > second and e == 'amplifier enabled' for t, e in events), \
-        'the output never came back after the re-arm'
-
-
-@pytest.mark.graph
-def test_board_watchdog_trips_when_the_pc_stops_sending(tmp_path: Path) -> None:
-    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
-        link = tmp_path / 'board'
-        # the driver starts first and waits for the port (connect_timeout)
-        overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
-                                                          'connect_timeout': 30.0,
-                                                          'retry_interval': 0.1}})
-        driver = ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
-        obs.spin_until(lambda: 'retrying' in driver.output(), 60.0,
-                       'the driver to retry the missing port', procs)
-        start_emulator(procs, tmp_path, '--initial-theta', '0.0')
-        procs.insert(0, procs.pop())      # stop the emulator last
-        obs.spin_until(lambda: obs.samples > 300, 30.0, 'samples', procs)
-        obs.mode = 'balancing'
-        obs.auto_rearm = True
-        obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 10.0,
-                       'the output to be on', procs)
-        obs.auto_rearm = False
-        obs.mode = 'balancing'
-        trips = int(obs.last('/driver')['board_watchdog_trips'])
-        driver.popen.send_signal(signal.SIGSTOP)    # the PC stops sending for 0.3 s
-        try:
-            time.sleep(0.3)
-        finally:
-            driver.popen.send_signal(signal.SIGCONT)
-        obs.spin_until(lambda: int(obs.last('/driver')['board_watchdog_trips']) > trips,
-                       10.0, 'the driver to report the trip', procs)
-        drv = obs.report_after('/driver', time.monotonic(), procs)
-        assert drv['amp_enabled'] == 'False'
-        assert 'board watchdog tripped' in drv['output_inhibited']
-    events = emulator_events(tmp_path)
-    t, text = [(t, e) for t, e in events
-               if e.startswith('WATCHDOG_TRIPPED: no valid command for 50 ms')][-1]
-    last = float(re.search(r'last at t=([\d.]+)', text).group(1))  # type: ignore[union-attr]
-    assert t - last == pytest.approx(0.050, abs=0.0015)
-    assert not amp_at(events, t)
-    out = driver.output()
-    assert 'retrying' in out and 'connected to' in out
-
-
 def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) -> None:
     """Units and stamps of the published samples: the driver's view of the emulator.
 
@@ -843,40 +733,207 @@ def call_trigger(obs: Observer, service: str, timeout: float = 10.0) -> Any:
         obs.node.destroy_client(client)
 
 
-def test_drops_stall_and_board_fault_are_counted_and_reported(tmp_path: Path) -> None:
+#: The fault-path runs: a lockstep board (faults at a given sample after the release,
+#: --faults-after-release) and a stand-in controller in this process. The driver holds a
+#: command for 50 samples (command_timeout, counted in samples: in lockstep it never fires
+#: while the stand-in answers), calls the board stalled after 2 s without a sample (above
+#: the board's 1 s lockstep timeout) and sends a new HELLO after 4 s; the board watchdog is
+#: 100 ms. Only the stall and the unplug run on wall time (the board's timer while the PC
+#: cannot answer): their lengths leave 1 s either side of the driver's 2 s and 4 s.
+FAULT_DRIVER = {'board_watchdog_ms': 100, 'command_timeout': 0.05, 'sample_timeout': 2.0,
+                'retry_interval': 0.1}
+
+
+def lockstep_board(procs: list[Proc], tmp: Path, *args: str) -> Path:
+    """A lockstep board emulator, the pendulum upright, fault times after the release."""
+    return start_emulator(procs, tmp, '--lockstep', '--faults-after-release',
+                          '--initial-theta', '0.0', '--seed', '5', *args)
+
+
+def fault_driver(procs: list[Proc], tmp: Path, link: Path, **params: Any) -> Proc:
+    overrides = write_overrides(tmp, {'driver': {'port': str(link), **FAULT_DRIVER,
+                                                 **params}})
+    return ros_node(procs, tmp, 'driver', 'furuta_hw.driver_node', overrides)
+
+
+def ms(t: float) -> int:
+    """Board time (s, as the emulator logs it: 3 decimals) in whole ms."""
+    return round(t * 1000)
+
+
+def event_at(events: list[tuple[float, str]], prefix: str, after: float = -1.0) -> float:
+    """Board time of the first event starting with ``prefix`` after ``after``."""
+    found = [t for t, e in events if t > after and e.startswith(prefix)]
+    assert found, f'no event {prefix!r} after t={after}: {events}'
+    return found[0]
+
+
+def trips(events: list[tuple[float, str]]) -> list[tuple[float, float]]:
+    """(board time of the trip, of the last valid command before it) of each watchdog trip."""
+    out = []
+    for t, e in events:
+        m = re.match(r'WATCHDOG_TRIPPED: no valid command for \d+ ms \(last at t=([\d.]+)', e)
+        if m:
+            out.append((t, float(m.group(1))))
+    return out
+
+
+def rearm(obs: Observer, procs: list[Proc]) -> None:
+    """The stand-in re-arms as the controller does (50 samples 'waiting', then 'balancing')
+    and the output must follow it again."""
+    obs.mode = 'waiting'
+    waited = obs.sent.get('waiting', 0)
+    obs.spin_until(lambda: obs.sent.get('waiting', 0) > waited + 50, 30.0,
+                   "50 samples answered with 'waiting'", procs)
+    obs.mode = 'balancing'
+    obs.spin_until(lambda: obs.last('/driver').get('amp_enabled') == 'True', 30.0,
+                   'the output to follow the re-armed controller', procs)
+
+
+@pytest.mark.graph
+def test_lockstep_unplug_zeroes_within_the_watchdog_and_reconnects(tmp_path: Path) -> None:
+    """Unplugged at sample 300 after the release, for 1 s: the board's output goes to 0
+    exactly one watchdog time after the last command; after the re-plug the driver
+    reconnects and keeps the output 0 until the controller has re-armed."""
     with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
-        link = start_emulator(procs, tmp_path, '--initial-theta', '0.0', '--drop', '0.02',
-                              '--stall-at', '1.0', '--stall-for', '1.5', '--fault-at', '4.0',
-                              '--fault-for', '0.5')
-        # the driver calls the board stalled after 1 s of the 1.5 s stall and would send a
-        # new HELLO after 2 s: the stall ends in the same session, so the board's next
-        # sample carries TX_OVERRUN (a new session would start clean). Either side leaves
-        # 0.5 s for a loaded machine's lateness.
-        overrides = write_overrides(tmp_path, {'driver': {'port': str(link),
-                                                          'board_watchdog_ms': 100,
-                                                          'sample_timeout': 1.0}})
-        ros_node(procs, tmp_path, 'driver', 'furuta_hw.driver_node', overrides)
-        obs.spin_until(lambda: obs.samples > 100, 30.0, 'samples', procs)
+        obs.mode = 'balancing'        # from the first sample: that answer is the release
+        link = lockstep_board(procs, tmp_path, '--disconnect-at', '0.3',
+                              '--disconnect-for', '1.0')
+        fault_driver(procs, tmp_path, link)
+        obs.spin_until(lambda: int(obs.last('/driver').get('reconnects', 0)) == 1
+                       and obs.of('/driver')[-1][1] == 'running', 60.0,
+                       'the driver to reconnect', procs)
+        # after the reconnect the output stays 0 while the controller says 'balancing'
+        n = obs.sent.get('balancing', 0)
+        obs.spin_until(lambda: obs.sent.get('balancing', 0) > n + 300, 30.0,
+                       "300 samples after the reconnect answered with 'balancing'", procs)
+        after = obs.report_after('/driver', time.monotonic(), procs)
+        assert after['amp_enabled'] == 'False' and float(after['output_v']) == 0.0, after
+        assert 'link restored' in after['output_inhibited'], after
+        assert int(after['inhibited']) >= 300 and after['disconnects'] == '1', after
+        rearm(obs, procs)
+    events = emulator_events(tmp_path)
+    release = event_at(events, 'first enabled command')
+    unplug = event_at(events, 'unplugged')
+    assert ms(unplug) - ms(release) == 300
+    assert amp_at(events, unplug - 0.0005), 'the output was not on when the board was unplugged'
+    (trip, last), = trips(events)
+    print(f'\nreleased at {release:.3f} s, unplugged at {unplug:.3f} s, last command at '
+          f'{last:.3f} s, output 0 at {trip:.3f} s')
+    # the command for the sample before the unplug came (lockstep); the output goes to 0
+    # 100 ticks after it, 99 ticks after the unplug
+    assert (ms(unplug) - ms(last), ms(trip) - ms(last)) == (1, 100)
+    assert not amp_at(events, trip)
+    replug = event_at(events, 'plugged in again')
+    assert ms(replug) - ms(unplug) == 1000
+    second = event_at(events, 'session 2', replug - 0.0005)
+    back = event_at(events, 'amplifier enabled', second)
+    assert back > second, 'the output never came back after the re-arm'
+
+
+@pytest.mark.graph
+def test_lockstep_watchdog_stall_and_drops_are_counted_exactly(tmp_path: Path) -> None:
+    """The driver waits for a missing port; then, after the release: 2 % of the samples
+    lost on the wire, the board deaf to the PC at sample 300 for 0.2 s (the watchdog trips
+    while samples still flow), the link stalled at sample 1500 for 3 s (the watchdog trips
+    again; the stall ends in the same session, so its first sample carries TX_OVERRUN)."""
+    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
         obs.mode = 'balancing'
-        obs.spin_until(lambda: obs.last('/driver').get('board_faults') == '1'
-                       and obs.of('/driver')[-1][1] == 'fault', 15.0, 'the board fault',
-                       procs)
+        link = tmp_path / 'board'
+        driver = fault_driver(procs, tmp_path, link, connect_timeout=60.0)
+        obs.spin_until(lambda: 'retrying' in driver.output(), 60.0,
+                       'the driver to retry the missing port', procs)
+        emulator_started = len(procs)
+        lockstep_board(procs, tmp_path, '--drop', '0.02', '--deaf-at', '0.3', '--deaf-for',
+                       '0.2', '--stall-at', '1.5', '--stall-for', '3.0')
+        emulator = procs[emulator_started]
+        obs.spin_until(lambda: int(obs.last('/driver').get('board_watchdog_trips', 0)) == 2
+                       and int(obs.last('/driver').get('tx_overruns', 0)) >= 1, 60.0,
+                       'the second trip and the end of the stall', procs)
+        n = obs.sent.get('balancing', 0)
+        obs.spin_until(lambda: obs.sent.get('balancing', 0) > n + 200, 30.0,
+                       '200 samples after the stall', procs)
+        drv = obs.report_after('/driver', time.monotonic(), procs)
+        assert drv['state'] == 'running' and drv['amp_enabled'] == 'False', drv
+        assert 'board watchdog tripped' in drv['output_inhibited'], drv
+        assert emulator.stop() == 0
+        obs.spin_until(lambda: obs.last('/driver').get('state') == 'disconnected', 20.0,
+                       'the driver to report the lost link', [driver])
         drv = obs.last('/driver')
+    events = emulator_events(tmp_path)
+    release = event_at(events, 'first enabled command')
+    deaf = event_at(events, 'deaf for')
+    stall = event_at(events, 'link stalled')
+    assert (ms(deaf) - ms(release), ms(stall) - ms(release)) == (300, 1500)
+    assert ms(event_at(events, 'link resumed')) - ms(stall) == 3000
+    (trip1, last1), (trip2, last2) = trips(events)
+    # exactly one watchdog time after the last command that reached the board; that came
+    # within 3 samples of the fault (a sample lost on the wire just before is not answered)
+    assert ms(trip1) - ms(last1) == 100 and 1 <= ms(deaf) - ms(last1) <= 3
+    assert ms(trip2) - ms(last2) == 100 and 1 <= ms(stall) - ms(last2) <= 3
+    assert amp_at(events, deaf - 0.0005) and not amp_at(events, trip1)
+    summary = events[-1][1]
+    m = re.search(r'(\d+) samples sent, (\d+) not sent, (\d+) dropped, (\d+) corrupted, .* '
+                  r'(\d+) frames unheard', summary)
+    assert m is not None, summary
+    sent, unsent, dropped, corrupted, unheard = map(int, m.groups())
+    print(f'\nemulator: {sent} samples sent, {unsent} not sent, {dropped} dropped, '
+          f'{unheard} frames unheard; driver: samples={drv["samples"]} '
+          f'lost_samples={drv["lost_samples"]} tx_overruns={drv["tx_overruns"]}')
+    # the 3000 stall samples were never sent; deaf, the board heard none of the answers
+    # (how many the PC sent to its 200 timer-paced samples depends on the load); every
+    # sample sent arrived, every one not sent or dropped is a counted loss (the last one or
+    # two may be dropped with no successor to show the gap)
+    assert unsent == 3000 and corrupted == 0 and unheard > 0
+    assert int(drv['samples']) == sent
+    assert 0 <= unsent + dropped - int(drv['lost_samples']) <= 2
+    assert 0.01 < dropped / (sent + dropped) < 0.03
+    assert drv['tx_overruns'] == '1' and drv['board_watchdog_trips'] == '2'
+    assert drv['sessions'] == '1' and drv['rehandshakes'] == '0', drv
+    out = driver.output()
+    assert 'retrying' in out and 'connected to' in out
+    assert 'no sample from the board' in out and 'Traceback' not in out
+
+
+@pytest.mark.graph
+def test_lockstep_board_fault_latches_and_reset_waits_for_its_cause(tmp_path: Path) -> None:
+    """BOARD_FAULT at sample 300 after the release, its cause lasting 2000 samples. The
+    stand-in stops answering after 600 commands: the lockstep board then takes a sample per
+    second, so the reset is asked while the cause is there, whatever the load."""
+    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
+        obs.mode = 'balancing'
+        link = lockstep_board(procs, tmp_path, '--fault-at', '0.3', '--fault-for', '2.0')
+        driver = fault_driver(procs, tmp_path, link)
+        obs.answer_limit = 600
+        obs.spin_until(lambda: sum(obs.sent.values()) >= 600, 60.0, '600 answers', procs)
+        frozen = time.monotonic()
+        drv = obs.report_after('/driver', frozen, procs)
+        assert drv['state'] == 'fault' and drv['board_faults'] == '1', drv
         assert drv['amp_enabled'] == 'False' and 'BOARD_FAULT' in drv['output_inhibited']
-        # a reset is refused while the board still reports the fault, accepted after
-        deadline = time.monotonic() + 10.0
+        refused = call_trigger(obs, '/driver/reset')
+        assert not refused.success and 'still reports BOARD_FAULT' in refused.message
+        obs.answer_limit = None
+        deadline = time.monotonic() + 60.0
         while not (answer := call_trigger(obs, '/driver/reset')).success:
             assert 'still reports BOARD_FAULT' in answer.message
             assert time.monotonic() < deadline, answer.message
-            obs.spin_for(0.2)
+            obs.spin_for(0.1)
         assert 're-arms' in answer.message
         drv = obs.report_after('/driver', time.monotonic(), procs)
-    assert drv['state'] == 'running' and 're-arm' in drv['output_inhibited']
-    assert int(drv['lost_samples']) > 0.01 * int(drv['samples'])   # 2 % dropped + the stall
-    assert int(drv['tx_overruns']) >= 1, drv                       # the stall, as flagged
-    text = next(q for q in procs if q.name == 'driver').output()
-    assert 'no sample from the board' in text and 'BOARD_FAULT' in text
-    assert 'Traceback' not in text
+        assert drv['state'] == 'running' and 're-arm' in drv['output_inhibited'], drv
+        assert drv['amp_enabled'] == 'False'
+        rearm(obs, procs)
+    events = emulator_events(tmp_path)
+    release = event_at(events, 'first enabled command')
+    raised = event_at(events, 'BOARD_FAULT raised')
+    gone = event_at(events, 'fault cause gone')
+    assert (ms(raised) - ms(release), ms(gone) - ms(raised)) == (300, 2000)
+    cleared = event_at(events, 'BOARD_FAULT cleared', gone - 0.0005)
+    assert ms(cleared) >= ms(gone)
+    assert not amp_at(events, raised) and amp_at(events, raised - 0.0005)
+    assert event_at(events, 'amplifier enabled', cleared) > cleared
+    text = driver.output()
+    assert 'BOARD_FAULT' in text and 'Traceback' not in text
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

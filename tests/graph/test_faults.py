@@ -6,6 +6,7 @@ subject, so that scheduling hiccups of this shared machine do not fault them ear
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -15,10 +16,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.graph import GraphRun, RunOptions, RunResult
+from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 
 pytestmark = pytest.mark.graph
 
@@ -60,6 +63,12 @@ def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
         return run.run(), bag
 
 
+def recorder_summary(bag: Path) -> dict[str, dict[str, int]]:
+    """The recorder's own tally (messages, sample gaps per topic) from metadata.yaml."""
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    return json.loads(meta['rosbag2_bagfile_information']['custom_data'][RECORDER_SUMMARY])
+
+
 def no_nan_reached_the_actuator(bag: Path) -> None:
     for topic in ('/command', '/linear_control', '/friction_estimate'):
         for _stamp, msg in read(bag, topic):
@@ -84,16 +93,21 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
     assert late and all(u == 0.0 for _s, u in late), late[:5]
     sim = result.reports['simulator'].values
     assert int(sim['watchdog_zeroed']) > 0
-    # the bag holds the run up to the death: every sample the simulator published before
-    # it went through the filter to the bag (realtime may skip samples when the timer
-    # overruns, so the reference is what the simulator published, not the clock)
+    # the bag holds the run up to the death, and best effort lost nothing silently: every
+    # sample missing from /state between its first and last is one of the recorder's
+    # counted gaps (a sample the realtime timer skipped, the filter never got, or the
+    # recorder never got); every sample the simulator published in that range and the bag
+    # lacks on /state is among them. Exact no-loss recording is tested in lockstep
+    # (test_recorder.py) and measured in realtime by furuta bench.
     states = {s for s, _ in read(bag, '/state')}
-    published = [s for s, _ in truth if s <= last_command - 5 * PERIOD_NS]
-    if victim != 'theta_filter':
-        # best effort under a loaded CI machine loses some; exact no-loss recording is
-        # tested in lockstep (test_recorder.py) and measured in realtime by furuta bench
-        missing = [s for s in published if s not in states]
-        assert len(missing) <= 0.25 * len(published), (len(missing), len(published), sim)
+    ks = sorted((s - min(states)) // PERIOD_NS for s in states)
+    gaps = ks[-1] + 1 - len(ks)
+    counted = recorder_summary(bag)['/state']['sample_gaps']
+    published = [s for s, _ in truth if min(states) <= s <= max(states)]
+    missing = [s for s in published if s not in states]
+    print(f'\n{victim} killed: /state lost {gaps} of {ks[-1] + 1} samples (the recorder '
+          f'counted {counted}), {len(missing)} of them on /ground_truth')
+    assert counted == gaps and len(missing) <= gaps
     assert max(states) >= last_command - 5 * PERIOD_NS
     no_nan_reached_the_actuator(bag)
 

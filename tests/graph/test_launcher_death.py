@@ -270,26 +270,32 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
     assert load_run(bag).samples > 1000
 
 
-# Retried: with both cores busy the driver graph (realtime nodes on a lockstep board) once
-# did not balance within STARTUP_S, so the kill found no amplifier to switch off. Open in
-# issue 14: the wait, not the ties, is what a loaded machine breaks.
-@pytest.mark.flaky(reruns=2)
+# No rerun. The loop nodes here run on sim time with no /clock, as in the lockstep driver
+# graph (tests/hw/test_driver.py): a lockstep board that a busy machine slows below 1 kHz
+# drifts the driver's stamps behind the wall clock, and a realtime controller then faulted
+# them as stale (the amplifier never enabled within STARTUP_S); with no clock no stamp is
+# judged. arm_hold 0: the controller balances from its first sample, so the board's first
+# answered sample enables the amplifier and the lockstep board keeps it enabled (no
+# watchdog runs while every sample is answered) until the launcher dies.
 def test_sigkill_of_the_launcher_zeroes_the_board_first(
         launch: Callable[..., Launch], tmp_path: Path) -> None:
-    # a lockstep board: the loop balances (the amplifier enabled) however busy the machine
     emulator = BoardEmulator(tmp_path / 'board', (), ('--lockstep',))
     events = tmp_path / 'board.log'
     try:
         # the board watchdog at its longest (1 s): only the driver can zero the output sooner
+        sim_time = [f'--set={node}.use_sim_time=true'
+                    for node in ('theta_filter', 'controller', 'friction_compensator')]
         run: Launch = launch(
             '--driver', 'hw', '--port', str(emulator.link), '--duration', '300',
-            '--compensator', 'lugre', '--set', 'controller.stale_after=0.5',
+            '--compensator', 'lugre', *sim_time, '--set', 'controller.arm_hold=0.0',
             '--set', 'driver.board_watchdog_ms=1000', '--set', 'driver.command_timeout=0.1',
             '--set', 'driver.sample_timeout=2.0', '--log-dir', str(tmp_path / 'logs'))
         nodes = run.wait_nodes(4)            # driver, 3 loop nodes
         wait_for(lambda: 'amplifier enabled' in events.read_text(), STARTUP_S,
                  'the controller to balance (the amplifier enabled)')
         before = events.read_text().count('amplifier disabled')
+        assert before == 0, 'the output was switched off before the launcher died:\n' + (
+            events.read_text()[-2000:])
         run.popen.kill()
         t0 = time.monotonic()
         while events.read_text().count('amplifier disabled') == before:

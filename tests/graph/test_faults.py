@@ -139,9 +139,19 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
     from furuta_control.node_support import CONTROL_QOS, make_executor
 
     bag = tmp_path / 'bag'
-    opts = RunOptions(compensator='lugre', mode='lockstep', duration=8.0, bag=str(bag),
-                      timeout=90.0)
     events: dict[str, Any] = {}
+    armed_at: list[float] = []
+
+    def end_after_the_rearm(sim_time: float) -> None:
+        # the run lasts as long as the operator needs, plus 0.5 s of sample time after
+        # the re-arm (then ended as Ctrl-C does), not a duration long enough for any load
+        if thread.is_alive():
+            return
+        armed_at.append(armed_at[0] if armed_at else sim_time)
+        if sim_time >= armed_at[0] + 0.5:
+            raise KeyboardInterrupt
+    opts = RunOptions(compensator='lugre', mode='lockstep', duration=120.0, bag=str(bag),
+                      timeout=240.0, progress=end_after_the_rearm)
 
     def operator() -> None:
         ctx = rclpy.Context()
@@ -187,6 +197,7 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
         result = run.run()
     thread.join(timeout=30)
     assert events.get('pushed') and 'timeout' not in events, events
+    assert not result.dead and 'interrupted (SIGINT)' in result.problems, result.problems
     controls = read(bag, '/linear_control')
     frames = [m.header.frame_id for _s, m in controls]
     assert 'fault' in frames
@@ -205,22 +216,25 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
 
 
 def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
-    limit = 3 * 2**20
-    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=8.0,
+    # room for one 1 MiB chunk (~1.2 s of the loop): the second one does not fit
+    limit = 3 * 2**20 // 2
+    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=4.0,
                                file_size_limits={'recorder': limit})
     recorder = result.reports['recorder']
     assert recorder.message == 'failed'
     assert 'recording stopped' in recorder.values['failure']
     assert any('recorder' in p for p in result.problems)
     sim = result.reports['simulator'].values
-    assert sim['state'] == 'finished' and int(sim['samples']) == 8000
+    assert sim['state'] == 'finished' and int(sim['samples']) == 4000
     assert result.reports['controller'].message == 'balancing'
     assert 'recorder' not in result.dead
     # the recorder could not close it (no room for the summary): the run repaired it
     assert result.bag_repaired is not None and result.bag_repaired > 0
     assert (bag / 'metadata.yaml').exists()
-    assert len(read(bag, '/state')) > 1000
-    assert load_run(bag).samples > 1000        # furuta analyze reads it
+    states = len(read(bag, '/state'))
+    print(f'\nthe repaired bag holds {states} /state samples of 4000')
+    assert 500 < states < 4000
+    assert load_run(bag).samples > 500        # furuta analyze reads it
 
 
 @pytest.fixture

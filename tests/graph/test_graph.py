@@ -35,8 +35,10 @@ def graph_run(method: str, deploy: str, duration: float, mode: str = 'lockstep',
 
 
 #: every method in one process per node; the composed deployment (the same node classes on
-#: one executor) with the simplest and the most stateful compensator
-CONFIGS = [*((m, 'processes') for m in METHODS), ('none', 'composed'),
+#: one executor) with the simplest and the most stateful compensator. lugre in processes is
+#: tests/graph/test_recorder.py's round trip: the same run, with every recorded /state and
+#: /command sample equal to the reference (bit for bit), so it is not run twice.
+CONFIGS = [*((m, 'processes') for m in METHODS if m != 'lugre'), ('none', 'composed'),
            ('lugre_feedback', 'composed')]
 
 

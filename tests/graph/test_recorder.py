@@ -91,13 +91,39 @@ def assert_loss_is_counted(bag: Path, topic: str, stamps: list[int]) -> int:
     return lost
 
 
+#: the round-trip runs' length (s of sample time)
+ROUND_TRIP_S = 4.0
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory: pytest.TempPathFactory
+             ) -> Callable[[str], tuple[Path, RunResult]]:
+    """recorded(storage): the bag and result of one round-trip run per storage, shared by
+    the tests of this module that only read it (one graph run less)."""
+    runs: dict[str, tuple[Path, RunResult]] = {}
+
+    def get(storage: str) -> tuple[Path, RunResult]:
+        if storage not in runs:
+            bag = tmp_path_factory.mktemp(storage) / 'run'
+            runs[storage] = (bag, run_with_bag(bag, storage, ROUND_TRIP_S))
+        return runs[storage]
+    return get
+
+
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
-def test_round_trip_equals_what_the_nodes_published(tmp_path: Path, storage: str) -> None:
-    bag = tmp_path / 'run'
-    duration = 4.0
-    result = run_with_bag(bag, storage, duration)
+def test_round_trip_equals_what_the_nodes_published(
+        recorded: Callable[[str], tuple[Path, RunResult]], storage: str) -> None:
+    bag, result = recorded(storage)
+    duration = ROUND_TRIP_S
     assert result.ok, result.problems
     n = int(duration * 1000)
+    # the lugre run of tests/graph/test_graph.py's equality test (not run there twice):
+    # every sample answered, balancing from start to end
+    sim = result.reports['simulator'].values
+    assert int(sim['samples']) == n and int(sim['misses']) == 0, sim
+    supervisor = [s for _, s in sorted(result.supervisor_states)]
+    assert 'balancing' in supervisor and supervisor[-1] == 'balancing', supervisor
+    assert 'fault' not in supervisor
     states = read_topic(bag, '/state')
     commands = read_topic(bag, '/command')
     lost = {t: assert_loss_is_counted(bag, t, list(read_topic(bag, t)))
@@ -123,12 +149,12 @@ def test_round_trip_equals_what_the_nodes_published(tmp_path: Path, storage: str
                                      else {'furuta.run_info': ''})
 
 
-def test_mcap_bag_reads_the_same_with_a_second_reader(tmp_path: Path) -> None:
+def test_mcap_bag_reads_the_same_with_a_second_reader(
+        recorded: Callable[[str], tuple[Path, RunResult]]) -> None:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    bag = tmp_path / 'run'
-    result = run_with_bag(bag, 'mcap', 2.0)
+    bag, result = recorded('mcap')
     assert result.ok, result.problems
     ours = read_topic(bag, '/state')
     theirs = {}

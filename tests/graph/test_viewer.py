@@ -173,14 +173,19 @@ def test_furuta_run_foxglove_serves_the_loop_to_an_independent_client() -> None:
     port = free_port()
     watcher = Watcher(port)
     watcher.start()
-    opts = RunOptions(compensator='lugre', mode='lockstep', deploy='composed', duration=40.0,
+    def end_once_seen(_sim_time: float) -> None:
+        # the client has seen what it needs (~10 s of wall time): end the run as Ctrl-C
+        # does, instead of waiting out a duration long enough for the slowest machine
+        if not watcher.is_alive():
+            raise KeyboardInterrupt
+    opts = RunOptions(compensator='lugre', mode='lockstep', deploy='composed', duration=600.0,
                       foxglove=True, foxglove_port=port, timeout=240.0,
-                      sets={'simulator': {'lockstep_timeout': 10.0}})
+                      sets={'simulator': {'lockstep_timeout': 10.0}}, progress=end_once_seen)
     with GraphRun(opts) as graph:
         result = graph.run()
     watcher.join(timeout=30)
     assert watcher.error is None, repr(watcher.error)
-    assert result.ok, result.problems
+    assert result.problems == ['interrupted (SIGINT)'] and not result.dead, result.problems
     seen = watcher.seen
 
     assert seen['subprotocol'] == 'foxglove.sdk.v1'

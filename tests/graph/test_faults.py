@@ -6,6 +6,7 @@ subject, so that scheduling hiccups of this shared machine do not fault them ear
 
 from __future__ import annotations
 
+import json
 import math
 import signal
 import threading
@@ -15,10 +16,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from rosbags.highlevel import AnyReader
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.graph import GraphRun, RunOptions, RunResult
+from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 
 pytestmark = pytest.mark.graph
 
@@ -60,6 +63,12 @@ def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
         return run.run(), bag
 
 
+def recorder_summary(bag: Path) -> dict[str, dict[str, int]]:
+    """The recorder's own tally (messages, sample gaps per topic) from metadata.yaml."""
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    return json.loads(meta['rosbag2_bagfile_information']['custom_data'][RECORDER_SUMMARY])
+
+
 def no_nan_reached_the_actuator(bag: Path) -> None:
     for topic in ('/command', '/linear_control', '/friction_estimate'):
         for _stamp, msg in read(bag, topic):
@@ -84,16 +93,21 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
     assert late and all(u == 0.0 for _s, u in late), late[:5]
     sim = result.reports['simulator'].values
     assert int(sim['watchdog_zeroed']) > 0
-    # the bag holds the run up to the death: every sample the simulator published before
-    # it went through the filter to the bag (realtime may skip samples when the timer
-    # overruns, so the reference is what the simulator published, not the clock)
+    # the bag holds the run up to the death, and best effort lost nothing silently: every
+    # sample missing from /state between its first and last is one of the recorder's
+    # counted gaps (a sample the realtime timer skipped, the filter never got, or the
+    # recorder never got); every sample the simulator published in that range and the bag
+    # lacks on /state is among them. Exact no-loss recording is tested in lockstep
+    # (test_recorder.py) and measured in realtime by furuta bench.
     states = {s for s, _ in read(bag, '/state')}
-    published = [s for s, _ in truth if s <= last_command - 5 * PERIOD_NS]
-    if victim != 'theta_filter':
-        # best effort under a loaded CI machine loses some; exact no-loss recording is
-        # tested in lockstep (test_recorder.py) and measured in realtime by furuta bench
-        missing = [s for s in published if s not in states]
-        assert len(missing) <= 0.25 * len(published), (len(missing), len(published), sim)
+    ks = sorted((s - min(states)) // PERIOD_NS for s in states)
+    gaps = ks[-1] + 1 - len(ks)
+    counted = recorder_summary(bag)['/state']['sample_gaps']
+    published = [s for s, _ in truth if min(states) <= s <= max(states)]
+    missing = [s for s in published if s not in states]
+    print(f'\n{victim} killed: /state lost {gaps} of {ks[-1] + 1} samples (the recorder '
+          f'counted {counted}), {len(missing)} of them on /ground_truth')
+    assert counted == gaps and len(missing) <= gaps
     assert max(states) >= last_command - 5 * PERIOD_NS
     no_nan_reached_the_actuator(bag)
 
@@ -125,9 +139,19 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
     from furuta_control.node_support import CONTROL_QOS, make_executor
 
     bag = tmp_path / 'bag'
-    opts = RunOptions(compensator='lugre', mode='lockstep', duration=8.0, bag=str(bag),
-                      timeout=90.0)
     events: dict[str, Any] = {}
+    armed_at: list[float] = []
+
+    def end_after_the_rearm(sim_time: float) -> None:
+        # the run lasts as long as the operator needs, plus 0.5 s of sample time after
+        # the re-arm (then ended as Ctrl-C does), not a duration long enough for any load
+        if thread.is_alive():
+            return
+        armed_at.append(armed_at[0] if armed_at else sim_time)
+        if sim_time >= armed_at[0] + 0.5:
+            raise KeyboardInterrupt
+    opts = RunOptions(compensator='lugre', mode='lockstep', duration=120.0, bag=str(bag),
+                      timeout=240.0, progress=end_after_the_rearm)
 
     def operator() -> None:
         ctx = rclpy.Context()
@@ -173,6 +197,7 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
         result = run.run()
     thread.join(timeout=30)
     assert events.get('pushed') and 'timeout' not in events, events
+    assert not result.dead and 'interrupted (SIGINT)' in result.problems, result.problems
     controls = read(bag, '/linear_control')
     frames = [m.header.frame_id for _s, m in controls]
     assert 'fault' in frames
@@ -191,22 +216,25 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
 
 
 def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
-    limit = 3 * 2**20
-    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=8.0,
+    # room for one 1 MiB chunk (~1.2 s of the loop): the second one does not fit
+    limit = 3 * 2**20 // 2
+    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=4.0,
                                file_size_limits={'recorder': limit})
     recorder = result.reports['recorder']
     assert recorder.message == 'failed'
     assert 'recording stopped' in recorder.values['failure']
     assert any('recorder' in p for p in result.problems)
     sim = result.reports['simulator'].values
-    assert sim['state'] == 'finished' and int(sim['samples']) == 8000
+    assert sim['state'] == 'finished' and int(sim['samples']) == 4000
     assert result.reports['controller'].message == 'balancing'
     assert 'recorder' not in result.dead
     # the recorder could not close it (no room for the summary): the run repaired it
     assert result.bag_repaired is not None and result.bag_repaired > 0
     assert (bag / 'metadata.yaml').exists()
-    assert len(read(bag, '/state')) > 1000
-    assert load_run(bag).samples > 1000        # furuta analyze reads it
+    states = len(read(bag, '/state'))
+    print(f'\nthe repaired bag holds {states} /state samples of 4000')
+    assert 500 < states < 4000
+    assert load_run(bag).samples > 500        # furuta analyze reads it
 
 
 @pytest.fixture

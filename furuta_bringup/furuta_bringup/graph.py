@@ -37,8 +37,10 @@ from furuta_control.node_support import (
     STATUS_MAC_KEY,
     STATUS_SEQ_KEY,
     JointSample,
+    dds_segments,
     joint_state_subscription,
     make_executor,
+    remove_dds_segments,
     status_mac,
 )
 from furuta_core.errors import FurutaError, ParameterError
@@ -490,6 +492,10 @@ class GraphRun:
         # their environment, which other users cannot read (/proc/PID/environ is 0400)
         self.token = secrets.token_hex(32)
         self._tie: LauncherTie | None = None
+        #: the Fast DDS participant segments (/dev/shm) the node processes own: a process
+        #: that is killed leaves its own behind, and stop() removes them
+        self.segments: set[str] = set()
+        self.removed_segments: list[str] = []
 
     def __enter__(self) -> GraphRun:
         return self
@@ -565,8 +571,19 @@ class GraphRun:
         """Processes that have exited (while they should be running)."""
         return [n for n, p in self.procs.items() if p.poll() is not None]
 
+    def note_segments(self) -> None:
+        """Remember the Fast DDS participant segments the live node processes own now."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                self.segments.update(dds_segments(p.pid))
+
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
-        """SIGINT every process, SIGKILL what is left after ``grace`` s; return codes."""
+        """SIGINT every process, SIGKILL what is left after ``grace`` s; return codes.
+
+        Then the participant segments of processes that died without Fast DDS's cleanup
+        (killed, crashed) are removed from /dev/shm: only those no live process holds.
+        """
+        self.note_segments()
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -580,6 +597,8 @@ class GraphRun:
         for log in self._logs:
             log.close()
         self._logs.clear()
+        self.removed_segments += remove_dds_segments(sorted(self.segments))
+        self.segments.clear()
         return {n: p.returncode for n, p in self.procs.items()}
 
     def log_tail(self, name: str, lines: int = 15) -> str:
@@ -642,6 +661,7 @@ class GraphRun:
             if time.monotonic() > deadline:
                 raise BringupError('discovery did not complete in 30 s: ' + '; '.join(
                     missing or ['simulator/start service not available']))
+        self.note_segments()
         if hardware and opts.watch_loop:
             monitor.watch_loop()
         if not hardware:

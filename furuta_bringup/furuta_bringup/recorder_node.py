@@ -43,6 +43,7 @@ from furuta_control.node_support import (
     ParameterBinding,
     apply_realtime_options,
     decode_joint_state,
+    on_launcher_death,
     run_nodes,
 )
 from furuta_core.errors import FurutaError
@@ -280,6 +281,8 @@ class RecorderNode(Node):
         self.failure = ''
         self.written = 0
         self._guard = CallbackGuard(self)
+        # the launcher died: the process leaves at once, the bag closed first
+        on_launcher_death(self.close)
         self.tallies: dict[str, TopicTally] = {}
         self._connections: dict[str, Any] = {}
         period = period_ns(get_float(values, 'period'))

@@ -56,6 +56,7 @@ from furuta_control.node_support import (
     apply_realtime_options,
     as_sample,
     joint_state_subscription,
+    on_launcher_death,
     run_nodes,
 )
 from furuta_core.errors import InputError, ParameterError
@@ -87,6 +88,8 @@ STAMP_MEMORY = 256
 ZERO_MAX_SPREAD = 20
 #: Samples of the SampleClock window (1 s at 1 kHz).
 CLOCK_WINDOW = 1000
+#: the launcher died: at most this long (s) to get the 0 V frame written and sent
+LAUNCHER_DEATH_FLUSH_S = 0.02
 
 
 @dataclass(frozen=True)
@@ -152,6 +155,7 @@ class DriverNode(Node):
         self.period_ns = cfg.period_ns
         self.clock = SampleClock(cfg.period_ns, CLOCK_WINDOW)
         self.link = BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns)
+        on_launcher_death(self.zero_on_launcher_death, first=True)
         self.fatal = ''
         self.state = 'connecting'
         self.firmware = ''
@@ -710,12 +714,30 @@ class DriverNode(Node):
             **self._realtime.diagnostics(),
         }
 
+    def zero_on_launcher_death(self) -> None:
+        """The launcher died: 0 V with the amplifier off, on the wire, before the process
+        leaves at once (node_support.on_launcher_death: no destroy_node follows).
+
+        A full write buffer is retried, and the kernel's output queue drained, for at most
+        LAUNCHER_DEATH_FLUSH_S; the board watchdog covers a port that takes longer.
+        """
+        if not self.link.is_open or self._latest_idx < 0:
+            return
+        deadline = time.monotonic() + LAUNCHER_DEATH_FLUSH_S
+        stop = Command.stop(self._latest_idx % SEQ_MODULUS)
+        try:
+            while not self.link.send(stop) and time.monotonic() < deadline:
+                time.sleep(0.0005)
+            self.link.wait_sent(deadline)
+        except LinkLost:
+            pass
+
     def destroy_node(self) -> None:
         """Tell the board 0 (amplifier off), stop the reader thread, close the port.
 
-        Every way out of the process runs this (SIGINT, SIGTERM, SIGHUP, the launcher's
-        death: node_support.stop_with_launcher), and the 0 V frame goes first: the reader
-        thread may take a read timeout to stop.
+        Every clean way out of the process runs this (SIGINT, SIGTERM, SIGHUP), and the
+        0 V frame goes first: the reader thread may take a read timeout to stop. The
+        launcher's death runs zero_on_launcher_death instead.
         """
         sent = False
         if self.link.is_open and self._latest_idx >= 0:

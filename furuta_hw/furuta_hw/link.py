@@ -11,9 +11,12 @@ counted, so a stalled board never blocks the caller. Every failure is one of the
 
 from __future__ import annotations
 
+import array
 import errno
+import fcntl
 import os
 import select
+import termios
 import threading
 import time
 from collections.abc import Callable
@@ -233,6 +236,26 @@ class BoardLink:
             return False
         self.frames_sent += 1
         return True
+
+    def wait_sent(self, deadline: float) -> bool:
+        """Wait until the kernel has sent every byte written (its output queue is empty),
+        at most until ``deadline`` (time.monotonic()); True if it has.
+
+        Polls TIOCOUTQ instead of tcdrain(), which has no timeout.
+        """
+        fd = self._fd
+        queued = array.array('i', [0])
+        while fd >= 0:
+            try:
+                fcntl.ioctl(fd, termios.TIOCOUTQ, queued, True)
+            except OSError:
+                return False
+            if queued[0] == 0:
+                return True
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.0002)
+        return False
 
     def _require(self) -> serial.Serial:
         if self._serial is None:

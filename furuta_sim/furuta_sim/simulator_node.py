@@ -58,6 +58,7 @@ from furuta_control.node_support import (
     as_sample,
     joint_state_subscription,
     ns_to_stamp,
+    on_launcher_death,
     run_nodes,
 )
 from furuta_core.errors import InputError
@@ -120,6 +121,7 @@ class SimulatorNode(Node):
         self._clock_pub = (self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
                            if self.lockstep else None)
         self._guard = CallbackGuard(self, self._on_callback_error)
+        on_launcher_death(self.hold_zero, first=True)
         guard = self._guard
         joint_state_subscription(self, 'command', guard(self._on_command), CONTROL_QOS)
         self.create_subscription(JointState, 'disturbance', guard(self._on_disturbance), 10)
@@ -384,6 +386,12 @@ class SimulatorNode(Node):
             except InputError as exc:
                 self.rejected_disturbances += 1
                 self.get_logger().warn(f'disturbance refused: {exc}', throttle_duration_sec=1.0)
+
+    def hold_zero(self) -> None:
+        """0 V from now on, whatever is held (the launcher died: the process leaves at once,
+        node_support.on_launcher_death; like the driver, it first zeroes its output)."""
+        self._held_u = 0.0
+        self._held_stamp_ns = None
 
     def _on_callback_error(self) -> None:
         # whatever failed, the plant gets 0 V until the next valid command, and a lockstep

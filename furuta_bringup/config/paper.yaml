@@ -61,6 +61,10 @@ theta_filter:
   ros__parameters:
     cutoff: 100.0                 # rad/s: 14x the fastest closed-loop pole (7 rad/s)
     damping: 0.7
+    limits:                       # readings beyond these are refused and counted; furuta run
+      theta_reading: 0.8854       # derives them from the rig's calibration (docs/safety.md):
+      phi_dot_reading: 10.0       # pot +-pi/4 (+0.1 rad for ~/zero), tach +-10 V / 1 V s/rad,
+      phi_reading: 9.79           # phi: limits.phi_max 3.5 + one turn
 
 controller:
   ros__parameters:

@@ -191,9 +191,34 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
 
         for node in (source_node(opts), *SIM_TIME_NODES, *(('recorder',) if opts.bag else ())):
             nodes.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
+    derived = {k: v for k, v in reading_limits(opts).items()
+               if k not in explicit_parameters(opts, 'theta_filter')}
+    nodes.setdefault('theta_filter', {}).update(derived)
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
+
+
+def reading_limits(opts: RunOptions) -> dict[str, float]:
+    """theta_filter's ``limits.*_reading`` for this run's rig: derived from the source's
+    calibration (driver) or sensors (simulator) and the controller's phi_limit."""
+    from furuta_core.sensors import bounds_as_params, bounds_from_params
+
+    values = resolved_parameters(opts)
+    source = source_node(opts)
+    return bounds_as_params(bounds_from_params(source, values[source], values['controller']))
+
+
+def explicit_parameters(opts: RunOptions, node: str) -> set[str]:
+    """The parameters of ``node`` this run's --params files or --set give a value."""
+    from furuta_core.params import ALL_NODES, read_params_file
+
+    names = set(opts.sets.get(node, {}))
+    for path in opts.params:
+        for key, values in read_params_file(path).items():
+            if key in (node, ALL_NODES):
+                names.update(values)
+    return names
 
 
 def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:

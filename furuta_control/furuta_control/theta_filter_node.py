@@ -1,7 +1,8 @@
 """theta_filter node: joint_states (phi, phi_dot, theta raw) -> state x (section 5.1).
 
 Refused and counted, never filtered: a sample with a non-finite value, one outside the
-rig's sensor ranges (furuta_core.sensors.reading_violation), and one stamped more than a
+rig's sensor ranges (the ``limits.*_reading`` parameters, furuta_core.sensors.ReadingBounds:
+furuta run derives them from the rig's calibration), and one stamped more than a
 few periods ahead of this node's own clock (furuta_core.loop.stamp_ahead: it must never
 become the newest sample, nor travel on as a future-stamped state).
 """
@@ -17,7 +18,7 @@ from sensor_msgs.msg import JointState
 from furuta_core.filters import ThetaFilter
 from furuta_core.loop import period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
-from furuta_core.sensors import reading_violation
+from furuta_core.sensors import ReadingBounds
 
 from .node_support import (
     CONTROL_QOS,
@@ -45,7 +46,12 @@ class ThetaFilterNode(Node):
         super().__init__('theta_filter', **kwargs)  # type: ignore[arg-type]
         self._params = ParameterBinding(self, 'theta_filter', make_filter)
         self.filter: ThetaFilter = self._params.config
-        self.period_ns = period_ns(get_float(self._params.values, 'period'))
+        values = self._params.values
+        self.period_ns = period_ns(get_float(values, 'period'))
+        # read-only parameters: fixed for the node's life
+        self.bounds = ReadingBounds(theta_max=get_float(values, 'limits.theta_reading'),
+                                    phi_dot_max=get_float(values, 'limits.phi_dot_reading'),
+                                    phi_max=get_float(values, 'limits.phi_reading'))
         self.counter = StampCounter(self.period_ns)
         self.rejected = 0
         self.rejected_range = 0
@@ -74,7 +80,7 @@ class ThetaFilterNode(Node):
             self.rejected += 1
             self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
             return
-        violation = reading_violation(phi, phi_dot, theta)
+        violation = self.bounds.violation(phi, phi_dot, theta)
         if violation:
             self.rejected_range += 1
             self.get_logger().warn(f'joint state dropped: {violation}',

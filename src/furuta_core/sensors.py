@@ -285,30 +285,104 @@ def sensors_from_params(values: Mapping[str, Any], rng: np.random.Generator) -> 
 
 # --- plausibility of a published sample -------------------------------------------------
 
-#: The largest |theta| (rad) a calibrated potentiometer reading can carry: the pot spans
-#: +-pi/4 around its zero, and that zero (the driver's calibration.pot_offset, set by
-#: ~/zero from an unsaturated reading) lies inside the same span.
-THETA_READING_MAX = math.pi / 2
-#: The largest |phi_dot| (rad/s) a tachometer reading can carry: the ADC's +-10 V plus the
-#: largest offset (1 V) at the smallest gain any configuration allows (1e-3 V per rad/s).
-#: Loose on purpose: a bound tighter than every allowed calibration would refuse real
-#: samples of a valid rig and fault the loop for staleness.
-PHI_DOT_READING_MAX = (10.0 + 1.0) / 1e-3
-#: The largest |phi| (rad) an encoder reading may carry: ten times the largest phi_limit
-#: the controller accepts (100 rad), the driver's own largest limits.phi_max.
-PHI_READING_MAX = 1000.0
+#: How far (rad) ~/zero may move the potentiometer's zero from the ADC's centre before the
+#: bound on theta readings narrows on one side: a zero set at run time is not in the
+#: configuration the bound is derived from (put the new offset in the parameter file).
+POT_ZERO_SLACK = 0.1
+#: How far (rad) beyond the supervisor's phi_limit (or the driver's limits.phi_max, the
+#: larger) an arm reading is still accepted: after a fault the arm coasts with 0 V (at the
+#: tachometer's 10 rad/s against Fc = 0.21 V it stops within b21 Fc: about 5.3 rad).
+PHI_MARGIN = 2.0 * math.pi
 
 
-def reading_violation(phi: float, phi_dot: float, theta: float) -> str:
-    """Why (phi rad, phi_dot rad/s, theta rad) cannot be a sample of the rig, or ''.
-
-    NaN and inf are refused too. Cheap enough for every sample (three comparisons).
+@dataclass(frozen=True)
+class ReadingBounds:
+    """The largest |phi| (rad), |phi_dot| (rad/s) and |theta| (rad) a sample of the rig can
+    carry; a reading beyond any of them cannot come from the sensors (hostile or broken).
     """
-    if not abs(theta) <= THETA_READING_MAX:
-        return f'theta={theta:g} rad is outside the potentiometer range +-{THETA_READING_MAX:.4g}'
-    if not abs(phi_dot) <= PHI_DOT_READING_MAX:
-        return (f'phi_dot={phi_dot:g} rad/s is outside the tachometer range '
-                f'+-{PHI_DOT_READING_MAX:g}')
-    if not abs(phi) <= PHI_READING_MAX:
-        return f'phi={phi:g} rad is outside the encoder range +-{PHI_READING_MAX:g}'
-    return ''
+
+    theta_max: float
+    phi_dot_max: float
+    phi_max: float
+
+    def violation(self, phi: float, phi_dot: float, theta: float) -> str:
+        """Why (phi rad, phi_dot rad/s, theta rad) cannot be a sample of the rig, or ''.
+
+        NaN and inf are refused too. Cheap enough for every sample (three comparisons).
+        """
+        if not abs(theta) <= self.theta_max:
+            return (f'theta={theta:g} rad is outside the potentiometer range '
+                    f'+-{self.theta_max:.4g}')
+        if not abs(phi_dot) <= self.phi_dot_max:
+            return (f'phi_dot={phi_dot:g} rad/s is outside the tachometer range '
+                    f'+-{self.phi_dot_max:.4g}')
+        if not abs(phi) <= self.phi_max:
+            return (f'phi={phi:g} rad is outside the encoder range accepted (phi limit + '
+                    f'margin) +-{self.phi_max:.4g}')
+        return ''
+
+
+def reading_bounds(pot_gain: float = 1.0, pot_offset: float = 0.0, tach_gain: float = 1.0,
+                   tach_offset: float = 0.0, phi_limit: float = 3.0) -> ReadingBounds:
+    """The readings a rig calibrated like this can produce (the driver's ``calibration.*``,
+    the simulator's ``sensors.*``), and the arm within PHI_MARGIN of ``phi_limit``.
+
+    theta: the calibrated angle of the potentiometer's end codes (its +-pi/4), with the
+    zero anywhere within POT_ZERO_SLACK of the ADC centre (or of ``pot_offset``, if that
+    is farther); phi_dot: the tachometer ADC's full scale, +-10 V, through its offset and
+    gain (a negative gain is the same range).
+    """
+    offset = max(abs(pot_offset), POT_ZERO_SLACK)
+    pot = Potentiometer(gain=abs(pot_gain) if abs(pot_gain) >= 1e-3 else 1e-3)
+    # the end codes' ideal angles are -pi/4 and pi/4 - step: |theta| <= |gain| (pi/4 + off)
+    theta_max = pot.gain * (max(-pot.low, pot.high) + offset)
+    tach = Tachometer(gain=max(abs(tach_gain), 1e-3), offset=tach_offset)
+    phi_dot_max = max(abs(tach.to_si(tach.min_code)), abs(tach.to_si(tach.max_code)))
+    phi = check_range('phi_limit', phi_limit, 0.0, 1e6, low_open=True)
+    # a hair of slack: the bounds are computed, the readings quantised
+    return ReadingBounds(theta_max=theta_max * (1 + 1e-9),
+                         phi_dot_max=phi_dot_max * (1 + 1e-9), phi_max=phi + PHI_MARGIN)
+
+
+#: The paper's rig (gain 1, offset 0 on both sensors; phi_limit 3.0 rad, limits.phi_max 3.5)
+PAPER_BOUNDS = reading_bounds(phi_limit=3.5)
+
+
+def reading_violation(phi: float, phi_dot: float, theta: float,
+                      bounds: ReadingBounds = PAPER_BOUNDS) -> str:
+    """Why (phi rad, phi_dot rad/s, theta rad) cannot be a sample of a rig with ``bounds``
+    (the paper's rig by default), or ''."""
+    return bounds.violation(phi, phi_dot, theta)
+
+
+def bounds_from_params(source: str, values: Mapping[str, Any],
+                       controller: Mapping[str, Any]) -> ReadingBounds:
+    """The ReadingBounds of a run's sensor source from its parameters.
+
+    ``source`` is 'driver' (``calibration.*``, ``limits.phi_max``) or 'simulator'
+    (``sensors.*``: its potentiometer is uncalibrated, gain 1 and offset 0;
+    ``initial_state``); ``controller`` gives the supervisor's ``phi_limit``. The arm's
+    bound is PHI_MARGIN beyond the largest of phi_limit, the driver's cut-off and the
+    simulator's initial angle.
+    """
+    phi_limit = float(_param(controller, 'phi_limit'))
+    if source == 'driver':
+        return reading_bounds(
+            pot_gain=float(_param(values, 'calibration.pot_gain')),
+            pot_offset=float(_param(values, 'calibration.pot_offset')),
+            tach_gain=float(_param(values, 'calibration.tach_gain')),
+            tach_offset=float(_param(values, 'calibration.tach_offset')),
+            phi_limit=max(phi_limit, float(_param(values, 'limits.phi_max'))))
+    if source == 'simulator':
+        initial = list(_param(values, 'initial_state')) or [0.0]
+        return reading_bounds(tach_gain=float(_param(values, 'sensors.tach_gain')),
+                              tach_offset=float(_param(values, 'sensors.tach_offset')),
+                              phi_limit=max(phi_limit, abs(float(initial[0]))))
+    raise ParameterError(f'sensor source {source!r} is not one of driver, simulator')
+
+
+def bounds_as_params(bounds: ReadingBounds) -> dict[str, float]:
+    """The theta_filter parameters (``limits.*_reading``) that carry ``bounds``."""
+    return {'limits.theta_reading': bounds.theta_max,
+            'limits.phi_dot_reading': bounds.phi_dot_max,
+            'limits.phi_reading': bounds.phi_max}

@@ -13,14 +13,20 @@ from furuta_core.loop import MAX_AHEAD_PERIODS, stamp_ahead
 from furuta_core.params import resolve
 from furuta_core.rig import ARM_TORQUE_MAX, RATE_MAX, RigSimulation
 from furuta_core.sensors import (
-    PHI_DOT_READING_MAX,
-    PHI_READING_MAX,
-    THETA_READING_MAX,
+    PAPER_BOUNDS,
+    PHI_MARGIN,
+    POT_ZERO_SLACK,
     Encoder,
     Potentiometer,
     Tachometer,
+    bounds_from_params,
+    reading_bounds,
     reading_violation,
 )
+
+THETA_READING_MAX = PAPER_BOUNDS.theta_max
+PHI_DOT_READING_MAX = PAPER_BOUNDS.phi_dot_max
+PHI_READING_MAX = PAPER_BOUNDS.phi_max
 
 # --- theta filter ------------------------------------------------------------------------
 
@@ -50,21 +56,65 @@ def test_filter_never_resets_on_inputs_in_the_sensor_range() -> None:
 # --- readings ------------------------------------------------------------------------------
 
 
-def test_every_reading_a_valid_rig_produces_is_accepted() -> None:
-    # potentiometer end codes with the zero anywhere inside the pot's range (what ~/zero
-    # sets) and |gain| = 1
-    for offset in (-math.pi / 4, 0.0, math.pi / 4 - 1e-6):
-        pot = Potentiometer(offset=offset)
-        for code in (0, pot.max_code):
-            assert reading_violation(0.0, 0.0, pot.to_si(code)) == ''
-    # tachometer full scale at the smallest gain and the largest offsets allowed
-    for offset in (-1.0, 1.0):
-        tach = Tachometer(gain=1e-3, offset=offset)
-        for code in (tach.min_code, tach.max_code):
-            assert reading_violation(0.0, tach.to_si(code), 0.0) == ''
-    # the arm far beyond any phi_limit the controller accepts (100 rad)
+def test_the_paper_rigs_bounds_are_the_issues_ranges() -> None:
+    # potentiometer +-pi/4 (and the slack for a zero set by ~/zero), tachometer +-10 V at
+    # 1 V per rad/s, the arm one turn beyond the driver's cut-off (3.5 rad)
+    assert THETA_READING_MAX == pytest.approx(math.pi / 4 + POT_ZERO_SLACK)
+    assert PHI_DOT_READING_MAX == pytest.approx(10.0)
+    assert PHI_READING_MAX == pytest.approx(3.5 + PHI_MARGIN)
+
+
+@pytest.mark.parametrize('pot_gain, pot_offset, tach_gain, tach_offset', [
+    (1.0, 0.0, 1.0, 0.0),          # the paper's rig
+    (1.0, 0.1, 1.0, 0.0),          # zeroed to the slack
+    (-1.0, -0.1, -1.0, 0.0),       # both sensors wired the other way round
+    (0.5, 0.3, 0.2, 1.0),          # a pot geared down, a zero beyond the slack, a weak tach
+    (2.0, -0.05, 5.0, -1.0),
+])
+def test_every_reading_a_rig_calibrated_so_produces_is_accepted(
+        pot_gain: float, pot_offset: float, tach_gain: float, tach_offset: float) -> None:
+    bounds = reading_bounds(pot_gain, pot_offset, tach_gain, tach_offset, phi_limit=3.0)
+    # the end codes of the calibrated sensors: a falling pendulum up to the pot's range
+    pot = Potentiometer(offset=pot_offset, gain=pot_gain)
+    for code in (0, 1, pot.max_code - 1, pot.max_code):
+        assert bounds.violation(0.0, 0.0, pot.to_si(code)) == '', code
+    tach = Tachometer(gain=abs(tach_gain), offset=tach_offset)
+    for code in (tach.min_code, tach.max_code):
+        phi_dot = math.copysign(1.0, tach_gain) * tach.to_si(code)
+        assert bounds.violation(0.0, phi_dot, 0.0) == '', code
     enc = Encoder()
-    assert reading_violation(enc.to_si(enc.to_raw(999.0)), 0.0, 0.0) == ''
+    for phi in (3.0 + PHI_MARGIN - 0.01, -(3.0 + PHI_MARGIN - 0.01)):
+        assert bounds.violation(enc.to_si(enc.to_raw(phi)), 0.0, 0.0) == ''
+
+
+@pytest.mark.parametrize('pot_offset', [0.0, 0.1, -0.3])
+def test_just_beyond_each_sensors_range_is_refused(pot_offset: float) -> None:
+    bounds = reading_bounds(pot_offset=pot_offset, phi_limit=3.0)
+    pot = Potentiometer(offset=pot_offset)
+    widest = math.pi / 4 + max(abs(pot_offset), POT_ZERO_SLACK)
+    assert max(abs(pot.to_si(0)), abs(pot.to_si(pot.max_code))) <= widest
+    assert bounds.violation(0.0, 0.0, widest - 1e-6) == ''
+    assert bounds.violation(0.0, 0.0, widest + 1e-6).startswith('theta=')
+    assert bounds.violation(0.0, 0.0, -(widest + 1e-6)).startswith('theta=')
+    tach = Tachometer()
+    assert bounds.violation(0.0, 10.0 + tach.lsb, 0.0).startswith('phi_dot=')
+    assert bounds.violation(0.0, -(10.0 + tach.lsb), 0.0).startswith('phi_dot=')
+    assert bounds.violation(3.0 + PHI_MARGIN + 1e-6, 0.0, 0.0).startswith('phi=')
+    assert bounds.violation(-(3.0 + PHI_MARGIN + 1e-6), 0.0, 0.0).startswith('phi=')
+
+
+def test_the_bounds_follow_the_run_configuration() -> None:
+    controller = resolve('controller')
+    sim = bounds_from_params('simulator', resolve('simulator', {'sensors.tach_gain': 0.5}),
+                             controller)
+    assert sim.phi_dot_max == pytest.approx(20.0)
+    assert sim.phi_max == pytest.approx(3.0 + PHI_MARGIN)     # phi_limit of the controller
+    driver = bounds_from_params('driver', resolve('driver', {
+        'calibration.pot_gain': -2.0, 'calibration.pot_offset': 0.2,
+        'calibration.tach_offset': 0.5, 'limits.phi_max': 20.0}), controller)
+    assert driver.theta_max == pytest.approx(2.0 * (math.pi / 4 + 0.2))
+    assert driver.phi_dot_max == pytest.approx(10.5)
+    assert driver.phi_max == pytest.approx(20.0 + PHI_MARGIN)  # the driver's cut-off
 
 
 @pytest.mark.parametrize('phi, phi_dot, theta, names', [

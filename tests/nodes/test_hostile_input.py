@@ -19,6 +19,7 @@ from furuta_control.node_support import CONTROL_QOS
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_core.params import resolve
 from furuta_core.rig import RigSimulation
+from furuta_core.sensors import bounds_as_params, reading_bounds
 from furuta_friction.compensator_node import FrictionCompensatorNode
 from furuta_sim.simulator_node import SimulatorNode
 
@@ -62,6 +63,33 @@ def test_filter_refuses_out_of_range_and_future_samples(harness: Harness) -> Non
     assert out is not None and all(math.isfinite(v) for v in (*out.position, *out.velocity))
     assert node.counter.last_ns == stamp
     assert node.counter.out_of_order == 0
+
+
+def test_filter_range_is_its_configured_sensor_range(harness: Harness) -> None:
+    # a rig whose bounds furuta run derived from its calibration: readings at the edges pass,
+    # readings a hair beyond are refused and counted, in either sign
+    bounds = reading_bounds(pot_gain=2.0, pot_offset=0.05, tach_gain=0.5, phi_limit=3.0)
+    node = harness.add(ThetaFilterNode, parameter_overrides=[
+        Parameter(k, value=v) for k, v in bounds_as_params(bounds).items()])
+    assert node.bounds == bounds
+    wire = Wire(harness, 'state', ('joint_states',))
+    t0 = now_ns(harness) - 20 * PERIOD_NS
+    edges = [(bounds.phi_max, bounds.phi_dot_max, bounds.theta_max),
+             (-bounds.phi_max, -bounds.phi_dot_max, -bounds.theta_max)]
+    beyond = [(0.0, 0.0, bounds.theta_max + 1e-6), (0.0, 0.0, -bounds.theta_max - 1e-6),
+              (0.0, bounds.phi_dot_max + 1e-6, 0.0), (0.0, -bounds.phi_dot_max - 1e-6, 0.0),
+              (bounds.phi_max + 1e-6, 0.0, 0.0), (-bounds.phi_max - 1e-6, 0.0, 0.0)]
+    shrink = 1 - 1e-12                          # inside by a rounding error
+    for k, (phi, phi_dot, theta) in enumerate(edges):
+        stamp = t0 + k * PERIOD_NS
+        out = wire.send('joint_states', joint(stamp, [phi * shrink, theta * shrink],
+                                              [phi_dot * shrink, math.nan]), wait_for=stamp)
+        assert out is not None, (phi, phi_dot, theta)
+    for k, (phi, phi_dot, theta) in enumerate(beyond, start=len(edges)):
+        wire.send('joint_states', joint(t0 + k * PERIOD_NS, [phi, theta], [phi_dot, math.nan]))
+        harness.spin_until(lambda k=k: node.rejected_range == k - len(edges) + 1, timeout=2.0)
+    assert harness.spin_until(lambda: node.rejected_range == len(beyond))
+    assert node.counter.received == len(edges)
 
 
 def test_rearming_works_after_an_overflowing_theta(harness: Harness) -> None:

@@ -167,12 +167,13 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
 
     latency, latency_by_topic = _latency(run, notes)
     faults = fault_entries(run.supervisor)
+    statuses, refused = _checked_statuses(run, notes)
     reasons = list(dict.fromkeys(
-        d.values['fault_reason'] for d in run.diagnostics if d.values.get('fault_reason')))
+        d.values['fault_reason'] for d in statuses if d.values.get('fault_reason')))
     if faults and not reasons:
         notes.append('supervisor faulted but no fault_reason is in the diagnostics')
     last: dict[str, dict[str, Any]] = {}
-    for d in run.diagnostics:
+    for d in statuses:
         last[d.name] = {'level': d.level, 'message': d.message,
                         **{k: _value(v) for k, v in d.values.items()}}
     timing = None
@@ -213,11 +214,40 @@ def analyze_run(run: RunData, window: tuple[float | None, float | None] | None =
         'timing': timing, 'diagnostics': last,
         'run_info': run.run_info is not None,
         'recorder_summary': run.recorder_summary,
+        'refused_statuses': refused,
         'undecodable': dict(run.undecodable),
         'unknowns': notes,
         'error': error,
     }
     return row
+
+
+def _checked_statuses(run: RunData, notes: list[str]
+                      ) -> tuple[list[Any], dict[str, Any] | None]:
+    """The /diagnostics statuses to believe, and what was refused (None: not checked).
+
+    The recorder of ``furuta run`` checks every status against the run's token (which is
+    not in the bag) and stores its verdicts; a status that failed is left out of the
+    fault reasons, the timing and the last diagnostics, and reported.
+    """
+    check = run.status_check
+    if check is None or not check.get('checked'):
+        if run.diagnostics:
+            notes.append('the /diagnostics statuses were not checked against a run token '
+                         '(not recorded by furuta run): anyone on the domain may have sent '
+                         'them')
+        return list(run.diagnostics), None
+    kept = [d for d in run.diagnostics if d.authentic]
+    names: dict[str, int] = {}
+    for d in run.diagnostics:
+        if not d.authentic:
+            names[d.name] = names.get(d.name, 0) + 1
+    refused = {'count': sum(names.values()), 'names': names,
+               'reasons_at_recording': check.get('refused', {})}
+    if names:
+        notes.append(f'{refused["count"]} /diagnostics statuses failed the run token check '
+                     f'and were ignored (as {", ".join(sorted(names))})')
+    return kept, refused
 
 
 def _latency(run: RunData, notes: list[str]) -> tuple[Any, dict[str, Any] | None]:

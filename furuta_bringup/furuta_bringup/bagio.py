@@ -27,6 +27,7 @@ node graph publishes (see its docstring), for tests and offline tools.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
@@ -57,6 +58,9 @@ STRING_TYPE = 'std_msgs/msg/String'
 RUN_INFO_TOPIC = 'furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
+STATUS_CHECK_KEY = 'furuta.status_check'         # recorder_node.STATUS_CHECK_KEY
+STATUS_MAC_KEY = 'run.mac'                       # node_support.STATUS_MAC_KEY
+MAC_TAG_LENGTH = 16                              # node_support.MAC_TAG_LENGTH
 #: What ``load_run`` needs by default: the Table 1 signals.
 REQUIRED = ('state', 'linear_control')
 STORAGES = ('mcap', 'sqlite3')
@@ -86,6 +90,8 @@ class DiagStatus:
     level: int
     message: str
     values: dict[str, str]
+    #: passed the recorder's check under the run's token (None: the bag has no verdicts)
+    authentic: bool | None = None
 
 
 @dataclass
@@ -124,6 +130,8 @@ class RunData:
     unknowns: list[str] = field(default_factory=list)
     recorder_summary: dict[str, Any] | None = None     # the recorder's own tally, if any
     undecodable: dict[str, int] = field(default_factory=dict)  # topic -> messages skipped
+    #: the recorder's verdicts on /diagnostics (STATUS_CHECK_KEY), None if it made none
+    status_check: dict[str, Any] | None = None
 
     @property
     def samples(self) -> int:
@@ -439,11 +447,30 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
         topics={t: (typ, counts.get(t, 0)) for t, typ in sorted(topics.items())},
         period_ns=period_ns, drops=drops, dropped=dropped, diagnostics=diagnostics,
         run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns,
-        recorder_summary=_summary(meta), undecodable=undecodable)
+        recorder_summary=_summary(meta), undecodable=undecodable,
+        status_check=_mark_authentic(diagnostics, _summary(meta, STATUS_CHECK_KEY)))
 
 
-def _summary(meta: Path | None) -> dict[str, Any] | None:
-    text = _custom_data(meta, SUMMARY_KEY)
+def _mark_authentic(statuses: list[DiagStatus], check: dict[str, Any] | None
+                    ) -> dict[str, Any] | None:
+    """Set ``authentic`` on every status from the recorder's verdicts; the verdicts.
+
+    A status is authentic if its MAC's tag is one the recorder accepted, once: a copy
+    replayed into the bag later carries the same tag and is not.
+    """
+    if check is None or not check.get('checked'):
+        return check
+    tags = check.get('authentic_tags')
+    remaining = {str(t) for t in tags} if isinstance(tags, list) else set()
+    for i, status in enumerate(statuses):
+        tag = status.values.get(STATUS_MAC_KEY, '')[:MAC_TAG_LENGTH]
+        statuses[i] = dataclasses.replace(status, authentic=bool(tag) and tag in remaining)
+        remaining.discard(tag)
+    return check
+
+
+def _summary(meta: Path | None, key: str = SUMMARY_KEY) -> dict[str, Any] | None:
+    text = _custom_data(meta, key)
     try:
         value = json.loads(text) if text else None
     except ValueError:

@@ -191,6 +191,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         RunOptions,
         check_params_files,
         parse_sets,
+        run_namespace,
     )
     from furuta_bringup.launcher import Interrupted, signal_name
 
@@ -214,7 +215,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
                       executor=args.executor, duration=args.duration, params=args.params or (),
-                      sets=sets, namespace=args.namespace or '',
+                      sets=sets, namespace=run_namespace(args.namespace or ''),
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,

@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -147,6 +147,47 @@ def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
             raise ParameterError(f'{where}: {exc}; allowed: {specs[name].range_text()}'
                                  ) from None
     return out
+
+
+def run_namespace(text: str) -> str:
+    """``--namespace`` as a fully qualified ROS namespace: '' (none), or '/rig1'.
+
+    A leading slash is added ('rig1' is '/rig1'), a trailing one dropped; ParameterError
+    (one line) for a namespace ROS does not allow.
+    """
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+
+    stripped = text.strip()
+    if stripped in ('', '/'):
+        return ''
+    ns = '/' + stripped.strip('/')
+    try:
+        validate_namespace(ns)
+    except InvalidNamespaceException as exc:
+        reason = str(exc).splitlines()[0]
+        raise ParameterError(f'--namespace {text!r} is not a valid ROS namespace ({reason}): '
+                             'use letters, digits and underscores, e.g. rig1 or /lab/rig1'
+                             ) from None
+    return ns
+
+
+def namespaced_params_file(source: str | Path, target: Path, namespace: str) -> Path:
+    """A copy of parameter file ``source`` whose node keys address ``namespace``.
+
+    ROS matches a key to a node's fully qualified name: 'controller' is '/controller' and
+    misses '/rig1/controller'. Bare keys become '<namespace>/<key>'; keys with a
+    namespace of their own and wildcards ('/**') are kept.
+    """
+    from furuta_core.params import _load_params_yaml
+
+    doc = _load_params_yaml(source)      # read as ROS reads it (1e-3 is a float)
+    out = {}
+    for key, body in doc.items():
+        name = str(key)
+        out[name if name.startswith('/') or '*' in name else f'{namespace}/{name}'] = body
+    target.write_text(yaml.safe_dump(out, sort_keys=False))
+    return target
 
 
 def check_params_files(paths: Sequence[str]) -> None:
@@ -307,6 +348,8 @@ class Monitor(Node):
         self._token = token
         prefix = self.get_namespace().rstrip('/')
         self._nodes = {f'{prefix}/{n}': n for n in nodes}
+        #: the run's /clock: remapped into the namespace (GraphRun.ros_args)
+        self.clock_topic = f'{prefix}/clock'
         self._last_seq: dict[str, int] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
@@ -384,8 +427,9 @@ class Monitor(Node):
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
         missing += self._unmatched_writers(hardware)
-        if lockstep and self.count_subscribers('/clock') < len(SIM_TIME_NODES):
-            missing.append(f'/clock ({self.count_subscribers("/clock")}/'
+        clock = self.clock_topic
+        if lockstep and self.count_subscribers(clock) < len(SIM_TIME_NODES):
+            missing.append(f'{clock} ({self.count_subscribers(clock)}/'
                            f'{len(SIM_TIME_NODES)} subscribers)')
         return missing
 
@@ -507,7 +551,7 @@ class GraphRun:
     """One run of the graph; use as a context manager so every process is stopped."""
 
     def __init__(self, opts: RunOptions) -> None:
-        self.opts = opts
+        self.opts = opts = replace(opts, namespace=run_namespace(opts.namespace))
         self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
         self.log_dir = Path(opts.log_dir) if opts.log_dir else Path(self._tmp.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -541,12 +585,18 @@ class GraphRun:
         check_params_files(self.opts.params)
         overrides = Path(self._tmp.name) / 'run_overrides.yaml'
         write_params_file(overrides, run_overrides(self.opts))
-        args = ['--ros-args', '--params-file', str(paper_yaml_path())]
-        for f in self.opts.params:
-            args += ['--params-file', str(f)]
-        args += ['--params-file', str(overrides)]
-        if self.opts.namespace:
-            args += ['-r', f'__ns:={self.opts.namespace}']
+        files = [str(paper_yaml_path()), *map(str, self.opts.params), str(overrides)]
+        ns = self.opts.namespace
+        if ns:
+            tmp = Path(self._tmp.name)
+            files = [str(namespaced_params_file(f, tmp / f'ns{i}_{Path(f).name}', ns))
+                     for i, f in enumerate(files)]
+        args = ['--ros-args']
+        for f in files:
+            args += ['--params-file', f]
+        if ns:
+            # /clock too: two lockstep runs on one domain would each follow both clocks
+            args += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
         return args
 
     def start_processes(self) -> None:
@@ -668,8 +718,13 @@ class GraphRun:
         matched_at: float | None = None
         hardware = opts.driver == 'hw'
         source = source_node(opts)
+        noted = 0.0
         while True:
             executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - noted > 0.5:
+                # a process killed while the graph discovers leaves its segments too
+                self.note_segments()
+                noted = time.monotonic()
             if self.dead():
                 raise BringupError(self._death_text('before the loop started'))
             recorder = monitor.reports.get('recorder')

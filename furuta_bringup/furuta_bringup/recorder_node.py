@@ -13,6 +13,7 @@ SIGTERM flush and close the bag completely.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import struct
 import sys
@@ -37,10 +38,12 @@ from sensor_msgs.msg import JointState
 from furuta_control.node_support import (
     ERROR,
     OK,
+    RUN_TOKEN_ENV,
     WARN,
     CallbackGuard,
     Diagnostics,
     ParameterBinding,
+    StatusCheck,
     apply_realtime_options,
     decode_joint_state,
     on_launcher_death,
@@ -56,6 +59,10 @@ LOOP_TOPICS = ('joint_states', 'state', 'linear_control', 'friction_estimate', '
 RUN_INFO_TOPIC = '/furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
+#: the recorder's verdict on every /diagnostics status (node_support.StatusCheck.summary)
+STATUS_CHECK_KEY = 'furuta.status_check'
+#: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
+MAX_STATUSES_CHECKED = 64
 
 LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -290,6 +297,9 @@ class RecorderNode(Node):
         for topic in LOOP_TOPICS:
             self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else LOOP_QOS,
                          period)
+        # the run's token is in this process's environment, never in the bag: each status
+        # is checked as it arrives and the verdicts are stored (STATUS_CHECK_KEY)
+        self.status_check = StatusCheck(os.environ.get(RUN_TOKEN_ENV, '').encode())
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
@@ -315,12 +325,22 @@ class RecorderNode(Node):
                 self.get_logger().warn(f'{name}: a message that is not valid '
                                        f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
             self._write(conn, data)
+            if msg_type is DiagnosticArray:
+                self._check_statuses(data)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
             incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
         self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
                                  event_callbacks=events)
+
+    def _check_statuses(self, data: bytes) -> None:
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception:  # noqa: BLE001 - undecodable: counted as such already
+            return
+        for status in msg.status[:MAX_STATUSES_CHECKED]:
+            self.status_check.check(status)
 
     def _incompatible(self, topic: str, info: Any) -> None:
         policy = getattr(info.last_policy_kind, 'name', str(info.last_policy_kind))
@@ -367,6 +387,7 @@ class RecorderNode(Node):
                               'undecodable': t.undecodable}
                        for name, t in self.tallies.items()}
             writer.set_custom_data(SUMMARY_KEY, json.dumps(summary))
+            writer.set_custom_data(STATUS_CHECK_KEY, json.dumps(self.status_check.summary()))
             writer.close()
             text = f'bag closed: {self.path} ({self.written} messages, {self.gaps()} sample gaps)'
             if self.context.ok():

@@ -472,6 +472,67 @@ def status_mac(token: bytes, name: str, level: int, message: str,
     return hmac.new(token, body.encode(), hashlib.sha256).hexdigest()
 
 
+#: What a recording keeps of each status that passed the run's check: the MAC's first 16
+#: hex digits (64 bits), enough to tell it from any other status of the bag.
+MAC_TAG_LENGTH = 16
+
+
+class StatusCheck:
+    """Checks statuses under a run's token as ``furuta run``'s monitor does: a MAC that
+    matches, and a sequence number above the last one of that status's name.
+
+    For a recorder, which has the token but cannot keep it in the bag: ``authentic`` holds
+    the MAC tags (MAC_TAG_LENGTH hex digits) of the statuses that passed, ``refused`` the
+    count of the others by reason and ``refused_names`` by status name (at most
+    MAX_NAMES names); :meth:`summary` is what goes into the bag.
+    """
+
+    MAX_NAMES = 100
+
+    def __init__(self, token: bytes) -> None:
+        self.token = token
+        self.authentic: list[str] = []
+        self.refused: dict[str, int] = {}
+        self.refused_names: dict[str, int] = {}
+        self._last_seq: dict[str, int] = {}
+
+    def check(self, status: DiagnosticStatus) -> str | None:
+        """None if ``status`` is authentic (its tag kept), else the reason (counted)."""
+        reason = self._reason(status)
+        if reason is None:
+            return None
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+        name = status.name[:200]
+        if name in self.refused_names or len(self.refused_names) < self.MAX_NAMES:
+            self.refused_names[name] = self.refused_names.get(name, 0) + 1
+        return reason
+
+    def _reason(self, status: DiagnosticStatus) -> str | None:
+        if not self.token:
+            return 'no run token to check it with'
+        if len(status.level) != 1:
+            return 'bad level'
+        pairs = [(kv.key, kv.value) for kv in status.values]
+        values = dict(pairs)
+        given = values.get(STATUS_MAC_KEY, '')
+        expected = status_mac(self.token, status.name, status.level[0], status.message, pairs)
+        if not hmac.compare_digest(given, expected):
+            return 'bad or missing MAC'
+        seq_text = values.get(STATUS_SEQ_KEY, '')
+        seq = int(seq_text) if seq_text.isdigit() and len(seq_text) <= 20 else -1
+        if seq <= self._last_seq.get(status.name, 0):
+            return 'replayed or bad sequence number'
+        self._last_seq[status.name] = seq
+        self.authentic.append(expected[:MAC_TAG_LENGTH])
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON-able verdicts of a recording (``checked`` False without a token)."""
+        return {'checked': bool(self.token), 'authentic': len(self.authentic),
+                'authentic_tags': self.authentic, 'refused': dict(self.refused),
+                'refused_names': dict(self.refused_names)}
+
+
 class Diagnostics:
     """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock).
 

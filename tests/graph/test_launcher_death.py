@@ -29,7 +29,9 @@ from furuta_control.node_support import (
     CONTROL_QOS,
     LAUNCHER_FD_ENV,
     JointSample,
+    dds_segments,
     joint_state_subscription,
+    remove_dds_segments,
 )
 from furuta_core.params import paper_yaml_path
 
@@ -246,6 +248,7 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
         wait_for(lambda: any(u != 0.0 for _, u in truth.samples[-100:]), STARTUP_S,
                  'the simulator to apply a voltage')
         simulator = next(p for p in nodes if 'furuta_sim.simulator_node' in p.command())
+        segments = {p.pid: dds_segments(p.pid) for p in nodes}
         run.popen.kill()
         t0 = time.monotonic()
         simulator_gone_s = wait_gone([simulator], 10.0)
@@ -265,6 +268,13 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
     assert not [p.pid for p in nodes if p.alive()], 'node processes outlived the launcher'
     assert gone_s < GONE_WITHIN_S
     assert not driven or driven[-1] < GONE_WITHIN_S
+    # a node that leaves at once removes its own Fast DDS segments (no teardown does)
+    owned = [s for pid_segments in segments.values() for s in pid_segments]
+    left = [s for s in owned if Path(s).exists() or Path(s + '_el').exists()]
+    print(f'Fast DDS participant segments of the nodes: {len(owned)}, left in /dev/shm: '
+          f'{len(left)}')
+    assert len(owned) >= len(nodes)
+    assert not left
     # the recorder got SIGTERM: it closed its bag itself
     assert (bag / 'metadata.yaml').exists()
     assert load_run(bag).samples > 1000
@@ -345,3 +355,44 @@ def test_a_node_stops_cleanly_when_its_launcher_pipe_closes_or_on_sighup(
         if popen.poll() is None:
             popen.kill()
             popen.wait()
+
+
+# --- Fast DDS segments ----------------------------------------------------------------------
+
+def test_only_segments_whose_owner_has_gone_are_removed() -> None:
+    import fcntl
+    import secrets
+
+    segment = f'/dev/shm/fastrtps_{secrets.token_hex(8)}'
+    Path(segment).write_bytes(b'\0' * 64)
+    lock = os.open(segment + '_el', os.O_CREAT | os.O_RDWR, 0o644)
+    try:
+        fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)     # as a live participant does
+        assert segment in dds_segments(os.getpid())
+        assert remove_dds_segments([segment]) == []
+        assert Path(segment).exists()
+        fcntl.flock(lock, fcntl.LOCK_UN)                     # its owner has gone
+        assert remove_dds_segments([segment]) == [segment]
+        assert not Path(segment).exists() and not Path(segment + '_el').exists()
+    finally:
+        os.close(lock)
+        for path in (segment, segment + '_el'):
+            Path(path).unlink(missing_ok=True)
+
+
+def test_furuta_run_removes_the_segments_of_a_node_that_was_killed(
+        launch: Callable[..., Launch], tmp_path: Path) -> None:
+    run: Launch = launch('--duration', '300', '--log-dir', str(tmp_path / 'logs'))
+    nodes = run.wait_nodes(4)
+    sim_log = tmp_path / 'logs' / 'simulator.log'
+    wait_for(lambda: 'sampling started' in sim_log.read_text(errors='replace'), STARTUP_S,
+             'the loop to run')
+    victim = next(p for p in nodes if 'theta_filter_node' in p.command())
+    segments = dds_segments(victim.pid)
+    assert segments
+    victim.kill()                            # no teardown: its segments stay behind
+    wait_gone([victim], 10.0)
+    assert all(Path(s).exists() for s in segments)
+    code = run.popen.wait(timeout=120.0)     # the run ends: a node died
+    assert code != 0, run.output()
+    assert not [s for s in segments if Path(s).exists() or Path(s + '_el').exists()]

@@ -1,0 +1,76 @@
+"""``furuta run --namespace``: the whole loop under a namespace, and two namespaced runs
+on one domain that do not see each other's loop (real processes, lockstep)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from furuta_bringup.bagio import load_run
+
+pytestmark = pytest.mark.graph
+
+FURUTA = Path(sys.executable).with_name('furuta')
+
+
+def start(tmp_path: Path, name: str, namespace: str, *args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [str(FURUTA), 'run', '--namespace', namespace, '--duration', '2',
+         '--bag', str(tmp_path / name), '--log-dir', str(tmp_path / f'{name}.logs'), *args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(popen: subprocess.Popen[str]) -> str:
+    try:
+        out, _ = popen.communicate(timeout=300)
+    except subprocess.TimeoutExpired:
+        popen.kill()
+        out, _ = popen.communicate()
+        raise AssertionError(f'furuta run did not end:\n{out}') from None
+    assert popen.returncode == 0, out
+    assert 'Traceback' not in out
+    return out
+
+
+def test_a_namespace_without_its_leading_slash_runs_the_loop(tmp_path: Path) -> None:
+    out = finish(start(tmp_path, 'bag', 'rig1'))
+    assert 'controller fault' not in out
+    run = load_run(tmp_path / 'bag')
+    assert run.namespace == '/rig1'
+    assert run.samples >= 1900             # 2 s at 1 kHz, in lockstep
+
+
+def test_an_invalid_namespace_is_refused_in_one_line(tmp_path: Path) -> None:
+    done = subprocess.run([str(FURUTA), 'run', '--namespace', 'rig-1', '--duration', '1'],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().count('\n') == 0 and 'rig-1' in done.stderr
+    assert 'Traceback' not in done.stderr
+
+
+def test_two_namespaced_runs_on_one_domain_do_not_cross(tmp_path: Path) -> None:
+    domain = os.environ['ROS_DOMAIN_ID']
+    # different plants: a loop fed by the other run's samples would not match its own truth
+    a = start(tmp_path, 'a', '/rig_a', '--domain-id', domain)
+    b = start(tmp_path, 'b', '/rig_b', '--domain-id', domain,
+              '--set', 'simulator.initial_state=[0.0, 0.0, -0.03, 0.0]')
+    outs = [finish(a), finish(b)]
+    for out in outs:
+        assert 'controller fault' not in out
+    for name, ns in (('a', '/rig_a'), ('b', '/rig_b')):
+        run = load_run(tmp_path / name)
+        assert run.namespace == ns
+        # the other run's samples (the same stamps: both start at t_0) would double them
+        assert run.samples >= 1900
+        for topic, stamps in run.topic_stamps.items():
+            # a lockstep retransmit repeats a stamp now and then; a second source, all
+            assert len(stamps) < 1.5 * len(set(stamps.tolist())), f'{ns}/{topic}: doubled'
+        # its own plant: released on its own side of upright
+        assert run.truth is not None
+        assert (run.truth['theta'][0] > 0) == (ns == '/rig_a')
+    # each monitor refused the other run's statuses, and stopped for none of them
+    assert all('/diagnostics: refused' in out for out in outs)

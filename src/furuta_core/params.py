@@ -219,13 +219,13 @@ THETA_FILTER = (
     _f('cutoff', 'natural frequency of the second-order theta low-pass', 'rad/s', 1.0, 2000.0,
        True),
     _f('damping', 'damping ratio of the theta low-pass', '', 0.1, 2.0, True),
-    _f('limits.theta_reading', 'refuse (count) a joint state with |theta| above this: the '
+    _f('limits.theta_reading', 'refuse (count) a joint state with theta beyond +-this: the '
        "potentiometer's range under the rig's calibration (furuta run derives it)", 'rad',
        0.01, 250.0, True),
-    _f('limits.phi_dot_reading', 'refuse (count) a joint state with |phi_dot| above this: the '
+    _f('limits.phi_dot_reading', 'refuse (count) a joint state with phi_dot beyond +-this: the '
        "tachometer's +-10 V under the rig's calibration (furuta run derives it)", 'rad/s',
        0.01, 1e4, True),
-    _f('limits.phi_reading', 'refuse (count) a joint state with |phi| above this: phi_limit '
+    _f('limits.phi_reading', 'refuse (count) a joint state with phi beyond +-this: phi_limit '
        'plus a margin of one turn (furuta run derives it)', 'rad', 0.01, 1e4, True),
     RELIABLE_PUBLISHER,
     *REALTIME,

@@ -198,6 +198,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     # refused before anything starts: exit 2, one line naming file, node and parameter
     check_params_files(args.params or ())
     sets = parse_sets(args.set or [])
+    namespace = run_namespace(args.namespace or '')
     if args.driver == 'hw':
         if not args.port:
             raise CliError('--driver hw needs --port PATH (the board, or a board emulator '
@@ -215,7 +216,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
                       executor=args.executor, duration=args.duration, params=args.params or (),
-                      sets=sets, namespace=run_namespace(args.namespace or ''),
+                      sets=sets, namespace=namespace,
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,

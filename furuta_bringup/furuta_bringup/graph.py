@@ -165,7 +165,7 @@ def run_namespace(text: str) -> str:
     try:
         validate_namespace(ns)
     except InvalidNamespaceException as exc:
-        reason = str(exc).splitlines()[0]
+        reason = str(exc).splitlines()[0].removeprefix('Invalid namespace: ').rstrip(':')
         raise ParameterError(f'--namespace {text!r} is not a valid ROS namespace ({reason}): '
                              'use letters, digits and underscores, e.g. rig1 or /lab/rig1'
                              ) from None

@@ -39,7 +39,7 @@ def test_spoofed_statuses_are_refused_and_the_run_completes(tmp_path: Path) -> N
     # the full duration, not a spoofed 'finished' after a second
     assert int(sim.values['samples']) == int(duration * 1000)
     assert result.reports['controller'].message != 'fault'
-    assert 'failure' not in result.reports.get('recorder', sim).values
+    assert not result.reports['recorder'].values.get('failure')   # not the spoofed one
     print('rejected statuses:', result.rejected_statuses)
     assert result.rejected_statuses.get('bad or missing MAC', 0) > 0
     # genuine statuses copied by the spoofer: refused as replays (or, altered, by the MAC)

@@ -160,6 +160,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         check_compensator,
         check_params_files,
         parse_sets,
+        run_namespace,
     )
     from furuta_bringup.launcher import Interrupted, choose_domain, signal_name
 
@@ -167,6 +168,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_params_files(args.params or ())
     _method(args.compensator)
     sets = parse_sets(args.set or [])
+    namespace = run_namespace(args.namespace or '')
     if args.driver == 'hw':
         if not args.port:
             raise CliError('--driver hw needs --port PATH (the board, or a board emulator '
@@ -184,7 +186,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sets.setdefault('controller', {})['excitation.amplitude'] = args.excitation
     opts = RunOptions(compensator=args.compensator, mode=args.mode, deploy=args.deploy,
                       executor=args.executor, duration=args.duration, params=args.params or (),
-                      sets=sets, namespace=args.namespace or '',
+                      sets=sets, namespace=namespace,
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,

@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +38,10 @@ from furuta_control.node_support import (
     STATUS_MAC_KEY,
     STATUS_SEQ_KEY,
     JointSample,
+    dds_segments,
     joint_state_subscription,
     make_executor,
+    remove_dds_segments,
     status_mac,
 )
 from furuta_core.errors import FurutaError, ParameterError
@@ -151,6 +153,47 @@ def parse_sets(items: Sequence[str]) -> dict[str, dict[str, Any]]:
     return out
 
 
+def run_namespace(text: str) -> str:
+    """``--namespace`` as a fully qualified ROS namespace: '' (none), or '/rig1'.
+
+    A leading slash is added ('rig1' is '/rig1'), a trailing one dropped; ParameterError
+    (one line) for a namespace ROS does not allow.
+    """
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+
+    stripped = text.strip()
+    if stripped in ('', '/'):
+        return ''
+    ns = '/' + stripped.strip('/')
+    try:
+        validate_namespace(ns)
+    except InvalidNamespaceException as exc:
+        reason = str(exc).splitlines()[0].removeprefix('Invalid namespace: ').rstrip(':')
+        raise ParameterError(f'--namespace {text!r} is not a valid ROS namespace ({reason}): '
+                             'use letters, digits and underscores, e.g. rig1 or /lab/rig1'
+                             ) from None
+    return ns
+
+
+def namespaced_params_file(source: str | Path, target: Path, namespace: str) -> Path:
+    """A copy of parameter file ``source`` whose node keys address ``namespace``.
+
+    ROS matches a key to a node's fully qualified name: 'controller' is '/controller' and
+    misses '/rig1/controller'. Bare keys become '<namespace>/<key>'; keys with a
+    namespace of their own and wildcards ('/**') are kept.
+    """
+    from furuta_core.params import _load_params_yaml
+
+    doc = _load_params_yaml(source)      # read as ROS reads it (1e-3 is a float)
+    out = {}
+    for key, body in doc.items():
+        name = str(key)
+        out[name if name.startswith('/') or '*' in name else f'{namespace}/{name}'] = body
+    target.write_text(yaml.safe_dump(out, sort_keys=False))
+    return target
+
+
 def check_params_files(paths: Sequence[str]) -> None:
     """Every ``--params`` file of a run checked before anything starts (ParameterError)."""
     for path in paths:
@@ -193,9 +236,34 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
 
         for node in (source_node(opts), *SIM_TIME_NODES, *(('recorder',) if opts.bag else ())):
             nodes.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
+    derived = {k: v for k, v in reading_limits(opts).items()
+               if k not in explicit_parameters(opts, 'theta_filter')}
+    nodes.setdefault('theta_filter', {}).update(derived)
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
+
+
+def reading_limits(opts: RunOptions) -> dict[str, float]:
+    """theta_filter's ``limits.*_reading`` for this run's rig: derived from the source's
+    calibration (driver) or sensors (simulator) and the controller's phi_limit."""
+    from furuta_core.sensors import bounds_as_params, bounds_from_params
+
+    values = resolved_parameters(opts)
+    source = source_node(opts)
+    return bounds_as_params(bounds_from_params(source, values[source], values['controller']))
+
+
+def explicit_parameters(opts: RunOptions, node: str) -> set[str]:
+    """The parameters of ``node`` this run's --params files or --set give a value."""
+    from furuta_core.params import ALL_NODES, read_params_file
+
+    names = set(opts.sets.get(node, {}))
+    for path in opts.params:
+        for key, values in read_params_file(path).items():
+            if key in (node, ALL_NODES):
+                names.update(values)
+    return names
 
 
 def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
@@ -300,6 +368,8 @@ class Monitor(Node):
         self._token = token
         prefix = self.get_namespace().rstrip('/')
         self._nodes = {f'{prefix}/{n}': n for n in nodes}
+        #: the run's /clock: remapped into the namespace (GraphRun.ros_args)
+        self.clock_topic = f'{prefix}/clock'
         self._last_seq: dict[str, int] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
@@ -377,8 +447,9 @@ class Monitor(Node):
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
         missing += self._unmatched_writers(hardware)
-        if lockstep and self.count_subscribers('/clock') < len(SIM_TIME_NODES):
-            missing.append(f'/clock ({self.count_subscribers("/clock")}/'
+        clock = self.clock_topic
+        if lockstep and self.count_subscribers(clock) < len(SIM_TIME_NODES):
+            missing.append(f'{clock} ({self.count_subscribers(clock)}/'
                            f'{len(SIM_TIME_NODES)} subscribers)')
         return missing
 
@@ -496,7 +567,7 @@ class GraphRun:
     """One run of the graph; use as a context manager so every process is stopped."""
 
     def __init__(self, opts: RunOptions) -> None:
-        self.opts = opts
+        self.opts = opts = replace(opts, namespace=run_namespace(opts.namespace))
         self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
         self.log_dir = Path(opts.log_dir) if opts.log_dir else Path(self._tmp.name)
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -506,6 +577,10 @@ class GraphRun:
         # their environment, which other users cannot read (/proc/PID/environ is 0400)
         self.token = secrets.token_hex(32)
         self._tie: LauncherTie | None = None
+        #: the Fast DDS participant segments (/dev/shm) the node processes own: a process
+        #: that is killed leaves its own behind, and stop() removes them
+        self.segments: set[str] = set()
+        self.removed_segments: list[str] = []
 
     def __enter__(self) -> GraphRun:
         return self
@@ -526,12 +601,18 @@ class GraphRun:
         check_params_files(self.opts.params)
         overrides = Path(self._tmp.name) / 'run_overrides.yaml'
         write_params_file(overrides, run_overrides(self.opts))
-        args = ['--ros-args', '--params-file', str(paper_yaml_path())]
-        for f in self.opts.params:
-            args += ['--params-file', str(f)]
-        args += ['--params-file', str(overrides)]
-        if self.opts.namespace:
-            args += ['-r', f'__ns:={self.opts.namespace}']
+        files = [str(paper_yaml_path()), *map(str, self.opts.params), str(overrides)]
+        ns = self.opts.namespace
+        if ns:
+            tmp = Path(self._tmp.name)
+            files = [str(namespaced_params_file(f, tmp / f'ns{i}_{Path(f).name}', ns))
+                     for i, f in enumerate(files)]
+        args = ['--ros-args']
+        for f in files:
+            args += ['--params-file', f]
+        if ns:
+            # /clock too: two lockstep runs on one domain would each follow both clocks
+            args += ['-r', f'__ns:={ns}', '-r', f'/clock:={ns}/clock']
         return args
 
     def start_processes(self) -> None:
@@ -582,8 +663,19 @@ class GraphRun:
         """Processes that have exited (while they should be running)."""
         return [n for n, p in self.procs.items() if p.poll() is not None]
 
+    def note_segments(self) -> None:
+        """Remember the Fast DDS participant segments the live node processes own now."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                self.segments.update(dds_segments(p.pid))
+
     def stop(self, grace: float = 5.0) -> dict[str, int | None]:
-        """SIGINT every process, SIGKILL what is left after ``grace`` s; return codes."""
+        """SIGINT every process, SIGKILL what is left after ``grace`` s; return codes.
+
+        Then the participant segments of processes that died without Fast DDS's cleanup
+        (killed, crashed) are removed from /dev/shm: only those no live process holds.
+        """
+        self.note_segments()
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -597,6 +689,8 @@ class GraphRun:
         for log in self._logs:
             log.close()
         self._logs.clear()
+        self.removed_segments += remove_dds_segments(sorted(self.segments))
+        self.segments.clear()
         return {n: p.returncode for n, p in self.procs.items()}
 
     def log_tail(self, name: str, lines: int = 15) -> str:
@@ -641,8 +735,13 @@ class GraphRun:
         matched_at: float | None = None
         hardware = opts.driver == 'hw'
         source = source_node(opts)
+        noted = 0.0
         while True:
             executor.spin_once(timeout_sec=0.05)
+            if time.monotonic() - noted > 0.5:
+                # a process killed while the graph discovers leaves its segments too
+                self.note_segments()
+                noted = time.monotonic()
             if self.dead():
                 raise BringupError(self._death_text('before the loop started'))
             recorder = monitor.reports.get('recorder')
@@ -659,6 +758,7 @@ class GraphRun:
             if time.monotonic() > deadline:
                 raise BringupError('discovery did not complete in 30 s: ' + '; '.join(
                     missing or ['simulator/start service not available']))
+        self.note_segments()
         if hardware and opts.watch_loop:
             monitor.watch_loop()
         if not hardware:

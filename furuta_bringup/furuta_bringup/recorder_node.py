@@ -18,6 +18,7 @@ docs/recording.md describes what is recorded.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import struct
 import sys
@@ -49,12 +50,15 @@ from furuta_bringup.bagwriter import BagWriter
 from furuta_control.node_support import (
     ERROR,
     OK,
+    RUN_TOKEN_ENV,
     WARN,
     CallbackGuard,
     Diagnostics,
     ParameterBinding,
+    StatusCheck,
     apply_realtime_options,
     decode_joint_state,
+    on_launcher_death,
     run_nodes,
 )
 from furuta_core.contract import LOOP_TOPICS, sample_steps
@@ -66,6 +70,10 @@ from furuta_core.params import get_bool, get_float, get_str
 RUN_INFO_TOPIC = '/furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
+#: the recorder's verdict on every /diagnostics status (node_support.StatusCheck.summary)
+STATUS_CHECK_KEY = 'furuta.status_check'
+#: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
+MAX_STATUSES_CHECKED = 64
 
 LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST, depth=1000)
@@ -201,6 +209,8 @@ class RecorderNode(Node):
                 "byte (furuta_bringup.bagwriter.fast_path_verified): writing with rosbags' "
                 'own, slower code')
         self._guard = CallbackGuard(self)
+        # the launcher died: the process leaves at once, the bag closed first
+        on_launcher_death(self.close)
         self.tallies: dict[str, TopicTally] = {}
         #: recorded topic -> its type; its bag connection is added on its first message,
         #: when its publishers are known (rosbag2 stores their offered QoS per topic)
@@ -211,6 +221,9 @@ class RecorderNode(Node):
         for topic in LOOP_TOPICS:
             self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else LOOP_QOS,
                          period)
+        # the run's token is in this process's environment, never in the bag: each status
+        # is checked as it arrives and the verdicts are stored (STATUS_CHECK_KEY)
+        self.status_check = StatusCheck(os.environ.get(RUN_TOKEN_ENV, '').encode())
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
@@ -235,6 +248,8 @@ class RecorderNode(Node):
                 self.get_logger().warn(f'{name}: a message that is not valid '
                                        f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
             self._write(connections.get(name) or self._connect(name), data)
+            if msg_type is DiagnosticArray:
+                self._check_statuses(data)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
@@ -261,6 +276,14 @@ class RecorderNode(Node):
         conn = self._connections.get(name)
         ext = getattr(conn, 'ext', None)
         return list(getattr(ext, 'offered_qos_profiles', []))
+
+    def _check_statuses(self, data: bytes) -> None:
+        try:
+            msg = deserialize_message(data, DiagnosticArray)
+        except Exception:  # noqa: BLE001 - undecodable: counted as such already
+            return
+        for status in msg.status[:MAX_STATUSES_CHECKED]:
+            self.status_check.check(status)
 
     def _incompatible(self, topic: str, info: Any) -> None:
         policy = getattr(info.last_policy_kind, 'name', str(info.last_policy_kind))
@@ -314,6 +337,7 @@ class RecorderNode(Node):
                               'undecodable': t.undecodable}
                        for name, t in self.tallies.items()}
             writer.set_custom_data(SUMMARY_KEY, json.dumps(summary))
+            writer.set_custom_data(STATUS_CHECK_KEY, json.dumps(self.status_check.summary()))
             writer.close()
             text = f'bag closed: {self.path} ({self.written} messages, {self.gaps()} sample gaps)'
             if self.context.ok():

@@ -51,6 +51,7 @@ from furuta_control.node_support import (
     apply_realtime_options,
     as_sample,
     joint_state_subscription,
+    on_launcher_death,
     run_nodes,
 )
 from furuta_core.contract import JOINTS
@@ -109,6 +110,7 @@ class DriverNode(Node):
         self.session = BoardSession(
             cfg, BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns), self._publish,
             self.get_logger(), now_ns=self._now_ns, host_ok=self.context.ok)
+        on_launcher_death(self.session.zero_on_launcher_death, first=True)
         # an exception in any callback: counted, and the board is told 0 V, amplifier off
         self._guard = guard = CallbackGuard(self, self.session.stop_now)
         # raw + the loop nodes' CDR decoder: no Python JointState per command
@@ -187,8 +189,9 @@ class DriverNode(Node):
     def destroy_node(self) -> None:
         """Tell the board 0 (amplifier off), stop the reader thread, close the port.
 
-        Every way out of the process runs this (SIGINT, SIGTERM, SIGHUP, the launcher's
-        death: node_support.stop_with_launcher), and the 0 V frame goes first.
+        Every clean way out of the process runs this (SIGINT, SIGTERM, SIGHUP), and the
+        0 V frame goes first: the reader thread may take a read timeout to stop. The
+        launcher's death runs zero_on_launcher_death instead.
         """
         self.session.close()
         super().destroy_node()

@@ -68,6 +68,8 @@ from .sample_clock import SampleClock
 
 #: The command authority (the supervisor state in ``header.frame_id``) that may drive.
 BALANCING = DRIVE
+#: the launcher died: at most this long (s) to get the 0 V frame written and sent
+LAUNCHER_DEATH_FLUSH_S = 0.02
 #: Samples kept for zeroing (averaged potentiometer codes) and stamp -> index lookups.
 ZERO_WINDOW = 100
 STAMP_MEMORY = 256
@@ -653,6 +655,22 @@ class BoardSession:
         if self.link.is_open and self.latest_idx >= 0:
             return self._send(Command.stop(self.latest_idx % SEQ_MODULUS))
         return False
+
+    def zero_on_launcher_death(self) -> None:
+        """The launcher died: 0 V with the amplifier off, on the wire, before the process
+        leaves at once (no :meth:`close` follows; from now on every command is ignored).
+
+        A full write buffer is retried, and the kernel's output queue drained, for at most
+        LAUNCHER_DEATH_FLUSH_S; the board watchdog covers a port that takes longer.
+        """
+        deadline = time.monotonic() + LAUNCHER_DEATH_FLUSH_S
+        with self._lock:
+            self._closed = True
+            if not (self.link.is_open and self.latest_idx >= 0):
+                return
+            while not self._stop_frame() and time.monotonic() < deadline:
+                time.sleep(0.0005)
+        self.link.wait_sent(deadline)
 
     def stop_now(self) -> None:
         """Tell the board 0 V with the amplifier off now (a failed callback's reaction)."""

@@ -13,8 +13,9 @@ import argparse
 import statistics
 import time
 
+from furuta_bringup.package_files import config_file
 from furuta_core.closed_loop import ClosedLoop, resolve_all
-from furuta_core.params import paper_yaml_path, read_params_file
+from furuta_core.params import read_params_file
 
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 
@@ -24,7 +25,7 @@ def main() -> None:
     parser.add_argument('--duration', type=float, default=30.0)
     parser.add_argument('--rounds', type=int, default=2)
     args = parser.parse_args()
-    preset = read_params_file(paper_yaml_path().with_name('paper_rig.yaml'))
+    preset = read_params_file(config_file('paper_rig.yaml'))
     speed: dict[str, list[float]] = {m: [] for m in METHODS}
     cpu_speed: dict[str, list[float]] = {m: [] for m in METHODS}
     for _ in range(args.rounds):

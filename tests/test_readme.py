@@ -62,3 +62,12 @@ def test_every_relative_link_resolves(page: Path) -> None:
         elif anchor and resolved.suffix == '.md' and anchor not in _anchors(resolved.read_text()):
             broken.append(f'{target}: no heading with that anchor')
     assert not broken, f'{page.relative_to(ROOT)}: ' + '; '.join(broken)
+
+
+def test_paper_yaml_restates_the_declared_defaults() -> None:
+    """furuta_bringup/config/paper.yaml is generated from the specs: it never disagrees."""
+    from furuta_core.params import params_yaml
+
+    paper = ROOT / 'furuta_bringup' / 'config' / 'paper.yaml'
+    assert paper.read_text() == params_yaml(), (
+        'paper.yaml is stale: run `furuta params --yaml > furuta_bringup/config/paper.yaml`')

@@ -778,7 +778,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--memory-trace', type=float, metavar='N',
                    help='sample the RSS of every process every N s; print min/max/slope')
     p.add_argument('--params', action='append', metavar='FILE',
-                   help='ROS 2 parameter file(s) applied over paper.yaml, in order')
+                   help='ROS 2 parameter file(s) applied over the declared defaults, in order')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='one parameter, e.g. simulator.realtime.sched_priority=50')
     p.add_argument('--domain-id', type=int, metavar='N', help='ROS_DOMAIN_ID for the runs')

@@ -70,8 +70,11 @@ README_END = '<!-- parameters:end -->'
 
 def cmd_params(args: argparse.Namespace) -> int:
     """Print every node's parameters (from the descriptors) or refresh a file's tables."""
-    from furuta_core.params import params_markdown
+    from furuta_core.params import params_markdown, params_yaml
 
+    if args.yaml:
+        print(params_yaml(), end='')
+        return 0
     if not args.update:
         from furuta_core.plugins import markdown
 
@@ -311,7 +314,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('design', help='print the controller and observer design')
     p.add_argument('--params', action='append', metavar='FILE',
-                   help='ROS 2 parameter file(s) applied over paper.yaml')
+                   help='ROS 2 parameter file(s) applied over the declared defaults')
     p.add_argument('--uncertainty', type=float, metavar='REL',
                    help='half-width of the model-uncertainty box on a23, a43, b21, b41, as a '
                    'fraction (sets lugre.spr_uncertainty; default: the parameter files, 0.2)')
@@ -323,6 +326,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('params', help="every node's parameters, ranges and defaults")
     p.add_argument('--update', metavar='FILE',
                    help='rewrite the generated tables in FILE (docs/parameters.md)')
+    p.add_argument('--yaml', action='store_true',
+                   help='print every default as a ROS 2 parameter file (what '
+                        'furuta_bringup/config/paper.yaml holds)')
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('simulate', help='ROS-free closed-loop simulation (lockstep reference)')
@@ -351,7 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--duration', type=float, default=10.0, help='s of sample time')
     p.add_argument('--params', action='append', metavar='FILE',
-                   help='ROS 2 parameter file(s) applied over paper.yaml, in order')
+                   help='ROS 2 parameter file(s) applied over the declared defaults, in order')
     p.add_argument('--set', action='append', metavar='NODE.PARAM=VALUE',
                    help='one parameter, e.g. controller.arm_hold=0.1 (YAML-typed)')
     p.add_argument('--excitation', type=float, metavar='V',

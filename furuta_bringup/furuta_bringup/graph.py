@@ -45,7 +45,7 @@ from furuta_control.node_support import (
     status_mac,
 )
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.params import check_params_file, paper_yaml_path
+from furuta_core.params import check_params_file
 
 #: node name -> python module of its executable
 NODE_MODULES = {
@@ -267,7 +267,7 @@ def explicit_parameters(opts: RunOptions, node: str) -> set[str]:
 
 
 def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
-    """Every node's parameter values for this run (paper.yaml, --params files, --set)."""
+    """Every node's parameter values for this run: declared defaults, --params, --set."""
     from furuta_core.params import NODE_SPECS, node_overrides, resolve
 
     merged = node_overrides(opts.params)
@@ -601,7 +601,8 @@ class GraphRun:
         check_params_files(self.opts.params)
         overrides = Path(self._tmp.name) / 'run_overrides.yaml'
         write_params_file(overrides, run_overrides(self.opts))
-        files = [str(paper_yaml_path()), *map(str, self.opts.params), str(overrides)]
+        # the nodes declare the defaults themselves: parameter files only override them
+        files = [*map(str, self.opts.params), str(overrides)]
         ns = self.opts.namespace
         if ns:
             tmp = Path(self._tmp.name)

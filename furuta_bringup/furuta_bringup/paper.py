@@ -30,9 +30,9 @@ from furuta_bringup.graph import (
     parse_sets,
 )
 from furuta_bringup.launcher import Interrupted, repair_if_unclosed
+from furuta_bringup.package_files import config_file
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.params import paper_yaml_path
 
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
 COLUMNS = (('sigma_phi', 0), ('sigma_theta', 1), ('sigma_u_bar', 2))
@@ -51,8 +51,8 @@ ROWS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_asymmetric', 'lugre_feedb
 
 
 def preset_path(name: str = 'paper_rig') -> Path:
-    """A plant preset parameter file shipped beside paper.yaml."""
-    path = paper_yaml_path().with_name(f'{name}.yaml')
+    """A plant preset parameter file shipped in furuta_bringup/config."""
+    path = config_file(f'{name}.yaml')
     if not path.is_file():
         raise ParameterError(f'no preset {name!r}: {path} does not exist')
     return path

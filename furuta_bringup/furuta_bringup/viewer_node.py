@@ -33,6 +33,7 @@ from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from furuta_bringup.package_files import package_file
 from furuta_control.node_support import (
     OK,
     WARN,
@@ -76,26 +77,14 @@ class ViewerError(FurutaError):
     """The viewer cannot serve: no URDF, or the server cannot bind its address."""
 
 
-def _package_file(*parts: str) -> Path:
-    """A file of furuta_bringup: beside the module (source tree), else the share dir."""
-    source = Path(__file__).resolve().parents[1].joinpath(*parts)
-    if source.is_file():
-        return source
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory('furuta_bringup')).joinpath(*parts)
-    except Exception:  # noqa: BLE001 - no ament index, or the package is not in it
-        raise ViewerError(f'cannot find furuta_bringup/{"/".join(parts)}') from None
-
-
 def rig_urdf_path() -> Path:
     """The rig's URDF, ``furuta_bringup/urdf/furuta.urdf``."""
-    return _package_file('urdf', 'furuta.urdf')
+    return package_file('urdf', 'furuta.urdf')
 
 
 def layout_path() -> Path:
     """The Foxglove layout, ``furuta_bringup/config/foxglove_layout.json``."""
-    return _package_file('config', 'foxglove_layout.json')
+    return package_file('config', 'foxglove_layout.json')
 
 
 @dataclass(frozen=True)

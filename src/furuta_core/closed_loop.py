@@ -37,7 +37,7 @@ STATE_CODES = {s: i for i, s in enumerate(SupervisorState)}
 
 def resolve_all(overrides: Mapping[str, Mapping[str, Any]] | None = None
                 ) -> dict[str, dict[str, ParamValue]]:
-    """paper.yaml values of every node with per-node ``overrides`` applied and validated."""
+    """The declared defaults of every node with per-node ``overrides`` applied and validated."""
     overrides = overrides or {}
     unknown = set(overrides) - set(NODES)
     if unknown:
@@ -119,5 +119,5 @@ class ClosedLoop:
 
 def simulate(duration: float, overrides: Mapping[str, Mapping[str, Any]] | None = None
              ) -> Trajectory:
-    """Resolve parameters (paper.yaml + overrides) and run the closed loop for ``duration`` s."""
+    """The declared defaults + ``overrides``, run in the closed loop for ``duration`` s."""
     return ClosedLoop(resolve_all(overrides)).run(duration)

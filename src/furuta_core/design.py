@@ -526,7 +526,7 @@ def design_from_params(values: Mapping[str, Any], box: UncertaintyBox | None = N
 
     model.* and design.* give L (an explicit non-empty ``gain`` is used instead, as the
     controller node does); lugre.* give K (explicit non-empty ``lugre.K`` is checked, not
-    designed). Names missing from ``values`` take the paper.yaml friction_compensator
+    designed). Names missing from ``values`` take the declared friction_compensator
     defaults. K is checked over ``box`` (default: +-lugre.spr_uncertainty, 5 points per
     axis). Raises ParameterError / SPRError for a designed K that is not SPR; an explicit
     K that is not SPR is returned with ``spr.is_spr`` False.
@@ -593,7 +593,7 @@ def design_report(controller: Mapping[str, Any] | None = None,
                   grid_points: int = 5) -> dict[str, Any]:
     """``furuta design``: L from the controller's values, K from the compensator's.
 
-    Both are paper.yaml defaults with the given overrides applied and validated; the
+    Both are the declared defaults with the given overrides applied and validated; the
     compensator's model/design values are those of the controller unless overridden.
     K is checked over the +-lugre.spr_uncertainty box with ``grid_points`` per axis.
     """

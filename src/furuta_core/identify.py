@@ -166,7 +166,7 @@ def excitation_overrides(amplitude: float = 0.5, bit_period: float = 0.1, seed: 
 
 def simulate_recorded(duration: float,
                       overrides: Mapping[str, Mapping[str, Any]] | None = None) -> Trajectory:
-    """paper.yaml + ``overrides`` run for ``duration`` s by :class:`RecordingClosedLoop`."""
+    """The declared defaults + ``overrides``, run for ``duration`` s by RecordingClosedLoop."""
     return RecordingClosedLoop(resolve_all(overrides)).run(duration)
 
 

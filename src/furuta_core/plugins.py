@@ -25,7 +25,7 @@ from __future__ import annotations
 import importlib
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
@@ -216,7 +216,7 @@ def _declared(name: str, factory: Any) -> tuple[tuple[ParamSpec, ...], dict[str,
                 and p.kind in ('float', 'float_array'):
             raise ValueError(f'the default of {p.name!r} must be a float (e.g. '
                              f'{float(p.default)!r}), not the integer {p.default!r}')
-        specs.append(spec)
+        specs.append(replace(spec, default=defaults[spec.name]))
     return tuple(specs), defaults
 
 

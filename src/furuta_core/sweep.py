@@ -72,7 +72,7 @@ def _with(base: Overrides, extra: Overrides) -> dict[str, dict[str, Any]]:
 
 def run_case(label: str, overrides: Overrides, seeds: Sequence[int], duration: float,
              settle: float = DEFAULT_SETTLE) -> CaseResult:
-    """Simulate ``overrides`` (per node, over paper.yaml) once per simulator seed."""
+    """Simulate ``overrides`` (per node, over the declared defaults) once per simulator seed."""
     if not seeds:
         raise ParameterError('a sweep case needs at least one seed')
     runs: list[RunStats | None] = []

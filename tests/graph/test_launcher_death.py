@@ -33,7 +33,6 @@ from furuta_control.node_support import (
     joint_state_subscription,
     remove_dds_segments,
 )
-from furuta_core.params import paper_yaml_path
 
 pytestmark = pytest.mark.graph
 
@@ -336,8 +335,7 @@ def test_a_node_stops_cleanly_when_its_launcher_pipe_closes_or_on_sighup(
     log = tmp_path / 'node.log'
     with log.open('wb') as sink:
         popen = subprocess.Popen(
-            [sys.executable, '-m', 'furuta_control.theta_filter_node', '--ros-args',
-             '--params-file', str(paper_yaml_path())],
+            [sys.executable, '-m', 'furuta_control.theta_filter_node'],
             env={**os.environ, LAUNCHER_FD_ENV: str(read_fd)}, pass_fds=(read_fd,),
             stdout=sink, stderr=subprocess.STDOUT, start_new_session=True)
     os.close(read_fd)

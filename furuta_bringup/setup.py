@@ -31,11 +31,11 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'furuta = furuta_bringup.cli:main',
-            'recorder = furuta_bringup.recorder_node:main',
-            'composed = furuta_bringup.composed:main',
-            'relay_chain = furuta_bringup.relay_chain:main',
-            'viewer = furuta_bringup.viewer_node:main',
+            'furuta = furuta_bringup.entry:furuta',
+            'recorder = furuta_bringup.entry:recorder',
+            'composed = furuta_bringup.entry:composed',
+            'relay_chain = furuta_bringup.entry:relay_chain',
+            'viewer = furuta_bringup.entry:viewer',
         ],
     },
 )

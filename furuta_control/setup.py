@@ -27,8 +27,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'theta_filter = furuta_control.theta_filter_node:main',
-            'controller = furuta_control.controller_node:main',
+            'theta_filter = furuta_control.entry:theta_filter',
+            'controller = furuta_control.entry:controller',
         ],
     },
 )

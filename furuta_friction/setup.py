@@ -27,7 +27,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'friction_compensator = furuta_friction.compensator_node:main',
+            'friction_compensator = furuta_friction.entry:friction_compensator',
         ],
     },
 )

@@ -27,8 +27,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'driver = furuta_hw.driver_node:main',
-            'board_emulator = furuta_hw.board_emulator:main',
+            'driver = furuta_hw.entry:driver',
+            'board_emulator = furuta_hw.entry:board_emulator',
         ],
     },
 )

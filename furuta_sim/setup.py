@@ -27,7 +27,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'simulator = furuta_sim.simulator_node:main',
+            'simulator = furuta_sim.entry:simulator',
         ],
     },
 )

@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 import traceback
+import weakref
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, TypeVar
 
@@ -46,6 +47,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
@@ -144,6 +146,8 @@ class ParameterBinding:
         self.values: Mapping[str, ParamValue] = values
         self.config = self._checked_build(values)
         node.add_on_set_parameters_callback(self._on_set)
+        if kind in FOLLOWS_SIMULATOR_CLOCK:
+            follow_simulator_clock(node)
 
     def _checked_build(self, values: Mapping[str, ParamValue]) -> Any:
         """``build(values)``; any exception other than a FurutaError (a defect of the core:
@@ -424,6 +428,8 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
     instead of being turned into a Python JointState (the costliest step of a
     subscription callback in rclpy). Another encoding falls back to rclpy's deserializer.
     """
+    follower = _CLOCK_FOLLOWERS.get(node)
+
     def on_raw(data: bytes) -> None:
         try:
             sample = decode_joint_state(data)
@@ -434,6 +440,8 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
                 node.get_logger().warn(f'undecodable message on {topic} dropped',
                                        throttle_duration_sec=1.0)
                 return
+        if follower is not None and follower.pending and not follower.admit(sample):
+            return
         callback(sample)
     return node.create_subscription(JointState, topic, on_raw, qos, raw=True)
 
@@ -447,6 +455,74 @@ def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> Real
         node.get_logger().info('realtime: ' + ', '.join(
             f'{k}={v}' for k, v in report.applied.items()))
     return report
+
+
+# --- which clock: the simulator's mode, followed --------------------------------------
+
+#: The loop nodes whose clock follows the simulator's time mode when use_sim_time is unset.
+FOLLOWS_SIMULATOR_CLOCK = frozenset(('theta_filter', 'controller', 'friction_compensator'))
+#: A first sample stamped this long before the wall clock is sim time (lockstep stamps are
+#: t_k = 1 s + k h): with no /clock publisher seen yet, it is held back, never judged stale.
+SIM_STAMP_AGE_NS = 60 * 1_000_000_000
+
+
+class ClockFollower:
+    """Chooses a loop node's clock at its first input sample when use_sim_time is unset.
+
+    A lockstep simulator publishes /clock (from its start, before sample 0), the driver and
+    a realtime simulator do not. So: a /clock publisher in the graph at the first sample:
+    use_sim_time becomes true (the lockstep graph: its stale check measures sim time); none:
+    wall time stays (the rig: its stale check measures wall time, as furuta run sets it).
+    A first sample stamped minutes before the wall clock with no /clock publisher seen yet
+    (a lockstep sample that beat the discovery of /clock) is dropped, not judged: the
+    simulator sends it again with its /clock. Decided once; a use_sim_time given as a
+    parameter (file, ``-p``) is kept as is, and nothing is followed.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self.pending = True
+        self.held_back = 0
+
+    def admit(self, sample: JointSample) -> bool:
+        """Decide on this first sample; False: drop it (sim-time stamp, no /clock yet)."""
+        node = self._node
+        if node.count_publishers('/clock') > 0:
+            self.pending = False
+            node.set_parameters([Parameter('use_sim_time', value=True)])
+            node.get_logger().info('a /clock publisher is up (a lockstep simulator): on sim '
+                                   'time (use_sim_time true; set use_sim_time to choose)')
+            return True
+        age_ns = node.get_clock().now().nanoseconds - sample.stamp_ns
+        if age_ns > SIM_STAMP_AGE_NS:
+            self.held_back += 1
+            node.get_logger().warn(
+                f'sample stamped {age_ns * 1e-9:.0f} s ago and no /clock publisher yet: '
+                "waiting for a lockstep simulator's /clock (or set use_sim_time)",
+                throttle_duration_sec=2.0)
+            return False
+        self.pending = False
+        node.get_logger().info('no /clock publisher: on wall time (use_sim_time false; set '
+                               'use_sim_time to choose)')
+        return True
+
+
+_CLOCK_FOLLOWERS: weakref.WeakKeyDictionary[Node, ClockFollower] = weakref.WeakKeyDictionary()
+
+
+def use_sim_time_given(node: Node) -> bool:
+    """Whether use_sim_time came as a parameter (file, ``-p``, parameter_overrides)."""
+    overrides = getattr(node, '_parameter_overrides', None)   # rclpy keeps them there
+    return overrides is None or 'use_sim_time' in overrides
+
+
+def follow_simulator_clock(node: Node) -> ClockFollower | None:
+    """Let ``node``'s clock follow the simulator's time mode (:class:`ClockFollower`)
+    unless use_sim_time was given; call before its joint_state_subscription calls."""
+    if use_sim_time_given(node):
+        return None
+    follower = _CLOCK_FOLLOWERS[node] = ClockFollower(node)
+    return follower
 
 
 # --- diagnostics --------------------------------------------------------------------
@@ -608,8 +684,47 @@ class _ShutdownFlag:
         self.down = True
 
 
-def spin(nodes: Iterable[Node], executor_kind: str) -> None:
-    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown).
+#: The signals a node process stops on (SIGHUP becomes SIGTERM: stop_with_launcher).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignals:
+    """SIGINT and SIGTERM of a node process, in three phases, so that every stop is quiet.
+
+    rclpy's own handlers shut the context down the moment the signal lands: a callback
+    still running then fails to publish (the executor logs ``[FATAL] Exception in
+    'subscriptions' callback``, and rosout ``publisher's context is invalid``), and a node
+    still being built fails inside ``create_node``. Here the context stays valid until
+    every node is destroyed:
+
+    * starting (the nodes are being built; a driver may be retrying its port): a signal
+      raises KeyboardInterrupt there, which run_nodes takes as a clean stop;
+    * spinning: a signal only sets ``down``; the bounded spin loop sees it within its
+      0.1 s call and ends, the nodes are destroyed (the driver commands 0 V, the recorder
+      closes its bag), then the context is shut down;
+    * stopping: further signals are ignored, so that the destruction completes.
+    """
+
+    def __init__(self) -> None:
+        self.phase = 'starting'
+        self.down = False
+        self.signum = 0
+
+    def install(self) -> None:
+        """Install the handlers (main thread only; elsewhere a no-op)."""
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                signal.signal(signum, self._handle)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        self.signum = self.signum or signum
+        if self.phase == 'starting':
+            raise KeyboardInterrupt
+        self.down = True
+
+
+def spin(nodes: Iterable[Node], executor_kind: str, stop: StopSignals | None = None) -> None:
+    """Spin until shutdown (SIGINT, SIGTERM, rclpy.shutdown, or ``stop.down``).
 
     Not EventsExecutor.spin(), which ignores both signals on these wheels: a loop of
     bounded (0.1 s) executor calls that tests a flag the context's shutdown sets, not
@@ -632,10 +747,14 @@ def spin(nodes: Iterable[Node], executor_kind: str) -> None:
     else:
         def step() -> None:
             executor.spin_once(timeout_sec=0.1)
+    if stop is not None:
+        stop.phase = 'spinning'
     try:
-        while not flag.down:
+        while not flag.down and not (stop is not None and stop.down):
             step()
     finally:
+        if stop is not None:
+            stop.phase = 'stopping'
         executor.shutdown(timeout_sec=1.0)
 
 
@@ -711,13 +830,16 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
     is called with the parsed options.
     """
     options, argv = split_args(args, description, add_arguments)
-    rclpy.init(args=argv)
-    stop_with_launcher(rclpy.get_default_context())
+    stop = StopSignals()
     nodes: Sequence[Node] = ()
     code = 0
     try:
+        # rclpy's handlers would shut the context down under a running callback
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        stop.install()
+        stop_with_launcher(rclpy.get_default_context())
         nodes = factory(options) if add_arguments is not None else factory()
-        spin(nodes, options.executor)
+        spin(nodes, options.executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FurutaError, rclpy.exceptions.ParameterException) as exc:
@@ -729,6 +851,7 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
         # SIGINT/SIGTERM shut the context down while a callback was still publishing
         # (composed: the signal lands mid-chain): that is a clean exit, not a crash
     finally:
+        stop.phase = 'stopping'
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

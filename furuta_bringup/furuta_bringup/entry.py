@@ -1,0 +1,35 @@
+"""The console scripts of furuta_bringup: quiet from the first instant
+(furuta_control.entry). ``furuta`` exits 128 + the signal, as it documents; the nodes 0."""
+
+from __future__ import annotations
+
+from furuta_control.entry import run_quietly
+
+
+def _launcher_code(signum: int) -> int:
+    return 128 + signum
+
+
+def furuta() -> int:
+    """The ``furuta`` command."""
+    return run_quietly('furuta_bringup.cli', _launcher_code)
+
+
+def recorder() -> int:
+    """The ``recorder`` executable."""
+    return run_quietly('furuta_bringup.recorder_node')
+
+
+def composed() -> int:
+    """The ``composed`` executable."""
+    return run_quietly('furuta_bringup.composed')
+
+
+def relay_chain() -> int:
+    """The ``relay_chain`` executable."""
+    return run_quietly('furuta_bringup.relay_chain')
+
+
+def viewer() -> int:
+    """The ``viewer`` executable."""
+    return run_quietly('furuta_bringup.viewer_node')

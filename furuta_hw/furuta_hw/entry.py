@@ -1,0 +1,16 @@
+"""The ``driver`` and ``board_emulator`` console scripts: quiet from the first instant
+(furuta_control.entry)."""
+
+from __future__ import annotations
+
+from furuta_control.entry import run_quietly
+
+
+def driver() -> int:
+    """The ``driver`` executable."""
+    return run_quietly('furuta_hw.driver_node')
+
+
+def board_emulator() -> int:
+    """The ``board_emulator`` executable."""
+    return run_quietly('furuta_hw.board_emulator')

@@ -23,16 +23,18 @@ import json
 import math
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from furuta_core.errors import FurutaError, ParameterError
-from furuta_core.identify import Identification, identify, params_yaml
 from furuta_core.params import NODE_SPECS
 
 from .analyze import window_arg
 from .bagio import RunData, load_run
+
+if TYPE_CHECKING:
+    from furuta_core.identify import Identification
 
 ESTIMATES = (('a23', '1/s^2'), ('a43', '1/s^2'), ('b21', 'rad/(V s^2)'),
              ('b41', 'rad/(V s^2)'), ('fc', 'V'))
@@ -41,6 +43,9 @@ ESTIMATES = (('a23', '1/s^2'), ('a43', '1/s^2'), ('b21', 'rad/(V s^2)'),
 def identify_run(run: RunData, window: tuple[float | None, float | None] | None = None,
                  **options: Any) -> Identification:
     """Identification of one loaded bag (``options`` go to furuta_core.identify.identify)."""
+    # scipy: imported here, not while building furuta's parser
+    from furuta_core.identify import identify
+
     notes: list[str] = []
     theta = run.theta_raw
     if not np.isfinite(theta).any():
@@ -141,6 +146,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Identify, report, write the parameter file; 0 on success, 2 on unusable input."""
+    from furuta_core.identify import params_yaml
     out = Path(args.out) if args.out else None
     if out is not None and out.exists() and not args.force:
         print(f'furuta identify: {out} exists; use --force to replace it', file=sys.stderr)

@@ -19,15 +19,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from furuta_bringup.analyze import analyze_run, plot_overlay, plot_run
-from furuta_bringup.bagio import load_run
-from furuta_bringup.graph import (
-    BringupError,
-    GraphRun,
-    RunOptions,
-    check_params_files,
-    parse_sets,
-)
 from furuta_bringup.launcher import Interrupted, repair_if_unclosed
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
 from furuta_core.errors import FurutaError, ParameterError
@@ -122,7 +113,10 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
     their spread (max - min) and the per-seed values; the other keys (timing, latency,
     limit cycle, figure) are those of the first seed's run.
     """
-    from furuta_bringup.bagio import project_version
+    # here, not at the top: building furuta's parser (--help) imports this module
+    from furuta_bringup.analyze import analyze_run, plot_overlay, plot_run
+    from furuta_bringup.bagio import load_run, project_version
+    from furuta_bringup.graph import BringupError, GraphRun, RunOptions
 
     if not seeds:
         raise BringupError('furuta paper needs at least one seed')
@@ -345,6 +339,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """The ``furuta paper`` command."""
     from furuta_bringup.cli import choose_domain
+    from furuta_bringup.graph import BringupError, check_params_files, parse_sets
 
     params = [str(preset_path(args.preset)), *(args.params or [])]
     # refused before anything starts (FurutaError: exit 2, one line)

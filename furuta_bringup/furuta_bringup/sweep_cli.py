@@ -16,10 +16,12 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from furuta_core.analysis import DEFAULT_SETTLE
-from furuta_core.sweep import CaseResult, gain_sweep, off_nominal_plants, run_cases
+
+if TYPE_CHECKING:
+    from furuta_core.sweep import CaseResult
 
 DEFAULT_GAINS = (0.01, 0.1, 0.3, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0)
 DEFAULT_THRESHOLDS = (0.02, 0.05, 0.1, 0.2, 0.4)
@@ -60,6 +62,8 @@ def case_table(rows: Sequence[tuple[str, CaseResult, str]]) -> list[str]:
 
 def cmd_gain(args: argparse.Namespace) -> int:
     """The K B k sweep."""
+    from furuta_core.sweep import gain_sweep
+
     sweep = gain_sweep(_base(args), args.gains, args.seeds, args.duration, args.u_ratio,
                        args.tv_ratio, args.settle)
     if args.json_out:
@@ -100,6 +104,7 @@ def _print_cases(args: argparse.Namespace, header: str,
 def cmd_threshold(args: argparse.Namespace) -> int:
     """delta_v of (7) and the rest threshold of (9), at the preset's and a raised tach noise."""
     from furuta_core.params import resolve
+    from furuta_core.sweep import run_cases
 
     base = _base(args)
     noise = float(resolve('simulator', base.get('simulator'))['sensors.tach_noise'])
@@ -122,6 +127,7 @@ def cmd_threshold(args: argparse.Namespace) -> int:
 def cmd_robustness(args: argparse.Namespace) -> int:
     """Every scheme on off-nominal plants (the compensators keep their parameters)."""
     from furuta_core.params import resolve
+    from furuta_core.sweep import off_nominal_plants, run_cases
 
     base = _base(args)
     simulator = resolve('simulator', base.get('simulator'))

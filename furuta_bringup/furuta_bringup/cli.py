@@ -227,13 +227,15 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress = Progress(1, args.duration)
         progress.begin(args.compensator)
         opts.progress = progress.update
+    graph = GraphRun(opts)
     try:
-        with GraphRun(opts) as run:
+        with graph as run:
             result = run.run()
     except BringupError as exc:
         if progress is not None:
             progress.end('FAILED')
         print(f'furuta run: {exc}', file=sys.stderr)
+        _say_logs(graph)
         _finish_bag(args.bag)
         return 1
     except Interrupted as exc:    # before the loop started: every process is stopped
@@ -241,17 +243,28 @@ def cmd_run(args: argparse.Namespace) -> int:
             progress.end('interrupted')
         print(f'furuta run: interrupted ({signal_name(exc.signum)}) before the loop started',
               file=sys.stderr)
+        _say_logs(graph)
         _finish_bag(args.bag)
         return exc.exit_code
     if progress is not None:
         progress.end('ok' if result.ok else 'with problems (below)')
     print_summary(result, args.compensator, args.settle)
+    _say_logs(graph)
     _finish_bag(args.bag, result.bag_repaired)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     if result.interrupted:
         return 128 + result.interrupted
     return 0 if result.ok else 1
+
+
+def _say_logs(graph: Any) -> None:
+    """Where the node logs are, if they outlive the run (--log-dir, or a node failed)."""
+    kept = graph.kept_log_dir
+    if kept is None:
+        return     # a clean run without --log-dir: its temporary logs are gone
+    why = '' if graph.opts.log_dir else ' (kept: a node failed; remove it when done)'
+    print(f'node logs in {kept}{why}', file=sys.stderr)
 
 
 def _finish_bag(bag: str | None, repaired: int | None = None) -> None:
@@ -302,7 +315,7 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
         'controller': ('received', 'dropped', 'state', 'fault_reason'),
         'friction_compensator': ('states', 'dropped_states', 'dropped_controls', 'unpaired'),
     }
-    print(f'run finished in {result.wall_time:.1f} s wall; node logs in {result.log_dir}')
+    print(f'run finished in {result.wall_time:.1f} s wall')
     for node, fields in keys.items():
         report = result.reports.get(node)
         if report is None:

@@ -14,6 +14,7 @@ import hmac
 import math
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -482,7 +483,9 @@ class GraphRun:
     def __init__(self, opts: RunOptions) -> None:
         self.opts = opts
         self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
-        self.log_dir = Path(opts.log_dir) if opts.log_dir else Path(self._tmp.name)
+        # without --log-dir, a directory of their own: kept when a node failed (__exit__)
+        self.log_dir = (Path(opts.log_dir) if opts.log_dir
+                        else Path(tempfile.mkdtemp(prefix='furuta-run-logs-')))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[Any] = []
@@ -490,16 +493,29 @@ class GraphRun:
         # their environment, which other users cannot read (/proc/PID/environ is 0400)
         self.token = secrets.token_hex(32)
         self._tie: LauncherTie | None = None
+        #: a node process failed (died, exited non-zero, the run failed): its logs are kept
+        self.failed = False
+        #: where the node logs are once the run is over (--log-dir, or the temporary
+        #: directory kept because a node failed); None: removed with the run
+        self.kept_log_dir: Path | None = None
 
     def __enter__(self) -> GraphRun:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        codes = self.stop()
         if self._tie is not None:
             self._tie.close()
             self._tie = None
+        if exc_type is not None and not issubclass(exc_type, KeyboardInterrupt):
+            self.failed = True      # BringupError: a node died, discovery failed, ...
+        if any(code not in (None, 0) for code in codes.values()):
+            self.failed = True      # a node that did not stop cleanly on SIGINT
         self._tmp.cleanup()
+        if self.opts.log_dir or self.failed:
+            self.kept_log_dir = self.log_dir    # what went wrong is read there
+        else:
+            shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def node_names(self) -> list[str]:
         """The nodes this run starts (whatever process hosts them)."""
@@ -707,6 +723,9 @@ class GraphRun:
             problems.append('recorder: ' + recorder.values.get('failure', '?'))
         for name in dead:
             problems.append(self._death_text('during the run', name, codes.get(name)))
+        interruption = f'interrupted ({signal_name(interrupted)})' if interrupted else None
+        if dead or any(p != interruption for p in problems):
+            self.failed = True
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,

@@ -4,9 +4,13 @@ A node's imports (rclpy, numpy, scipy, python-control with matplotlib) take seco
 busy machine; a Ctrl-C in that time would print a KeyboardInterrupt traceback from deep
 inside some import. These entry points install the stop handling first, with the standard
 library only, then import the node's module and call its ``main()``, which installs its
-own (:class:`furuta_control.node_support.StopSignals`). A SIGINT, SIGTERM or SIGHUP before
-that ends the process at once, silently, with the code a stopped node exits with (0), or
-the given one (``furuta``: 128 + the signal, as it documents).
+own (:class:`furuta_control.node_support.StopSignals`). A SIGINT or SIGTERM before that
+ends the process at once, silently, with the code a stopped node exits with (0), or the
+given one (``furuta``: 128 + the signal, as it documents). SIGHUP keeps its default
+action until the node's main() catches it (it ends the process silently, as a hangup
+does); that SIGHUP is caught marks a node whose rclpy is up (the tests rely on it).
+What comes before this module runs, the interpreter's own start (its site imports, tens
+of ms), is Python's: a Ctrl-C there still prints Python's traceback.
 
 Standard library only, at import time: this module is what every console script imports.
 """
@@ -20,7 +24,7 @@ import sys
 from collections.abc import Callable
 
 #: the signals that stop a process that is still importing
-IMPORT_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+IMPORT_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _node_code(_signum: int) -> int:

@@ -49,6 +49,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.timer import Timer
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
@@ -686,6 +687,8 @@ class _ShutdownFlag:
 
 #: The signals a node process stops on (SIGHUP becomes SIGTERM: stop_with_launcher).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: s: how often the spin loop looks for a stop signal (a node stops within about this)
+STOP_POLL_S = 0.1
 
 
 class StopSignals:
@@ -730,23 +733,39 @@ def spin(nodes: Iterable[Node], executor_kind: str, stop: StopSignals | None = N
     bounded (0.1 s) executor calls that tests a flag the context's shutdown sets, not
     rclpy.ok() (a lock and a C call per callback: ~8 % of a composed graph's CPU).
     """
+    nodes = list(nodes)
     executor = make_executor(executor_kind)
     for node in nodes:
         executor.add_node(node)
-    freeze_startup_objects()
     flag = _ShutdownFlag()
     context = rclpy.get_default_context()
     context.on_shutdown(flag.set)      # called at once if already shut down
+    pending = [Future()]
+    watch: Timer | None = None
+    if stop is not None and nodes:
+        # The events executor's bounded call returns after its timeout only once it runs
+        # out of events: a lockstep graph never does (measured: composed, still spinning
+        # 20 s after SIGINT). So a steady 10 Hz timer completes the call's future once a
+        # stop signal came; from a callback, never from the signal handler, which may
+        # interrupt the executor while it holds the future's lock.
+        def complete_on_stop() -> None:
+            if stop.down and not pending[0].done():
+                pending[0].set_result(None)
+        watch = nodes[0].create_timer(STOP_POLL_S, complete_on_stop,
+                                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+    freeze_startup_objects()
     if executor_kind == 'events':
         # Many callbacks per call into the executor: each spin_once() call also runs
-        # Context.ok() in Python, 6-8 % of a composed graph's CPU. The future never
-        # completes (a new one each time: nothing piles up on it); the call returns after
-        # 0.1 s or at shutdown. Lockstep, composed: 2.9x -> 3.4x real time.
+        # Context.ok() in Python, 6-8 % of a composed graph's CPU. The future completes
+        # only on a stop signal (a new one each time: nothing piles up on it); the call
+        # returns after 0.1 s without events, at shutdown, or then. Lockstep, composed:
+        # 2.9x -> 3.4x real time.
         def step() -> None:
-            executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+            pending[0] = Future()
+            executor.spin_until_future_complete(pending[0], timeout_sec=STOP_POLL_S)
     else:
         def step() -> None:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=STOP_POLL_S)
     if stop is not None:
         stop.phase = 'spinning'
     try:
@@ -755,6 +774,8 @@ def spin(nodes: Iterable[Node], executor_kind: str, stop: StopSignals | None = N
     finally:
         if stop is not None:
             stop.phase = 'stopping'
+        if watch is not None:
+            nodes[0].destroy_timer(watch)
         executor.shutdown(timeout_sec=1.0)
 
 

@@ -1,0 +1,70 @@
+"""What the light ``furuta`` commands import, and what the console scripts' entry modules do.
+
+``furuta --help``, ``params`` and every ``<command> --help`` answer without scipy,
+python-control, matplotlib or rclpy (seconds of imports on a busy machine; those modules
+are imported by the commands that use them). Asserted on the modules loaded, never on wall
+time. The entry modules every console script imports first use the standard library only,
+so their stop handling is in before any heavy import (docs/hand-started.md).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ('rclpy', 'scipy', 'matplotlib', 'control')
+
+#: runs ``furuta ARGS`` as its console script does, then prints the top-level modules loaded
+PROBE = """
+import json, sys
+sys.argv = ['furuta', *sys.argv[1:]]
+from furuta_bringup.entry import furuta
+try:
+    code = furuta()
+except SystemExit as exc:
+    code = exc.code
+print(json.dumps({'code': code, 'modules': sorted({m.split('.')[0] for m in sys.modules})}),
+      file=sys.stderr)
+"""
+
+
+def loaded_by(*args: str) -> tuple[int, set[str]]:
+    done = subprocess.run([sys.executable, '-c', PROBE, *args], capture_output=True,
+                          text=True, timeout=300)
+    report = json.loads(done.stderr.strip().splitlines()[-1])
+    return report['code'], set(report['modules'])
+
+
+@pytest.mark.parametrize('args', [
+    ['--help'], ['params'], ['bench', '--help'], ['run', '--help'], ['paper', '--help'],
+    ['identify', '--help'], ['sweep', '--help'], ['analyze', '--help'], ['design', '--help'],
+    ['simulate', '--help'],
+], ids=' '.join)
+def test_light_commands_import_no_heavy_module(args: list[str]) -> None:
+    code, modules = loaded_by(*args)
+    assert code in (0, None)
+    assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
+
+
+def test_the_probe_sees_heavy_imports() -> None:
+    """The same probe on a command that needs python-control: it reports it."""
+    code, modules = loaded_by('design', '--grid', '2', '--json')
+    assert code == 0
+    assert 'control' in modules
+
+
+@pytest.mark.parametrize('module', ['furuta_control.entry', 'furuta_sim.entry',
+                                    'furuta_friction.entry', 'furuta_hw.entry',
+                                    'furuta_bringup.entry'])
+def test_entry_modules_import_only_the_standard_library(module: str) -> None:
+    probe = (f'import sys; before = set(sys.modules); import {module}; '
+             'print(" ".join(sorted({m.split(".")[0] for m in set(sys.modules) - before})))')
+    done = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
+                          timeout=120, check=True)
+    new = set(done.stdout.split()) - {'furuta_control', 'furuta_sim', 'furuta_friction',
+                                      'furuta_hw', 'furuta_bringup'}
+    third_party = {m for m in new if m not in sys.stdlib_module_names}
+    assert not third_party, sorted(third_party)

@@ -498,6 +498,7 @@ class GraphRun:
         #: where the node logs are once the run is over (--log-dir, or the temporary
         #: directory kept because a node failed); None: removed with the run
         self.kept_log_dir: Path | None = None
+        self._interrupted = False
 
     def __enter__(self) -> GraphRun:
         return self
@@ -507,9 +508,11 @@ class GraphRun:
         if self._tie is not None:
             self._tie.close()
             self._tie = None
-        if exc_type is not None and not issubclass(exc_type, KeyboardInterrupt):
+        interrupted = self._interrupted or (
+            exc_type is not None and issubclass(exc_type, KeyboardInterrupt))
+        if exc_type is not None and not interrupted:
             self.failed = True      # BringupError: a node died, discovery failed, ...
-        if any(code not in (None, 0) for code in codes.values()):
+        if not interrupted and any(code not in (None, 0) for code in codes.values()):
             self.failed = True      # a node that did not stop cleanly on SIGINT
         self._tmp.cleanup()
         if self.opts.log_dir or self.failed:
@@ -567,7 +570,9 @@ class GraphRun:
         for name, module in targets.items():
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
-            cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,
+            # through the entry module: quiet on a stop signal while it still imports
+            cmd = [sys.executable, '-m', 'furuta_control.entry', module,
+                   '--executor', self.opts.executor,
                    *extra.get(name, []), *ros_args]
             limit = self.opts.file_size_limits.get(name)
             # own session: a Ctrl-C in the terminal reaches only the launcher, which stops
@@ -723,6 +728,7 @@ class GraphRun:
             problems.append('recorder: ' + recorder.values.get('failure', '?'))
         for name in dead:
             problems.append(self._death_text('during the run', name, codes.get(name)))
+        self._interrupted = bool(interrupted)
         interruption = f'interrupted ({signal_name(interrupted)})' if interrupted else None
         if dead or any(p != interruption for p in problems):
             self.failed = True

@@ -13,6 +13,8 @@ What comes before this module runs, the interpreter's own start (its site import
 of ms), is Python's: a Ctrl-C there still prints Python's traceback.
 
 Standard library only, at import time: this module is what every console script imports.
+``python -m furuta_control.entry MODULE ARGS...`` runs ``MODULE.main()`` the same way, with
+``sys.argv`` = [MODULE, ARGS...] (how ``furuta run`` starts its node processes).
 """
 
 from __future__ import annotations
@@ -59,3 +61,16 @@ def theta_filter() -> int:
 def controller() -> int:
     """The ``controller`` executable."""
     return run_quietly('furuta_control.controller_node')
+
+
+def _run_module_from_argv() -> int:
+    if len(sys.argv) < 2:
+        print('usage: python -m furuta_control.entry MODULE [ARGS...]', file=sys.stderr)
+        return 2
+    module = sys.argv[1]
+    sys.argv = [module, *sys.argv[2:]]
+    return run_quietly(module)
+
+
+if __name__ == '__main__':
+    raise SystemExit(_run_module_from_argv())

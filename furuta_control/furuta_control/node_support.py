@@ -697,14 +697,14 @@ class StopSignals:
     rclpy's own handlers shut the context down the moment the signal lands: a callback
     still running then fails to publish (the executor logs ``[FATAL] Exception in
     'subscriptions' callback``, and rosout ``publisher's context is invalid``), and a node
-    still being built fails inside ``create_node``. Here the context stays valid until
+    still being built could fail inside ``create_node``. Here the context stays valid until
     every node is destroyed:
 
     * starting (the nodes are being built; a driver may be retrying its port): a signal
       raises KeyboardInterrupt there, which run_nodes takes as a clean stop;
-    * spinning: a signal only sets ``down``; the bounded spin loop sees it within its
-      0.1 s call and ends, the nodes are destroyed (the driver commands 0 V, the recorder
-      closes its bag), then the context is shut down;
+    * spinning: a signal only sets ``down``; within STOP_POLL_S the spin loop ends (see
+      :func:`spin`), the nodes are destroyed (the driver commands 0 V, the recorder closes
+      its bag), then the context is shut down;
     * stopping: further signals are ignored, so that the destruction completes.
     """
 

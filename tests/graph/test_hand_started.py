@@ -232,8 +232,9 @@ def _entered(proc: Proc) -> bool:
 
 
 def _importing(proc: Proc) -> bool:
-    """Entered, and rclpy's library not loaded yet."""
-    return _entered(proc) and not proc.has_loaded('_rclpy_pybind11')
+    """Entered, and python-control's matplotlib (imported by the node modules after rclpy,
+    about a second of imports even on an idle machine) not loaded yet."""
+    return _entered(proc) and not proc.has_loaded('/matplotlib/')
 
 
 @pytest.mark.parametrize('name', ['controller', 'composed'])
@@ -242,8 +243,8 @@ def test_stop_while_importing_is_quiet(tmp_path: Path, name: str) -> None:
         proc = Proc(name, [], tmp_path)
         procs.append(proc)
         wait_for(lambda: _entered(proc), STARTUP_S, 'the entry handler', procs)
-        assert _importing(proc), 'rclpy was loaded already: this test no longer stops ' \
-                                 'the process while it imports'
+        assert _importing(proc), 'matplotlib was loaded already: this test no longer ' \
+                                 'stops the process while it imports'
         assert_quiet(proc, proc.stop(signal.SIGINT))
 
 

@@ -14,6 +14,7 @@ import hmac
 import math
 import os
 import secrets
+import shutil
 import signal
 import subprocess
 import sys
@@ -569,7 +570,9 @@ class GraphRun:
     def __init__(self, opts: RunOptions) -> None:
         self.opts = opts = replace(opts, namespace=run_namespace(opts.namespace))
         self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
-        self.log_dir = Path(opts.log_dir) if opts.log_dir else Path(self._tmp.name)
+        # without --log-dir, a directory of their own: kept when a node failed (__exit__)
+        self.log_dir = (Path(opts.log_dir) if opts.log_dir
+                        else Path(tempfile.mkdtemp(prefix='furuta-run-logs-')))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self._logs: list[Any] = []
@@ -581,16 +584,32 @@ class GraphRun:
         #: that is killed leaves its own behind, and stop() removes them
         self.segments: set[str] = set()
         self.removed_segments: list[str] = []
+        #: a node process failed (died, exited non-zero, the run failed): its logs are kept
+        self.failed = False
+        #: where the node logs are once the run is over (--log-dir, or the temporary
+        #: directory kept because a node failed); None: removed with the run
+        self.kept_log_dir: Path | None = None
+        self._interrupted = False
 
     def __enter__(self) -> GraphRun:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
+        codes = self.stop()
         if self._tie is not None:
             self._tie.close()
             self._tie = None
+        interrupted = self._interrupted or (
+            exc_type is not None and issubclass(exc_type, KeyboardInterrupt))
+        if exc_type is not None and not interrupted:
+            self.failed = True      # BringupError: a node died, discovery failed, ...
+        if not interrupted and any(code not in (None, 0) for code in codes.values()):
+            self.failed = True      # a node that did not stop cleanly on SIGINT
         self._tmp.cleanup()
+        if self.opts.log_dir or self.failed:
+            self.kept_log_dir = self.log_dir    # what went wrong is read there
+        else:
+            shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def node_names(self) -> list[str]:
         """The nodes this run starts (whatever process hosts them)."""
@@ -650,7 +669,9 @@ class GraphRun:
             module = self.opts.modules.get(name, module)
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
-            cmd = [sys.executable, '-m', module, '--executor', self.opts.executor,
+            # through the entry module: quiet on a stop signal while it still imports
+            cmd = [sys.executable, '-m', 'furuta_control.entry', module,
+                   '--executor', self.opts.executor,
                    *extra.get(name, []), *ros_args]
             limit = self.opts.file_size_limits.get(name)
             # own session: a Ctrl-C in the terminal reaches only the launcher, which stops
@@ -825,6 +846,10 @@ class GraphRun:
             problems.append('recorder: ' + recorder.values.get('failure', '?'))
         for name in dead:
             problems.append(self._death_text('during the run', name, codes.get(name)))
+        self._interrupted = bool(interrupted)
+        interruption = f'interrupted ({signal_name(interrupted)})' if interrupted else None
+        if dead or any(p != interruption for p in problems):
+            self.failed = True
         return RunResult(reports=monitor.reports, samples=monitor.samples,
                          supervisor_states=monitor.supervisor_states, dead=dead,
                          problems=problems, wall_time=time.monotonic() - started,

@@ -49,7 +49,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.timer import Timer
 from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 
@@ -154,6 +156,8 @@ class ParameterBinding:
         self._accepted: tuple[dict[str, ParamValue], Any] | None = None
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
+        if kind in FOLLOWS_SIMULATOR_CLOCK:
+            follow_simulator_clock(node)
 
     def _checked_build(self, values: Mapping[str, ParamValue]) -> Any:
         """``build(values)``; any exception other than a FurutaError (a defect of the core:
@@ -332,6 +336,8 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
     instead of being turned into a Python JointState (the costliest step of a
     subscription callback in rclpy). Another encoding falls back to rclpy's deserializer.
     """
+    follower = _CLOCK_FOLLOWERS.get(node)
+
     def on_raw(data: bytes) -> None:
         try:
             sample = decode_joint_state(data)
@@ -342,6 +348,8 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
                 node.get_logger().warn(f'undecodable message on {topic} dropped',
                                        throttle_duration_sec=1.0)
                 return
+        if follower is not None and follower.pending and not follower.admit(sample):
+            return
         callback(sample)
     return node.create_subscription(JointState, topic, on_raw, qos, raw=True)
 
@@ -355,6 +363,74 @@ def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> Real
         node.get_logger().info('realtime: ' + ', '.join(
             f'{k}={v}' for k, v in report.applied.items()))
     return report
+
+
+# --- which clock: the simulator's mode, followed --------------------------------------
+
+#: The loop nodes whose clock follows the simulator's time mode when use_sim_time is unset.
+FOLLOWS_SIMULATOR_CLOCK = frozenset(('theta_filter', 'controller', 'friction_compensator'))
+#: A first sample stamped this long before the wall clock is sim time (lockstep stamps are
+#: t_k = 1 s + k h): with no /clock publisher seen yet, it is held back, never judged stale.
+SIM_STAMP_AGE_NS = 60 * 1_000_000_000
+
+
+class ClockFollower:
+    """Chooses a loop node's clock at its first input sample when use_sim_time is unset.
+
+    A lockstep simulator publishes /clock (from its start, before sample 0), the driver and
+    a realtime simulator do not. So: a /clock publisher in the graph at the first sample:
+    use_sim_time becomes true (the lockstep graph: its stale check measures sim time); none:
+    wall time stays (the rig: its stale check measures wall time, as furuta run sets it).
+    A first sample stamped minutes before the wall clock with no /clock publisher seen yet
+    (a lockstep sample that beat the discovery of /clock) is dropped, not judged: the
+    simulator sends it again with its /clock. Decided once; a use_sim_time given as a
+    parameter (file, ``-p``) is kept as is, and nothing is followed.
+    """
+
+    def __init__(self, node: Node) -> None:
+        self._node = node
+        self.pending = True
+        self.held_back = 0
+
+    def admit(self, sample: JointSample) -> bool:
+        """Decide on this first sample; False: drop it (sim-time stamp, no /clock yet)."""
+        node = self._node
+        if node.count_publishers('/clock') > 0:
+            self.pending = False
+            node.set_parameters([Parameter('use_sim_time', value=True)])
+            node.get_logger().info('a /clock publisher is up (a lockstep simulator): on sim '
+                                   'time (use_sim_time true; set use_sim_time to choose)')
+            return True
+        age_ns = node.get_clock().now().nanoseconds - sample.stamp_ns
+        if age_ns > SIM_STAMP_AGE_NS:
+            self.held_back += 1
+            node.get_logger().warn(
+                f'sample stamped {age_ns * 1e-9:.0f} s ago and no /clock publisher yet: '
+                "waiting for a lockstep simulator's /clock (or set use_sim_time)",
+                throttle_duration_sec=2.0)
+            return False
+        self.pending = False
+        node.get_logger().info('no /clock publisher: on wall time (use_sim_time false; set '
+                               'use_sim_time to choose)')
+        return True
+
+
+_CLOCK_FOLLOWERS: weakref.WeakKeyDictionary[Node, ClockFollower] = weakref.WeakKeyDictionary()
+
+
+def use_sim_time_given(node: Node) -> bool:
+    """Whether use_sim_time came as a parameter (file, ``-p``, parameter_overrides)."""
+    overrides = getattr(node, '_parameter_overrides', None)   # rclpy keeps them there
+    return overrides is None or 'use_sim_time' in overrides
+
+
+def follow_simulator_clock(node: Node) -> ClockFollower | None:
+    """Let ``node``'s clock follow the simulator's time mode (:class:`ClockFollower`)
+    unless use_sim_time was given; call before its joint_state_subscription calls."""
+    if use_sim_time_given(node):
+        return None
+    follower = _CLOCK_FOLLOWERS[node] = ClockFollower(node)
+    return follower
 
 
 # --- diagnostics --------------------------------------------------------------------
@@ -577,36 +653,99 @@ class _ShutdownFlag:
         self.down = True
 
 
-def spin(nodes: Iterable[Node], executor_kind: str) -> None:
-    """Spin until shutdown (SIGINT, SIGTERM or rclpy.shutdown).
+#: The signals a node process stops on (SIGHUP becomes SIGTERM: stop_with_launcher).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: s: how often the spin loop looks for a stop signal (a node stops within about this)
+STOP_POLL_S = 0.1
+
+
+class StopSignals:
+    """SIGINT and SIGTERM of a node process, in three phases, so that every stop is quiet.
+
+    rclpy's own handlers shut the context down the moment the signal lands: a callback
+    still running then fails to publish (the executor logs ``[FATAL] Exception in
+    'subscriptions' callback``, and rosout ``publisher's context is invalid``), and a node
+    still being built could fail inside ``create_node``. Here the context stays valid until
+    every node is destroyed:
+
+    * starting (the nodes are being built; a driver may be retrying its port): a signal
+      raises KeyboardInterrupt there, which run_nodes takes as a clean stop;
+    * spinning: a signal only sets ``down``; within STOP_POLL_S the spin loop ends (see
+      :func:`spin`), the nodes are destroyed (the driver commands 0 V, the recorder closes
+      its bag), then the context is shut down;
+    * stopping: further signals are ignored, so that the destruction completes.
+    """
+
+    def __init__(self) -> None:
+        self.phase = 'starting'
+        self.down = False
+        self.signum = 0
+
+    def install(self) -> None:
+        """Install the handlers (main thread only; elsewhere a no-op)."""
+        if threading.current_thread() is threading.main_thread():
+            for signum in STOP_SIGNALS:
+                signal.signal(signum, self._handle)
+
+    def _handle(self, signum: int, _frame: object) -> None:
+        self.signum = self.signum or signum
+        if self.phase == 'starting':
+            raise KeyboardInterrupt
+        self.down = True
+
+
+def spin(nodes: Iterable[Node], executor_kind: str, stop: StopSignals | None = None) -> None:
+    """Spin until shutdown (SIGINT, SIGTERM, rclpy.shutdown, or ``stop.down``).
 
     Not EventsExecutor.spin(), which ignores both signals on these wheels: a loop of
     bounded (0.1 s) executor calls that tests a flag the context's shutdown sets, not
     rclpy.ok() (a lock and a C call per callback: ~8 % of a composed graph's CPU).
     """
+    nodes = list(nodes)
     executor = make_executor(executor_kind)
     for node in nodes:
         executor.add_node(node)
-    freeze_startup_objects()
     flag = _ShutdownFlag()
     context = rclpy.get_default_context()
     context.on_shutdown(flag.set)      # called at once if already shut down
+    pending = [Future()]
+    watch: Timer | None = None
+    if stop is not None and nodes:
+        # The events executor's bounded call returns after its timeout only once it runs
+        # out of events: a lockstep graph never does (measured: composed, still spinning
+        # 20 s after SIGINT). So a steady 10 Hz timer completes the call's future once a
+        # stop signal came; from a callback, never from the signal handler, which may
+        # interrupt the executor while it holds the future's lock.
+        def complete_on_stop() -> None:
+            if stop.down and not pending[0].done():
+                pending[0].set_result(None)
+        watch = nodes[0].create_timer(STOP_POLL_S, complete_on_stop,
+                                      clock=Clock(clock_type=ClockType.STEADY_TIME))
+    freeze_startup_objects()
     if executor_kind == 'events':
         # Many callbacks per call into the executor: each spin_once() call also runs
-        # Context.ok() in Python, 6-8 % of a composed graph's CPU. The future never
-        # completes (a new one each time: nothing piles up on it); the call returns after
-        # 0.1 s or at shutdown. Lockstep, composed: 2.9x -> 3.4x real time.
+        # Context.ok() in Python, 6-8 % of a composed graph's CPU. The future completes
+        # only on a stop signal (a new one each time: nothing piles up on it); the call
+        # returns after 0.1 s without events, at shutdown, or then. Lockstep, composed:
+        # 2.9x -> 3.4x real time.
         def step() -> None:
-            executor.spin_until_future_complete(Future(), timeout_sec=0.1)
+            pending[0] = Future()
+            executor.spin_until_future_complete(pending[0], timeout_sec=STOP_POLL_S)
     else:
         def step() -> None:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(timeout_sec=STOP_POLL_S)
+    if stop is not None:
+        stop.phase = 'spinning'
     try:
-        while not flag.down:
+        while not flag.down and not (stop is not None and stop.down):
             step()
     finally:
         # the launcher's death: its safety actions, then gone at once (no teardown)
         leave_if_orphaned()
+        if stop is not None:
+            stop.phase = 'stopping'
+        if watch is not None:
+            nodes[0].destroy_timer(watch)
         executor.shutdown(timeout_sec=1.0)
 
 
@@ -854,13 +993,16 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
     is called with the parsed options.
     """
     options, argv = split_args(args, description, add_arguments)
-    rclpy.init(args=argv)
-    stop_with_launcher(rclpy.get_default_context())
+    stop = StopSignals()
     nodes: Sequence[Node] = ()
     code = 0
     try:
+        # rclpy's handlers would shut the context down under a running callback
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        stop.install()
+        stop_with_launcher(rclpy.get_default_context())
         nodes = factory(options) if add_arguments is not None else factory()
-        spin(nodes, options.executor)
+        spin(nodes, options.executor, stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (FurutaError, rclpy.exceptions.ParameterException) as exc:
@@ -872,6 +1014,7 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
         # SIGINT/SIGTERM shut the context down while a callback was still publishing
         # (composed: the signal lands mid-chain): that is a clean exit, not a crash
     finally:
+        stop.phase = 'stopping'
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -4,7 +4,7 @@
   <name>furuta_control</name>
   <version>0.1.0</version>
   <description>
-    Theta filter/differentiator node and state-feedback controller node with its supervisor; also hosts the shared rclpy helpers of the stack.
+    Theta filter/differentiator node and state-feedback controller node with its supervisor.
   </description>
   <maintainer email="furuta@example.com">Furuta stack maintainers</maintainer>
   <license>Apache-2.0</license>
@@ -17,6 +17,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>furuta_core</exec_depend>
+  <exec_depend>furuta_ros</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

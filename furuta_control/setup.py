@@ -23,7 +23,7 @@ setup(
     python_requires='>=3.11',
     maintainer='Furuta stack maintainers',
     maintainer_email='furuta@example.com',
-    description='Theta filter and controller nodes; shared rclpy helpers',
+    description='Theta filter and controller nodes',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [

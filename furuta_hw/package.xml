@@ -17,7 +17,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>furuta_core</exec_depend>
-  <exec_depend>furuta_control</exec_depend>
+  <exec_depend>furuta_ros</exec_depend>
   <exec_depend>python3-serial</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

@@ -4,7 +4,7 @@
    importlib calls with a literal name) and at run time (importing every module of the
    package in a fresh interpreter leaves rclpy out of sys.modules). The same for the
    driver's ROS-free core in `furuta_hw` (HW_CORE: the board session and what it uses).
-2. The six packages build with colcon as a ROS 2 workspace would: `colcon build` over the
+2. The seven packages build with colcon as a ROS 2 workspace would: `colcon build` over the
    repository root finds exactly them, installs every executable under
    install/<pkg>/lib/<pkg>/ (where `ros2 run` looks), registers every package in the ament
    index, and an installed executable runs from the install tree.
@@ -30,6 +30,7 @@ CORE = REPO / 'src' / 'furuta_core'
 #: package name -> its folder (colcon package root) in the repository.
 PACKAGES = {
     'furuta_core': 'src',
+    'furuta_ros': 'furuta_ros',
     'furuta_control': 'furuta_control',
     'furuta_sim': 'furuta_sim',
     'furuta_friction': 'furuta_friction',
@@ -40,6 +41,7 @@ PACKAGES = {
 #: package -> console scripts installed to lib/<pkg>/ (the setup.py entry points).
 EXECUTABLES = {
     'furuta_core': [],
+    'furuta_ros': [],
     'furuta_control': ['theta_filter', 'controller'],
     'furuta_sim': ['simulator'],
     'furuta_friction': ['friction_compensator'],
@@ -114,7 +116,7 @@ def test_core_sources_exist() -> None:
         'def f():\n    import rclpy',
         'import importlib\nimportlib.import_module("rclpy.executors")',
         '__import__("rclpy")',
-        'from furuta_control import node_support',
+        'from furuta_ros import parameters',
     ],
 )
 def test_forbidden_import_detector_catches(source: str) -> None:
@@ -415,3 +417,31 @@ def test_installed_executable_runs(colcon_install: Path) -> None:
     assert proc.returncode == 0 or placeholder, detail
     if proc.returncode == 0:
         assert 'usage' in proc.stdout.lower(), detail
+
+
+#: Who may import whom among the ROS packages: the shared layer imports no node package,
+#: and a node package imports only the layer and the core (bringup composes them all).
+MAY_IMPORT = {
+    'furuta_ros': {'furuta_core'},
+    'furuta_control': {'furuta_core', 'furuta_ros'},
+    'furuta_sim': {'furuta_core', 'furuta_ros'},
+    'furuta_friction': {'furuta_core', 'furuta_ros'},
+    'furuta_hw': {'furuta_core', 'furuta_ros'},
+}
+
+
+@pytest.mark.parametrize('package', sorted(MAY_IMPORT))
+def test_packages_import_only_the_layers_below_them(package: str) -> None:
+    ours = set(PACKAGES)
+    offenders = []
+    for path in sorted((REPO / PACKAGES[package] / package).rglob('*.py')):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0
+                     and node.module else [])
+            for name in names:
+                top = name.split('.')[0]
+                if top in ours and top != package and top not in MAY_IMPORT[package]:
+                    offenders.append(f'{path.relative_to(REPO)}:{node.lineno}: {name}')
+    assert not offenders, f'{package} may import only {sorted(MAY_IMPORT[package])}:\n' + (
+        '\n'.join(offenders))

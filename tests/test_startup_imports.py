@@ -56,7 +56,7 @@ def test_the_probe_sees_heavy_imports() -> None:
     assert 'control' in modules
 
 
-@pytest.mark.parametrize('module', ['furuta_control.entry', 'furuta_sim.entry',
+@pytest.mark.parametrize('module', ['furuta_ros.entry', 'furuta_control.entry', 'furuta_sim.entry',
                                     'furuta_friction.entry', 'furuta_hw.entry',
                                     'furuta_bringup.entry'])
 def test_entry_modules_import_only_the_standard_library(module: str) -> None:
@@ -64,7 +64,7 @@ def test_entry_modules_import_only_the_standard_library(module: str) -> None:
              'print(" ".join(sorted({m.split(".")[0] for m in set(sys.modules) - before})))')
     done = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
                           timeout=120, check=True)
-    new = set(done.stdout.split()) - {'furuta_control', 'furuta_sim', 'furuta_friction',
-                                      'furuta_hw', 'furuta_bringup'}
+    new = set(done.stdout.split()) - {'furuta_ros', 'furuta_control', 'furuta_sim',
+                                      'furuta_friction', 'furuta_hw', 'furuta_bringup'}
     third_party = {m for m in new if m not in sys.stdlib_module_names}
     assert not third_party, sorted(third_party)

@@ -40,10 +40,10 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from furuta_control.cdr import decode_joint_state as _decode
 from furuta_core.analysis import StampGaps, align_to, loop_drops, stamp_gaps
 from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError
+from furuta_ros.cdr import decode_joint_state as _decode
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -57,8 +57,8 @@ RUN_INFO_TOPIC = 'furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
 STATUS_CHECK_KEY = 'furuta.status_check'         # recorder_node.STATUS_CHECK_KEY
-STATUS_MAC_KEY = 'run.mac'                       # node_support.STATUS_MAC_KEY
-MAC_TAG_LENGTH = 16                              # node_support.MAC_TAG_LENGTH
+STATUS_MAC_KEY = 'run.mac'                       # furuta_ros.diagnostics.STATUS_MAC_KEY
+MAC_TAG_LENGTH = 16                              # furuta_ros.diagnostics.MAC_TAG_LENGTH
 #: What ``load_run`` needs by default: the Table 1 signals.
 REQUIRED = ('state', 'linear_control')
 STORAGES = ('mcap', 'sqlite3')
@@ -481,7 +481,7 @@ _Joint = tuple[int, str, list[str], Sequence[float], Sequence[float], Sequence[f
 def decode_joint_state(raw: bytes | memoryview) -> _Joint | None:
     """(stamp ns, frame_id, name, position, velocity, effort) of a little-endian CDR
     sensor_msgs/JointState, or None if ``raw`` is not one (the caller then falls back to
-    the generic deserializer). The loop nodes' decoder (furuta_control.cdr), strict as
+    the generic deserializer). The loop nodes' decoder (furuta_ros.cdr), strict as
     rosbags' deserializer is; about 10x faster than it for the 1 kHz loop topics."""
     try:
         js = _decode(bytes(raw), names=True, strict=True)

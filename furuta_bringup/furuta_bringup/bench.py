@@ -65,7 +65,7 @@ from typing import Any
 
 DEPLOYS = ('composed', 'processes')
 EXECUTORS = ('events', 'single')
-DEFAULT_EXECUTOR = 'events'          # furuta_control.node_support.DEFAULT_EXECUTOR
+DEFAULT_EXECUTOR = 'events'          # furuta_ros.main.DEFAULT_EXECUTOR
 PERIOD_S = 1e-3
 STALE_AFTER = 0.1                    # s, controller.stale_after for the benchmark
 #: driver settings for the benchmark (--driver hw): ride out this VM's stalls, as the tests do

@@ -13,9 +13,9 @@ from rclpy.node import Node
 
 from furuta_bringup.recorder_node import RecorderNode
 from furuta_control.controller_node import ControllerNode
-from furuta_control.node_support import run_nodes
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_friction.compensator_node import FrictionCompensatorNode
+from furuta_ros.main import run_nodes
 from furuta_sim.simulator_node import SimulatorNode
 
 

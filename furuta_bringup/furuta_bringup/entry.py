@@ -1,9 +1,9 @@
 """The console scripts of furuta_bringup: quiet from the first instant
-(furuta_control.entry). ``furuta`` exits 128 + the signal, as it documents; the nodes 0."""
+(furuta_ros.entry). ``furuta`` exits 128 + the signal, as it documents; the nodes 0."""
 
 from __future__ import annotations
 
-from furuta_control.entry import run_quietly
+from furuta_ros.entry import run_quietly
 
 
 def _launcher_code(signum: int) -> int:

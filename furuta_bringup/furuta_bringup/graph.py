@@ -34,19 +34,13 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from furuta_bringup.launcher import Interrupted, LauncherTie, signal_name
-from furuta_control.node_support import (
-    RUN_TOKEN_ENV,
-    STATUS_MAC_KEY,
-    STATUS_SEQ_KEY,
-    JointSample,
-    dds_segments,
-    joint_state_subscription,
-    make_executor,
-    remove_dds_segments,
-    status_mac,
-)
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
+from furuta_ros.cdr import JointSample
+from furuta_ros.diagnostics import RUN_TOKEN_ENV, STATUS_MAC_KEY, STATUS_SEQ_KEY, status_mac
+from furuta_ros.joint_state import joint_state_subscription
+from furuta_ros.launcher_tie import dds_segments, remove_dds_segments
+from furuta_ros.main import make_executor
 
 #: node name -> python module of its executable
 NODE_MODULES = {
@@ -272,16 +266,18 @@ def resolved_parameters(opts: RunOptions) -> dict[str, dict[str, Any]]:
     from furuta_core.params import NODE_SPECS, node_overrides, resolve
 
     merged = node_overrides(opts.params)
-    base = {'simulator': {'mode': opts.mode, 'duration': float(opts.duration)},
-            'driver': {'port': opts.port},
-            'friction_compensator': {'method': opts.compensator}}
+    base: dict[str, dict[str, Any]] = {
+        'simulator': {'mode': opts.mode, 'duration': float(opts.duration)},
+        'driver': {'port': opts.port},
+        'friction_compensator': {'method': opts.compensator}}
     out = {}
     for node in (*SIM_TIME_NODES, source_node(opts)):
         names = {s.name for s in NODE_SPECS[node]}
         if opts.realtime:
             from furuta_core.realtime import as_params, preset
             base.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
-        values = {**merged.get(node, {}), **base.get(node, {}), **opts.sets.get(node, {})}
+        values = {**merged.get(node, {}), **base.get(node, {}),
+                  **opts.sets.get(node, {})}
         if opts.reliable_recording is not None:
             values['reliable_recording'] = opts.reliable_recording
         out[node] = resolve(node, {k: v for k, v in values.items() if k in names})
@@ -530,7 +526,7 @@ def process_cpu_seconds(pid: int) -> float:
         times = psutil.Process(pid).cpu_times()
     except psutil.Error:
         return math.nan
-    return times.user + times.system + times.children_user + times.children_system
+    return float(times.user + times.system + times.children_user + times.children_system)
 
 
 def process_rss_mb(pid: int) -> float:
@@ -670,7 +666,7 @@ class GraphRun:
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
             self._logs.append(log)
             # through the entry module: quiet on a stop signal while it still imports
-            cmd = [sys.executable, '-m', 'furuta_control.entry', module,
+            cmd = [sys.executable, '-m', 'furuta_ros.entry', module,
                    '--executor', self.opts.executor,
                    *extra.get(name, []), *ros_args]
             limit = self.opts.file_size_limits.get(name)

@@ -7,7 +7,7 @@
   however that dies (SIGKILL too): ``PR_SET_PDEATHSIG`` (the kernel sends the child
   SIGTERM when the launcher's forking thread ends) and a pipe whose write end only the
   launcher holds (the node sees EOF and sends itself SIGTERM:
-  ``furuta_control.node_support.stop_with_launcher``). SIGTERM is a clean node shutdown:
+  ``furuta_ros.launcher_tie.stop_with_launcher``). SIGTERM is a clean node shutdown:
   the recorder closes its bag, the driver commands 0 V with the amplifier disabled.
 
 Only the standard library at import time: tests/conftest.py imports
@@ -110,7 +110,7 @@ class LauncherTie:
 
     def child_env(self) -> dict[str, str]:
         """The environment of a node child: ours, plus the read end's number."""
-        from furuta_control.node_support import LAUNCHER_FD_ENV
+        from furuta_ros.launcher_tie import LAUNCHER_FD_ENV
 
         return {**os.environ, LAUNCHER_FD_ENV: str(self.read_fd)}
 

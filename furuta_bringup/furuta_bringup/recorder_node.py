@@ -47,37 +47,30 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from furuta_bringup.bagwriter import BagWriter
-from furuta_control.node_support import (
-    ERROR,
-    OK,
-    RUN_TOKEN_ENV,
-    WARN,
-    CallbackGuard,
-    Diagnostics,
-    ParameterBinding,
-    StatusCheck,
-    apply_realtime_options,
-    decode_joint_state,
-    on_launcher_death,
-    run_nodes,
-)
 from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
+from furuta_ros.cdr import decode_joint_state
+from furuta_ros.diagnostics import ERROR, OK, RUN_TOKEN_ENV, WARN, Diagnostics, StatusCheck
+from furuta_ros.guard import CallbackGuard
+from furuta_ros.launcher_tie import on_launcher_death
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
+from furuta_ros.realtime import apply_realtime_options
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
 RUN_INFO_TOPIC = '/furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
-#: the recorder's verdict on every /diagnostics status (node_support.StatusCheck.summary)
+#: the recorder's verdict on every /diagnostics status (furuta_ros.diagnostics.StatusCheck.summary)
 STATUS_CHECK_KEY = 'furuta.status_check'
 #: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
 MAX_STATUSES_CHECKED = 64
 
 LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST, depth=1000)
-#: reliable_recording: what the publishers' writer history (node_support.RELIABLE_DEPTH)
+#: reliable_recording: what the publishers' writer history (furuta_ros.qos.RELIABLE_DEPTH)
 #: still holds is sent again until this reader has it; the deep reader queue takes the
 #: burst that follows a stall of this process.
 RELIABLE_LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
@@ -352,7 +345,7 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         """Close the bag before the node goes."""
         self.close()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
     def _report(self) -> tuple[int, str, dict[str, object]]:
         state = 'failed' if self.failure else ('recording' if self.writer else 'closed')

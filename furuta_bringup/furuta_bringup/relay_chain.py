@@ -32,15 +32,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from furuta_control.node_support import (
-    CONTROL_QOS,
-    JointSample,
-    joint_state_subscription,
-    run_nodes,
-)
 from furuta_core.contract import JOINTS
 from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
+from furuta_ros.cdr import JointSample
+from furuta_ros.joint_state import joint_state_subscription
+from furuta_ros.main import run_nodes
+from furuta_ros.qos import CONTROL_QOS
 
 PERIOD_NS = 1_000_000
 #: part -> (inputs, outputs): the loop's topology

@@ -103,11 +103,11 @@ def _print_cases(args: argparse.Namespace, header: str,
 
 def cmd_threshold(args: argparse.Namespace) -> int:
     """delta_v of (7) and the rest threshold of (9), at the preset's and a raised tach noise."""
-    from furuta_core.params import resolve
+    from furuta_core.params import get_float, resolve
     from furuta_core.sweep import run_cases
 
     base = _base(args)
-    noise = float(resolve('simulator', base.get('simulator'))['sensors.tach_noise'])
+    noise = get_float(resolve('simulator', base.get('simulator')), 'sensors.tach_noise')
     cases = []
     for factor in args.noise_factors:
         for value in args.values:

@@ -34,18 +34,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from furuta_bringup.package_files import package_file
-from furuta_control.node_support import (
-    OK,
-    WARN,
-    Diagnostics,
-    ParameterBinding,
-    decode_joint_state,
-    run_nodes,
-)
 from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, InputError, ParameterError
 from furuta_core.params import ParamValue, get_float, get_int, get_str
 from furuta_core.viewer import Decimator, UrdfJoint, joint_transform, urdf_joints
+from furuta_ros.cdr import decode_joint_state
+from furuta_ros.diagnostics import OK, WARN, Diagnostics
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
 
 #: the subprotocol foxglove-sdk's server speaks (the renamed foxglove.websocket.v1)
 SUBPROTOCOL = 'foxglove.sdk.v1'
@@ -127,7 +123,8 @@ class FoxgloveSink:
         self.pending: set[str] = set()         # topics a client just subscribed to
         try:
             self.server = foxglove.start_server(name='furuta', host=host, port=port,
-                                                server_listener=self, context=self.context)
+                                                server_listener=self,  # type: ignore[arg-type]
+                                                context=self.context)
         except RuntimeError as exc:
             raise ViewerError(f'cannot serve Foxglove on {host}:{port}: {exc}') from None
         self.port = self.server.port
@@ -289,7 +286,7 @@ class ViewerNode(Node):
     def destroy_node(self) -> None:
         """Stop the server before the node goes."""
         self.sink.stop()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -31,21 +31,14 @@ from furuta_core.loop import linear_control, period_ns, stamp_ahead, stamp_secon
 from furuta_core.params import ParamValue, get_float
 from furuta_core.supervisor import Supervisor, SupervisorConfig, SupervisorState
 from furuta_core.timing import StampCounter
-
-from .node_support import (
-    CONTROL_QOS,
-    ERROR,
-    OK,
-    WARN,
-    CallbackGuard,
-    Diagnostics,
-    JointSample,
-    JointStateWriter,
-    ParameterBinding,
-    apply_realtime_options,
-    joint_state_subscription,
-    run_nodes,
-)
+from furuta_ros.cdr import JointSample
+from furuta_ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from furuta_ros.guard import CallbackGuard
+from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
+from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.realtime import apply_realtime_options
 
 
 @dataclass(frozen=True)

@@ -25,24 +25,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from furuta_control.node_support import (
-    CONTROL_QOS,
-    OK,
-    WARN,
-    CallbackGuard,
-    Diagnostics,
-    JointSample,
-    JointStateWriter,
-    ParameterBinding,
-    apply_realtime_options,
-    joint_state_subscription,
-    run_nodes,
-)
 from furuta_core.compensators import Compensator, ContainedCompensator, compensator_from_params
 from furuta_core.contract import RepeatRule, authorises
 from furuta_core.design import gain_from_params
@@ -51,6 +39,14 @@ from furuta_core.loop import actuator_command, period_ns, stamp_ahead
 from furuta_core.params import ParamValue, get_float
 from furuta_core.plugins import registry
 from furuta_core.timing import StampCounter
+from furuta_ros.cdr import JointSample
+from furuta_ros.diagnostics import OK, WARN, Diagnostics
+from furuta_ros.guard import CallbackGuard
+from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
+from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.realtime import apply_realtime_options
 
 _PAIRING_DEPTH = 16
 
@@ -158,7 +154,7 @@ class FrictionCompensatorNode(Node):
             return
         self._compute(stamp_ns, msg, x, u_bar, msg.frame_id)
 
-    def _trim(self, pending: dict[int, object]) -> None:
+    def _trim(self, pending: dict[int, Any]) -> None:
         while len(pending) > _PAIRING_DEPTH:
             del pending[min(pending)]
             self.unpaired += 1

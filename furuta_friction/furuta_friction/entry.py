@@ -1,9 +1,9 @@
 """The ``friction_compensator`` console script: quiet from the first instant
-(furuta_control.entry)."""
+(furuta_ros.entry)."""
 
 from __future__ import annotations
 
-from furuta_control.entry import run_quietly
+from furuta_ros.entry import run_quietly
 
 
 def friction_compensator() -> int:

@@ -41,20 +41,16 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import (
-    CONTROL_QOS,
-    CallbackGuard,
-    Diagnostics,
-    JointSample,
-    JointStateWriter,
-    ParameterBinding,
-    apply_realtime_options,
-    as_sample,
-    joint_state_subscription,
-    on_launcher_death,
-    run_nodes,
-)
 from furuta_core.contract import JOINTS
+from furuta_ros.cdr import JointSample, as_sample
+from furuta_ros.diagnostics import Diagnostics
+from furuta_ros.guard import CallbackGuard
+from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
+from furuta_ros.launcher_tie import on_launcher_death
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
+from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.realtime import apply_realtime_options
 
 from .link import BoardLink
 from .session import BoardSession, DriverConfig, ZeroRefused
@@ -194,7 +190,7 @@ class DriverNode(Node):
         launcher's death runs zero_on_launcher_death instead.
         """
         self.session.close()
-        super().destroy_node()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 def _quiet_signal(_signum: int, _frame: object) -> None:

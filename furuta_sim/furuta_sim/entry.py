@@ -1,8 +1,8 @@
-"""The ``simulator`` console script: quiet from the first instant (furuta_control.entry)."""
+"""The ``simulator`` console script: quiet from the first instant (furuta_ros.entry)."""
 
 from __future__ import annotations
 
-from furuta_control.entry import run_quietly
+from furuta_ros.entry import run_quietly
 
 
 def simulator() -> int:

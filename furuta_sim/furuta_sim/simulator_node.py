@@ -42,30 +42,22 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from furuta_control.node_support import (
-    CLOCK_QOS,
-    CONTROL_QOS,
-    ERROR,
-    OK,
-    WARN,
-    CallbackGuard,
-    Diagnostics,
-    JointSample,
-    JointStateWriter,
-    ParameterBinding,
-    apply_realtime_options,
-    as_sample,
-    joint_state_subscription,
-    ns_to_stamp,
-    on_launcher_death,
-    run_nodes,
-)
 from furuta_core.contract import JOINTS, authorises
 from furuta_core.errors import InputError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram, StampCounter
+from furuta_ros.cdr import JointSample, as_sample
+from furuta_ros.diagnostics import ERROR, OK, WARN, Diagnostics
+from furuta_ros.guard import CallbackGuard
+from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
+from furuta_ros.launcher_tie import on_launcher_death
+from furuta_ros.main import run_nodes
+from furuta_ros.parameters import ParameterBinding
+from furuta_ros.qos import CLOCK_QOS, CONTROL_QOS
+from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.stamps import ns_to_stamp
 
 #: lockstep: resend a sample that got no command for this long (s, wall time)
 RETRY_S = 0.1
@@ -387,7 +379,7 @@ class SimulatorNode(Node):
 
     def hold_zero(self) -> None:
         """0 V from now on, whatever is held (the launcher died: the process leaves at once,
-        node_support.on_launcher_death; like the driver, it first zeroes its output)."""
+        furuta_ros.launcher_tie.on_launcher_death; like the driver, it first zeroes its output)."""
         self._held_u = 0.0
         self._held_stamp_ns = None
 

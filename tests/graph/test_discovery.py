@@ -18,7 +18,7 @@ def test_a_writer_need_not_match_the_monitors_own_subscription() -> None:
     from sensor_msgs.msg import JointState
 
     from furuta_bringup.graph import Monitor, NodeReport
-    from furuta_control.node_support import CONTROL_QOS
+    from furuta_ros.qos import CONTROL_QOS
 
     context = rclpy.Context()
     rclpy.init(context=context, args=['test_discovery'])

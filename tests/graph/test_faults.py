@@ -136,7 +136,8 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from furuta_control.node_support import CONTROL_QOS, make_executor
+    from furuta_ros.main import make_executor
+    from furuta_ros.qos import CONTROL_QOS
 
     bag = tmp_path / 'bag'
     events: dict[str, Any] = {}

@@ -25,14 +25,10 @@ from rclpy.executors import SingleThreadedExecutor
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.bench import BoardEmulator
-from furuta_control.node_support import (
-    CONTROL_QOS,
-    LAUNCHER_FD_ENV,
-    JointSample,
-    dds_segments,
-    joint_state_subscription,
-    remove_dds_segments,
-)
+from furuta_ros.cdr import JointSample
+from furuta_ros.joint_state import joint_state_subscription
+from furuta_ros.launcher_tie import LAUNCHER_FD_ENV, dds_segments, remove_dds_segments
+from furuta_ros.qos import CONTROL_QOS
 
 pytestmark = pytest.mark.graph
 

@@ -135,7 +135,8 @@ class Observer:
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
 
-        from furuta_control.node_support import CONTROL_QOS, make_executor
+        from furuta_ros.main import make_executor
+        from furuta_ros.qos import CONTROL_QOS
 
         self.context = rclpy.Context()
         rclpy.init(context=self.context, args=['test_driver'])
@@ -589,7 +590,7 @@ def test_calibration_of_joint_states_matches_the_emulated_rig(tmp_path: Path) ->
         received: list[int] = []       # wall time (ns) each sample arrived here
         from sensor_msgs.msg import JointState
 
-        from furuta_control.node_support import CONTROL_QOS
+        from furuta_ros.qos import CONTROL_QOS
 
         def on_sample(msg: Any) -> None:
             received.append(time.time_ns())
@@ -624,8 +625,8 @@ def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> 
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from furuta_control.node_support import ns_to_stamp
     from furuta_hw.driver_node import DriverNode
+    from furuta_ros.stamps import ns_to_stamp
 
     with processes() as procs:
         link = start_emulator(procs, tmp_path, '--initial-theta', '0.05')

@@ -1,5 +1,5 @@
 """The driver node whose launcher has gone: 0 V with the amplifier off on the wire, then the
-process leaves at once (node_support.on_launcher_death). Real processes: the board
+process leaves at once (furuta_ros.launcher_tie.on_launcher_death). Real processes: the board
 emulator and the driver node; this test process is the launcher (it holds the pipe)."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import sys
 import time
 from pathlib import Path
 
-from furuta_control.node_support import LAUNCHER_FD_ENV
+from furuta_ros.launcher_tie import LAUNCHER_FD_ENV
 
 from .test_driver import (
     PAPER,

@@ -13,12 +13,8 @@ from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from furuta_control.node_support import (
-    JointSample,
-    JointStateWriter,
-    as_sample,
-    decode_joint_state,
-)
+from furuta_ros.cdr import JointSample, as_sample, decode_joint_state
+from furuta_ros.joint_state import JointStateWriter
 
 _finite = st.floats(allow_nan=False)
 
@@ -115,9 +111,9 @@ def test_one_decoder_for_nodes_and_bags_names_and_strictness() -> None:
     from rosbags.typesys import Stores, get_typestore
 
     from furuta_bringup import bagio
-    from furuta_control import cdr
+    from furuta_ros import cdr
 
-    assert decode_joint_state is cdr.decode_joint_state        # node_support's is cdr's
+    assert decode_joint_state is cdr.decode_joint_state        # the loop nodes' is cdr's
     ts = get_typestore(Stores.ROS2_JAZZY)
     m = ts.types
 
@@ -163,10 +159,10 @@ def test_the_decoder_the_writer_and_the_bag_reader_load_without_rclpy() -> None:
     import subprocess
     import sys
 
-    code = ('import sys, furuta_control.cdr, furuta_bringup.bagwriter, furuta_bringup.bagio; '
+    code = ('import sys, furuta_ros.cdr, furuta_bringup.bagwriter, furuta_bringup.bagio; '
             'print(sorted(m for m in sys.modules if m.split(".")[0] in '
-            '("rclpy", "furuta_control") and m != "furuta_control.cdr" '
-            'and m != "furuta_control"))')
+            '("rclpy", "furuta_control") or m in ("furuta_ros.parameters", '
+            '"furuta_ros.main", "furuta_ros.joint_state")))')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                          check=True, timeout=120).stdout.strip()
-    assert out == '[]'          # neither rclpy nor node_support came with them
+    assert out == '[]'          # neither rclpy nor the rclpy layer came with them

@@ -15,12 +15,12 @@ from std_srvs.srv import Trigger
 
 from furuta_bringup.recorder_node import RecorderNode
 from furuta_control.controller_node import ControllerNode
-from furuta_control.node_support import CONTROL_QOS
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_core.params import resolve
 from furuta_core.rig import RigSimulation
 from furuta_core.sensors import bounds_as_params, reading_bounds
 from furuta_friction.compensator_node import FrictionCompensatorNode
+from furuta_ros.qos import CONTROL_QOS
 from furuta_sim.simulator_node import SimulatorNode
 
 from .conftest import Harness

@@ -9,7 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
 from furuta_bringup.graph import Monitor
-from furuta_control.node_support import OK, RUN_TOKEN_ENV, Diagnostics
+from furuta_ros.diagnostics import OK, RUN_TOKEN_ENV, Diagnostics
 
 from .conftest import Harness
 

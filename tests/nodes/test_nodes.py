@@ -13,7 +13,6 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from furuta_control.controller_node import ControllerNode
-from furuta_control.node_support import CLOCK_QOS, CONTROL_QOS, ns_to_stamp, stamp_to_ns
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_core.compensators import compensator_from_params
 from furuta_core.design import gain_from_params
@@ -21,6 +20,8 @@ from furuta_core.filters import ThetaFilter
 from furuta_core.loop import actuator_command, linear_control
 from furuta_core.params import resolve
 from furuta_friction.compensator_node import FrictionCompensatorNode
+from furuta_ros.qos import CLOCK_QOS, CONTROL_QOS
+from furuta_ros.stamps import ns_to_stamp, stamp_to_ns
 
 from .conftest import Harness
 

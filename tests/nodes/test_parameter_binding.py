@@ -12,9 +12,9 @@ rclpy = pytest.importorskip('rclpy')
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 
-from furuta_control.node_support import ParameterBinding  # noqa: E402
 from furuta_core.errors import ParameterError  # noqa: E402
 from furuta_core.params import ParamValue, get_float  # noqa: E402
+from furuta_ros.parameters import ParameterBinding  # noqa: E402
 
 
 class _Probe(Node):

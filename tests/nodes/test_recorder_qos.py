@@ -20,7 +20,8 @@ from furuta_bringup import analyze
 from furuta_bringup.bagio import load_run
 from furuta_bringup.bagwriter import ROS_DISTRO
 from furuta_bringup.recorder_node import RecorderNode
-from furuta_control.node_support import CONTROL_QOS, RELIABLE_CONTROL_QOS, ns_to_stamp
+from furuta_ros.qos import CONTROL_QOS, RELIABLE_CONTROL_QOS
+from furuta_ros.stamps import ns_to_stamp
 
 from .conftest import Harness
 

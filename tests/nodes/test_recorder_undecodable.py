@@ -10,7 +10,8 @@ from sensor_msgs.msg import JointState
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.recorder_node import RecorderNode
-from furuta_control.node_support import CONTROL_QOS, ns_to_stamp
+from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.stamps import ns_to_stamp
 
 from .conftest import Harness
 

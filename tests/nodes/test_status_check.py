@@ -6,7 +6,7 @@ from __future__ import annotations
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 
 from furuta_bringup.bagio import DiagStatus, _mark_authentic
-from furuta_control.node_support import (
+from furuta_ros.diagnostics import (
     MAC_TAG_LENGTH,
     STATUS_MAC_KEY,
     STATUS_SEQ_KEY,

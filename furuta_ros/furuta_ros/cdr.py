@@ -1,12 +1,12 @@
 """sensor_msgs/JointState from its CDR bytes: the one decoder of the stack (no rclpy).
 
-The loop nodes decode what their raw subscriptions deliver (node_support's
-``joint_state_subscription``), the recorder checks what it stores, and the bag reader
-(furuta_bringup.bagio) reads the recorded loop topics, all with
-:func:`decode_joint_state`. It imports no ROS, so ``furuta analyze`` and other tools load
-it without rclpy. It lives beside node_support (the ROS support layer it belongs to and
-moves with) rather than in furuta_bringup: node_support's users (simulator, driver,
-compensator) must not depend on the bringup package.
+The loop nodes decode what their raw subscriptions deliver
+(:func:`furuta_ros.joint_state.joint_state_subscription`), the recorder checks what it
+stores, and the bag reader (furuta_bringup.bagio) reads the recorded loop topics, all with
+:func:`decode_joint_state`. It imports no ROS (nor does ``furuta_ros/__init__``), so
+``furuta analyze`` and other tools load it without rclpy; it is part of furuta_ros, not
+furuta_bringup, because the simulator, driver and compensator use it and must not depend on
+the bringup package.
 """
 
 from __future__ import annotations

@@ -21,8 +21,6 @@ from furuta_bringup.bagio import (
     CLOCK_TYPE,
     DIAGNOSTICS_TYPE,
     JOINT_STATE,
-    JOINTS,
-    LOOP_TOPICS,
     RUN_INFO_KEY,
     RUN_INFO_TOPIC,
     STORAGES,
@@ -32,6 +30,7 @@ from furuta_bringup.bagio import (
     _typestore,
     project_version,
 )
+from furuta_core.contract import JOINTS, LOOP_TOPICS
 
 
 def _qos(reliable: bool, depth: int, transient: bool = False) -> Any:

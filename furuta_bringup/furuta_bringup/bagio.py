@@ -57,6 +57,7 @@ RUN_INFO_TOPIC = 'furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
 STATUS_CHECK_KEY = 'furuta.status_check'         # recorder_node.STATUS_CHECK_KEY
+NODE_PARAMETERS_KEY = 'furuta.node_parameters'   # recorder_node.NODE_PARAMETERS_KEY
 STATUS_MAC_KEY = 'run.mac'                       # furuta_ros.diagnostics.STATUS_MAC_KEY
 MAC_TAG_LENGTH = 16                              # furuta_ros.diagnostics.MAC_TAG_LENGTH
 #: What ``load_run`` needs by default: the Table 1 signals.
@@ -129,6 +130,11 @@ class RunData:
     undecodable: dict[str, int] = field(default_factory=dict)  # topic -> messages skipped
     #: the recorder's verdicts on /diagnostics (STATUS_CHECK_KEY), None if it made none
     status_check: dict[str, Any] | None = None
+    #: node -> {parameter: value} the run used: what each node reported when the recorder
+    #: asked (NODE_PARAMETERS_KEY), over run_info's (what the launcher meant to give)
+    parameters: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: changes the nodes announced during the run: {stamp_ns, node, name, value}
+    parameter_changes: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def samples(self) -> int:
@@ -408,7 +414,10 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
         else:
             mode = None
             unknowns.append('mode not recorded (no /clock: realtime or unknown)')
-    period_ns = _period_ns(run_info, arrays, unknowns)
+    reported = _summary(meta, NODE_PARAMETERS_KEY)
+    parameters = _parameters(run_info, reported, unknowns)
+    period_ns = _period_ns({'parameters': parameters} if parameters else run_info, arrays,
+                           unknowns)
     drops = {f'{ns}/{name}': stamp_gaps(stamps, period_ns)
              for name, (stamps, _, _, _) in arrays.items()}
     loop_names = [n for n in ('state', 'linear_control', 'friction_estimate', 'command')
@@ -419,12 +428,14 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
             unknowns.append(f'{ns}/{name} is not in the bag: its signals are NaN')
 
     compensator = None
-    if run_info:
+    reported_method = (parameters.get('friction_compensator') or {}).get('method')
+    if isinstance(reported_method, str) and reported and 'friction_compensator' in (
+            reported.get('at_start') or {}):
+        compensator = reported_method
+    elif run_info:
         comp = run_info.get('compensator')
         if comp is None:
-            params = run_info.get('parameters') or {}
-            comp = (params.get('friction_compensator') or {}).get('method') \
-                if isinstance(params, Mapping) else None
+            comp = (parameters.get('friction_compensator') or {}).get('method')
         compensator = str(comp) if comp is not None else None
     if compensator is None and run_info is not None:
         unknowns.append('run_info names no compensator')
@@ -445,7 +456,44 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
         period_ns=period_ns, drops=drops, dropped=dropped, diagnostics=diagnostics,
         run_info=run_info, mode=mode, compensator=compensator, unknowns=unknowns,
         recorder_summary=_summary(meta), undecodable=undecodable,
-        status_check=_mark_authentic(diagnostics, _summary(meta, STATUS_CHECK_KEY)))
+        status_check=_mark_authentic(diagnostics, _summary(meta, STATUS_CHECK_KEY)),
+        parameters=parameters,
+        parameter_changes=[c for c in (reported or {}).get('changes') or []
+                           if isinstance(c, dict)])
+
+
+#: at most this many disagreements between run_info and the nodes are listed
+MAX_DISAGREEMENTS = 10
+
+
+def _parameters(run_info: Mapping[str, Any] | None, reported: Mapping[str, Any] | None,
+                unknowns: list[str]) -> dict[str, dict[str, Any]]:
+    """Every node's parameters: run_info's, with what each node reported over them; a
+    reported value that differs from run_info's is noted (the node's is the truth)."""
+    meant = (run_info or {}).get('parameters')
+    out: dict[str, dict[str, Any]] = {
+        str(n): dict(v) for n, v in (meant.items() if isinstance(meant, Mapping) else ())
+        if isinstance(v, Mapping)}
+    at_start = (reported or {}).get('at_start')
+    if not isinstance(at_start, Mapping):
+        return out
+    differ = []
+    for node, values in at_start.items():
+        if not isinstance(values, Mapping):
+            continue
+        mine = out.setdefault(str(node), {})
+        for name, value in values.items():
+            if name in mine and mine[name] != value:
+                differ.append(f'{node}.{name}: reported {value!r}, run_info {mine[name]!r}')
+            mine[name] = value
+    if differ:
+        unknowns.append("the nodes ran with other values than run_info says (the nodes' "
+                        'are used): ' + '; '.join(differ[:MAX_DISAGREEMENTS])
+                        + (f' and {len(differ) - MAX_DISAGREEMENTS} more'
+                           if len(differ) > MAX_DISAGREEMENTS else ''))
+    for node in (reported or {}).get('unanswered') or ():
+        unknowns.append(f"{node} did not report its parameters: run_info's are used")
+    return out
 
 
 def _mark_authentic(statuses: list[DiagStatus], check: dict[str, Any] | None

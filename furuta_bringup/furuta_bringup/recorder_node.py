@@ -47,6 +47,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from furuta_bringup.bagwriter import BagWriter
+from furuta_bringup.reported_parameters import LOOP_NODES, ReportedParameters
 from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
@@ -65,6 +66,8 @@ RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
 #: the recorder's verdict on every /diagnostics status (furuta_ros.diagnostics.StatusCheck.summary)
 STATUS_CHECK_KEY = 'furuta.status_check'
+#: what the run's nodes report as their parameters (furuta_bringup.reported_parameters)
+NODE_PARAMETERS_KEY = 'furuta.node_parameters'
 #: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
 MAX_STATUSES_CHECKED = 64
 
@@ -90,6 +93,18 @@ _STAMP = struct.Struct('<iI')     # Header.stamp right after the 4-byte CDR enca
 
 class RecorderError(FurutaError):
     """The bag cannot be opened or written."""
+
+
+def _run_nodes(run_info: str) -> list[str]:
+    """The nodes whose parameters the bag stores: those run_info names (the run's), else
+    the loop's (a recorder started by hand)."""
+    try:
+        params = json.loads(run_info).get('parameters') if run_info else None
+    except (json.JSONDecodeError, AttributeError):
+        params = None
+    if isinstance(params, dict) and params:
+        return [str(n) for n in params if n not in ('recorder', 'viewer')]
+    return list(LOOP_NODES)
 
 
 class TopicTally:
@@ -220,6 +235,8 @@ class RecorderNode(Node):
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
         self._record('/clock', Clock, LOOP_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
+        self.reported = ReportedParameters(self, _run_nodes(get_str(values, 'run_info')),
+                                           self._guard)
         self._diag = Diagnostics(
             self, self._guard.report(self._report),
             realtime=apply_realtime_options(self, self._params.values))
@@ -331,6 +348,7 @@ class RecorderNode(Node):
                        for name, t in self.tallies.items()}
             writer.set_custom_data(SUMMARY_KEY, json.dumps(summary))
             writer.set_custom_data(STATUS_CHECK_KEY, json.dumps(self.status_check.summary()))
+            writer.set_custom_data(NODE_PARAMETERS_KEY, json.dumps(self.reported.summary()))
             writer.close()
             text = f'bag closed: {self.path} ({self.written} messages, {self.gaps()} sample gaps)'
             if self.context.ok():

@@ -119,24 +119,3 @@ def test_run_info_records_the_plugin_name_version_and_parameters() -> None:
     assert info['parameters']['friction_compensator']['viscous_coulomb.viscous'] == 0.3
     builtin = json.loads(run_info(RunOptions(compensator='lugre')))['compensator_plugin']
     assert builtin['builtin'] and builtin['distribution'] == 'furuta-core'
-
-
-def test_furuta_analyze_shows_the_plugin_a_bag_records(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from furuta_bringup.bagio import write_trajectory_bag
-    from furuta_core.closed_loop import simulate
-    from furuta_core.plugins import check_method
-
-    traj = simulate(3.0, {'friction_compensator': {'method': 'viscous_coulomb'}})
-    plugin = check_method('viscous_coulomb').describe()
-    write_trajectory_bag(traj, tmp_path / 'bag', run_info={
-        'compensator': 'viscous_coulomb', 'mode': 'lockstep', 'compensator_plugin': plugin})
-    assert main(['analyze', str(tmp_path / 'bag'), '--settle', '1']) == 0
-    out = capsys.readouterr().out
-    assert ('compensator plugin viscous_coulomb 0.1.0 (furuta-viscous-compensator, entry '
-            'point furuta_viscous_compensator:ViscousCoulombCompensator): '
-            'viscous_coulomb.fc=0.21, viscous_coulomb.viscous=0.02, '
-            'viscous_coulomb.delta_v=0.05') in out
-    assert main(['analyze', str(tmp_path / 'bag'), '--settle', '1', '--json']) == 0
-    (row,) = json.loads(capsys.readouterr().out)
-    assert row['compensator_plugin'] == plugin

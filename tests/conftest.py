@@ -14,10 +14,17 @@ of them; subprocesses started by tests inherit them.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
+from pathlib import Path
 
+import pytest
 from hypothesis import settings
 
 from furuta_bringup.launcher import random_domain_id
+from furuta_core.plugins import Registry, refresh
+
+#: misbehaving compensator plugins, registered only by the test_plugins fixture
+PLUGIN_SITE = Path(__file__).resolve().parent / 'plugin_site'
 
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -27,3 +34,14 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(random_domain_id()))
 # cores are busy with other jobs a cheap example can take longer. Behaviour, not speed.
 settings.register_profile('furuta', deadline=None)
 settings.load_profile('furuta')
+
+
+@pytest.fixture
+def test_plugins(monkeypatch: pytest.MonkeyPatch) -> Iterator[Registry]:
+    """The misbehaving plugins of tests/plugin_site registered for this test only."""
+    monkeypatch.syspath_prepend(str(PLUGIN_SITE))
+    try:
+        yield refresh()
+    finally:
+        monkeypatch.undo()
+        refresh()

@@ -7,27 +7,13 @@ import json
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from furuta_bringup.cli import main
-from furuta_core.plugins import refresh
 
 SITE = Path(__file__).resolve().parent / 'plugin_site'
-
-
-@pytest.fixture
-def test_plugins(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """The misbehaving plugins of tests/plugin_site registered for this test only."""
-    monkeypatch.syspath_prepend(str(SITE))
-    try:
-        refresh()
-        yield
-    finally:
-        monkeypatch.undo()
-        refresh()
 
 
 def _refused(args: list[str], capsys: pytest.CaptureFixture[str]) -> str:

@@ -644,9 +644,10 @@ def params_yaml() -> str:
            '# the one place defaults come from, and this file only restates them.',
            "# Equation numbers are the paper's (shared/paper). Units: rad, rad/s, V, s."]
     out += block(ALL_NODES, shared)
+    plugin_prefixes = _plugin_prefixes()
     for node in NODE_SPECS:
         own = [s.name for s in NODE_SPECS[node] if s.name not in shared
-               and not s.name.startswith(_plugin_prefixes())]
+               and not s.name.startswith(plugin_prefixes)]
         if own:
             out += [''] + block(node, own)
     return '\n'.join(out) + '\n'

@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
-from collections.abc import Iterator
 from importlib import metadata
 from pathlib import Path
 
@@ -40,24 +39,13 @@ from furuta_core.plugins import (
     Registry,
     check_method,
     discover,
-    refresh,
     registry,
 )
 from furuta_core.supervisor import SupervisorState
 
-SITE = Path(__file__).resolve().parents[1] / 'plugin_site'
 EXAMPLE = 'viscous_coulomb'
 
 
-@pytest.fixture
-def test_plugins(monkeypatch: pytest.MonkeyPatch) -> Iterator[Registry]:
-    """The misbehaving plugins of tests/plugin_site registered for this test only."""
-    monkeypatch.syspath_prepend(str(SITE))
-    try:
-        yield refresh()
-    finally:
-        monkeypatch.undo()
-        refresh()
 
 
 def _build(method: str, **own: object) -> object:

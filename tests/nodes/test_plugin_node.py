@@ -4,8 +4,6 @@ descriptors, run-time switching, refusals, and containment of a plugin's failure
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,25 +13,15 @@ from furuta_core.compensators import ContainedCompensator, compensator_from_para
 from furuta_core.design import gain_from_params
 from furuta_core.loop import actuator_command
 from furuta_core.params import resolve
-from furuta_core.plugins import Registry, refresh
+from furuta_core.plugins import Registry
 from furuta_friction.compensator_node import FrictionCompensatorNode
 
 from .conftest import Harness
 from .test_nodes import PERIOD_NS, Wire, joint, past_grid
 
-SITE = Path(__file__).resolve().parents[1] / 'plugin_site'
 EXAMPLE = 'viscous_coulomb'
 
 
-@pytest.fixture
-def test_plugins(monkeypatch: pytest.MonkeyPatch) -> Iterator[Registry]:
-    """The misbehaving plugins of tests/plugin_site registered for this test only."""
-    monkeypatch.syspath_prepend(str(SITE))
-    try:
-        yield refresh()
-    finally:
-        monkeypatch.undo()
-        refresh()
 
 
 def _drive(harness: Harness, wire: Wire, n: int, seed: int = 1

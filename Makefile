@@ -1,7 +1,7 @@
 # Build and test entry points of the Furuta stack.
 #
 #   make setup      create .venv (python3 -m venv), install the pinned requirements, the
-#                   seven packages and the example compensator plugin (examples/) in editable
+#                   eight packages and the example compensator plugin (examples/) in editable
 #                   mode; a no-op while nothing it depends on changed
 #   make test       setup, then ruff, mypy (strict, every package) and pytest; fails if any fails
 #   make test-under-load
@@ -11,7 +11,7 @@
 #   make typecheck  mypy --strict on every package and the example plugin
 #   make pytest     pytest only (PYTEST_ARGS='-m slow -x' etc. to narrow)
 #   make demo       run the paper's experiment (.venv/bin/furuta paper)
-#   make colcon     colcon build of the seven packages into ./build, ./install, ./log
+#   make colcon     colcon build of the eight packages into ./build, ./install, ./log
 #   make lock       regenerate constraints.txt (the full resolved set) from requirements.txt
 #   make clean      remove build artefacts and caches (keeps .venv)
 #   make distclean  clean, and remove .venv
@@ -27,7 +27,8 @@ STAMP := $(VENV)/.setup.stamp
 LOCK := constraints.txt
 
 # colcon package roots: src/ holds the ROS-free core furuta_core.
-PKG_DIRS := src furuta_ros furuta_control furuta_sim furuta_friction furuta_hw furuta_bringup
+PKG_DIRS := src furuta_ros furuta_control furuta_sim furuta_friction furuta_hw furuta_bringup \
+	furuta_bench
 PKG_META := $(foreach d,$(PKG_DIRS),$(d)/setup.py $(d)/setup.cfg $(d)/package.xml)
 # Plugin packages installed beside them (not colcon packages: examples/ has COLCON_IGNORE);
 # the tests run the example compensator plugin through the graph (docs/compensators.md).

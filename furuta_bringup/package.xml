@@ -4,7 +4,7 @@
   <name>furuta_bringup</name>
   <version>0.1.0</version>
   <description>
-    Parameter files, launch-free bringup (furuta run), recorder node, composed graph and analysis/identification/benchmark commands.
+    Parameter files, launch-free bringup (furuta run), recorder node, composed graph and analysis/identification commands (furuta bench: furuta_bench).
   </description>
   <maintainer email="furuta@example.com">Furuta stack maintainers</maintainer>
   <license>Apache-2.0</license>

@@ -34,7 +34,6 @@ setup(
             'furuta = furuta_bringup.entry:furuta',
             'recorder = furuta_bringup.entry:recorder',
             'composed = furuta_bringup.entry:composed',
-            'relay_chain = furuta_bringup.entry:relay_chain',
             'viewer = furuta_bringup.entry:viewer',
         ],
     },

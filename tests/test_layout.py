@@ -4,7 +4,10 @@
    importlib calls with a literal name) and at run time (importing every module of the
    package in a fresh interpreter leaves rclpy out of sys.modules). The same for the
    driver's ROS-free core in `furuta_hw` (HW_CORE: the board session and what it uses).
-2. The seven packages build with colcon as a ROS 2 workspace would: `colcon build` over the
+2. `furuta_bringup` never imports `furuta_bench` at module level (ast: imports outside
+   function bodies): furuta_bench imports furuta_bringup, and ``furuta`` loads the harness
+   only inside the function that builds the ``bench`` command's options.
+3. The eight packages build with colcon as a ROS 2 workspace would: `colcon build` over the
    repository root finds exactly them, installs every executable under
    install/<pkg>/lib/<pkg>/ (where `ros2 run` looks), registers every package in the ament
    index, and an installed executable runs from the install tree.
@@ -36,6 +39,7 @@ PACKAGES = {
     'furuta_friction': 'furuta_friction',
     'furuta_hw': 'furuta_hw',
     'furuta_bringup': 'furuta_bringup',
+    'furuta_bench': 'furuta_bench',
 }
 
 #: package -> console scripts installed to lib/<pkg>/ (the setup.py entry points).
@@ -46,7 +50,8 @@ EXECUTABLES = {
     'furuta_sim': ['simulator'],
     'furuta_friction': ['friction_compensator'],
     'furuta_hw': ['driver', 'board_emulator'],
-    'furuta_bringup': ['furuta', 'recorder', 'composed', 'relay_chain', 'viewer'],
+    'furuta_bringup': ['furuta', 'recorder', 'composed', 'viewer'],
+    'furuta_bench': ['relay_chain'],
 }
 
 #: rclpy itself, and our ROS packages (they all import rclpy).
@@ -217,7 +222,62 @@ def test_hw_core_never_imports_rclpy_at_run_time(tmp_path: Path) -> None:
         f'importing the driver core loaded rclpy (or failed):\n{proc.stderr}')
 
 
-# --- 2. colcon workspace ---------------------------------------------------------------
+# --- 2. furuta_bringup does not import furuta_bench at module level -----------------------
+
+
+def module_level_imports(source: str, package: str) -> list[tuple[int, str]]:
+    """(line, module) of every import of ``package`` that runs when the module is imported:
+    anywhere but inside a function body (class bodies, ``if`` and ``try`` blocks run)."""
+    found: list[tuple[int, str]] = []
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            if isinstance(child, ast.Import):
+                names = [a.name for a in child.names]
+            elif isinstance(child, ast.ImportFrom) and child.level == 0:
+                names = [child.module or '']
+            else:
+                visit(child)
+                continue
+            found.extend((child.lineno, n) for n in names
+                         if n == package or n.startswith(package + '.'))
+
+    visit(ast.parse(source))
+    return found
+
+
+@pytest.mark.parametrize('source', [
+    'import furuta_bench',
+    'from furuta_bench.cli import run',
+    'try:\n    import furuta_bench.measure\nexcept ImportError:\n    pass',
+    'class C:\n    from furuta_bench import report',
+])
+def test_module_level_import_detector_catches(source: str) -> None:
+    assert module_level_imports(source, 'furuta_bench'), source
+
+
+@pytest.mark.parametrize('source', [
+    'def f():\n    from furuta_bench.cli import add_arguments',
+    'import furuta_benchmarks',
+    'from furuta_bringup import graph',
+])
+def test_module_level_import_detector_allows(source: str) -> None:
+    assert not module_level_imports(source, 'furuta_bench'), source
+
+
+def test_bringup_never_imports_the_bench_harness_at_module_level() -> None:
+    offenders = [
+        f'{path.relative_to(REPO)}:{line}: imports {module}'
+        for path in sorted((REPO / 'furuta_bringup' / 'furuta_bringup').rglob('*.py'))
+        for line, module in module_level_imports(path.read_text(), 'furuta_bench')
+    ]
+    assert not offenders, ('furuta_bench imports furuta_bringup; furuta_bringup may import it '
+                           'only inside a function:\n' + '\n'.join(offenders))
+
+
+# --- 3. colcon workspace ---------------------------------------------------------------
 
 
 def _colcon() -> str:
@@ -311,7 +371,7 @@ def test_ament_package_is_importable() -> None:
     import ament_package  # noqa: F401
 
 
-def test_colcon_finds_exactly_the_six_packages(workspace: Path) -> None:
+def test_colcon_finds_exactly_the_packages(workspace: Path) -> None:
     out = _run(
         [
             _colcon(),

@@ -2,9 +2,10 @@
 
 ``furuta --help``, ``params`` and every ``<command> --help`` answer without scipy,
 python-control, matplotlib or rclpy (seconds of imports on a busy machine; those modules
-are imported by the commands that use them). Asserted on the modules loaded, never on wall
-time. The entry modules every console script imports first use the standard library only,
-so their stop handling is in before any heavy import (docs/hand-started.md).
+are imported by the commands that use them), and without the benchmark harness
+(furuta_bench: for ``bench`` only). Asserted on the modules loaded, never on wall time.
+The entry modules every console script imports first use the standard library only, so
+their stop handling is in before any heavy import (docs/hand-started.md).
 """
 
 from __future__ import annotations
@@ -47,6 +48,8 @@ def test_light_commands_import_no_heavy_module(args: list[str]) -> None:
     code, modules = loaded_by(*args)
     assert code in (0, None)
     assert not modules & set(HEAVY), sorted(modules & set(HEAVY))
+    # the benchmark harness is furuta_bench's: loaded for `bench` only
+    assert ('furuta_bench' in modules) == (args[0] == 'bench'), args
 
 
 def test_the_probe_sees_heavy_imports() -> None:
@@ -58,13 +61,14 @@ def test_the_probe_sees_heavy_imports() -> None:
 
 @pytest.mark.parametrize('module', ['furuta_ros.entry', 'furuta_control.entry', 'furuta_sim.entry',
                                     'furuta_friction.entry', 'furuta_hw.entry',
-                                    'furuta_bringup.entry'])
+                                    'furuta_bringup.entry', 'furuta_bench.entry'])
 def test_entry_modules_import_only_the_standard_library(module: str) -> None:
     probe = (f'import sys; before = set(sys.modules); import {module}; '
              'print(" ".join(sorted({m.split(".")[0] for m in set(sys.modules) - before})))')
     done = subprocess.run([sys.executable, '-c', probe], capture_output=True, text=True,
                           timeout=120, check=True)
     new = set(done.stdout.split()) - {'furuta_ros', 'furuta_control', 'furuta_sim',
-                                      'furuta_friction', 'furuta_hw', 'furuta_bringup'}
+                                      'furuta_friction', 'furuta_hw', 'furuta_bringup',
+                                      'furuta_bench'}
     third_party = {m for m in new if m not in sys.stdlib_module_names}
     assert not third_party, sorted(third_party)

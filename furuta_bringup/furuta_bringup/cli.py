@@ -320,8 +320,12 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
 
 # --- parser -----------------------------------------------------------------------------
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argparse tree of every subcommand."""
+def build_parser(bench: bool = False) -> argparse.ArgumentParser:
+    """The argparse tree of every subcommand.
+
+    ``bench``: with the options of ``bench`` (furuta_bench's harness, imported only then);
+    without, ``bench`` is listed and takes no options.
+    """
     parser = argparse.ArgumentParser(prog='furuta', description=__doc__)
     sub = parser.add_subparsers(dest='command', required=True)
 
@@ -409,9 +413,13 @@ def build_parser() -> argparse.ArgumentParser:
                             'a rig; --lockstep: deterministic); --help for its options')
     p.set_defaults(func=None)   # main() hands everything after it to the emulator
 
-    from furuta_bringup import analyze, bench, identify_cli, paper, sweep_cli
+    from furuta_bringup import analyze, identify_cli, paper, sweep_cli
     analyze.add_parser(sub)
-    bench.add_parser(sub)
+    p = sub.add_parser('bench', help='measure the 1 kHz loop in realtime: latency, misses, '
+                       'drops, CPU, memory')
+    if bench:     # furuta_bench (which imports furuta_bringup) loads only for a bench command
+        from furuta_bench.cli import add_arguments
+        add_arguments(p)
     paper.add_parser(sub)
     identify_cli.add_parser(sub)
     sweep_cli.add_parser(sub)
@@ -424,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['board-emulator']:   # every option after it is the emulator's
         from furuta_hw.board_emulator import main as emulator_main
         return int(emulator_main(argv[1:]))
-    args = build_parser().parse_args(argv)
+    args = build_parser(bench=argv[:1] == ['bench']).parse_args(argv)
     from furuta_bringup.launcher import handle_stop_signals, interrupt_code
 
     handle_stop_signals()      # SIGTERM and SIGHUP stop a command as Ctrl-C does

@@ -25,11 +25,6 @@ def composed() -> int:
     return run_quietly('furuta_bringup.composed')
 
 
-def relay_chain() -> int:
-    """The ``relay_chain`` executable."""
-    return run_quietly('furuta_bringup.relay_chain')
-
-
 def viewer() -> int:
     """The ``viewer`` executable."""
     return run_quietly('furuta_bringup.viewer_node')

@@ -6,7 +6,11 @@ import math
 from pathlib import Path
 from types import SimpleNamespace
 
-from furuta_bringup import bench
+from furuta_bench.cli import run
+from furuta_bench.floors import floor_loop
+from furuta_bench.measure import _slope, lockstep_times
+from furuta_bench.report import check_budgets, machine, markdown_lines
+from furuta_bench.summary import drops_from, summarise
 from furuta_bringup.cli import build_parser
 from furuta_bringup.graph import NodeReport
 
@@ -35,7 +39,7 @@ def fake_result() -> SimpleNamespace:
 
 
 def test_floor_loop_counts_every_deadline() -> None:
-    floor = bench.floor_loop(0.2)
+    floor = floor_loop(0.2)
     assert floor['floor_wakeups'] == 200
     assert 0.0 <= floor['floor_p50_us'] <= floor['floor_p99_us'] <= floor['floor_max_us']
     assert 0.0 <= floor['floor_overrun_fraction'] < 1.0
@@ -44,7 +48,7 @@ def test_floor_loop_counts_every_deadline() -> None:
 def test_summary_of_one_configuration() -> None:
     floor = {'floor_p50_us': 50.0, 'floor_p99_us': 300.0, 'floor_p999_us': 900.0,
              'floor_max_us': 2000.0, 'floor_overrun_fraction': 0.002}
-    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    row = summarise('composed', 'events', True, fake_result(), floor, 1.0)
     assert row['miss_fraction'] == 25 / 10000
     assert row['overrun_fraction'] == 40 / 10000
     assert row['latency_p99_ratio'] == 3.0
@@ -64,10 +68,10 @@ def test_summary_of_one_configuration() -> None:
 
 def test_budgets_say_met_missed_or_not_measured() -> None:
     floor = {'floor_p99_us': 800.0, 'floor_overrun_fraction': 0.05}
-    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    row = summarise('composed', 'events', True, fake_result(), floor, 1.0)
     lockstep = [{'deploy': 'composed', 'executor': 'events', 'record': True, 'speed': 2.5,
                  'cpu_us_per_sample': 400.0, 'cpu_total_percent': 100.0}]
-    budgets = {(b['deploy'], b['key']): b for b in bench.check_budgets([row], lockstep)}
+    budgets = {(b['deploy'], b['key']): b for b in check_budgets([row], lockstep)}
     assert budgets['composed', 'latency_p99_us']['met'] is False
     assert '800' in budgets['composed', 'latency_p99_us']['note']
     assert budgets['composed', 'miss_fraction']['met'] is False
@@ -75,29 +79,29 @@ def test_budgets_say_met_missed_or_not_measured() -> None:
     assert budgets['processes', 'latency_p99_us']['met'] is None
     assert budgets['composed', 'cpu_ratio_to_chain']['met'] is None   # no chain was run
     row['cpu_ratio_to_chain'] = 1.4
-    budgets = {(b['deploy'], b['key']): b for b in bench.check_budgets([row], lockstep)}
+    budgets = {(b['deploy'], b['key']): b for b in check_budgets([row], lockstep)}
     assert budgets['composed', 'cpu_ratio_to_chain']['met'] is True
     assert budgets['composed', 'speed']['met'] is False
     assert '400 us' in budgets['composed', 'speed']['note']
 
 
 def test_memory_slope_and_lockstep_log(tmp_path: Path) -> None:
-    assert math.isclose(bench._slope([(0.0, 1.0), (10.0, 2.0), (20.0, 3.0)]), 0.1)
-    assert bench._slope([(0.0, 5.0)]) == 0.0
+    assert math.isclose(_slope([(0.0, 1.0), (10.0, 2.0), (20.0, 3.0)]), 0.1)
+    assert _slope([(0.0, 5.0)]) == 0.0
     log = tmp_path / 'simulator.log'
     log.write_text('[INFO] [1700000000.250000000] [simulator]: sampling started (lockstep)\n'
                    '[INFO] [1700000004.250000000] [simulator]: finished after 10000 samples\n')
-    assert bench.lockstep_times(log) == (1700000000.25, 1700000004.25)
-    assert bench.lockstep_times(tmp_path / 'none.log') is None
+    assert lockstep_times(log) == (1700000000.25, 1700000004.25)
+    assert lockstep_times(tmp_path / 'none.log') is None
 
 
 def test_command_line(capsys: object) -> None:
-    args = build_parser().parse_args(['bench', '--json', '--deploy', 'composed',
-                                      '--executor', 'both', '--duration', '5'])
+    args = build_parser(bench=True).parse_args(['bench', '--json', '--deploy', 'composed',
+                                                '--executor', 'both', '--duration', '5'])
     assert (args.deploy, args.executor, args.duration, args.floor) == (
         'composed', 'both', 5.0, 'concurrent')
-    args = build_parser().parse_args(['bench', '--driver', 'hw', '--duration', '1'])
-    assert bench.run(args) == 2      # too short to measure anything
+    args = build_parser(bench=True).parse_args(['bench', '--driver', 'hw', '--duration', '1'])
+    assert run(args) == 2      # too short to measure anything
 
 
 def test_controller_state_after_the_end_and_the_driver_summary() -> None:
@@ -105,16 +109,16 @@ def test_controller_state_after_the_end_and_the_driver_summary() -> None:
     floor = {'floor_p99_us': 300.0}
     # stale only after the simulator finished: no problem was recorded, the run was fine
     result.reports['controller'] = report('controller', 'fault', fault_reason='state stale')
-    row = bench.summarise('composed', 'events', True, result, floor, 1.0)
+    row = summarise('composed', 'events', True, result, floor, 1.0)
     assert row['controller_state'] == 'ran to the end' and 'fault_reason' not in row
     result.problems = ['controller fault: pendulum fell']
-    row = bench.summarise('composed', 'events', True, result, floor, 1.0)
+    row = summarise('composed', 'events', True, result, floor, 1.0)
     assert row['controller_state'] == 'fault' and row['fault_reason'] == 'state stale'
     # on the driver: its report, lost samples as the overruns, batched samples kept
     result.reports['driver'] = report('driver', 'running', samples=5000, misses=50,
                                       lost_samples=10, batched_samples=30,
                                       latency_p99_us=1200, dropped_commands=12)
-    row = bench.summarise('composed', 'events', True, result, floor, 1.0, driver='hw')
+    row = summarise('composed', 'events', True, result, floor, 1.0, driver='hw')
     assert (row['driver'], row['samples'], row['misses'], row['overruns']) == (
         'hw', 5000, 50, 10)
     assert row['batched_samples'] == 30 and row['latency_p99_ratio'] == 4.0
@@ -125,23 +129,23 @@ def test_drops_skip_values_that_are_not_counts() -> None:
     reports = {'controller': report('controller', dropped='many'),
                'theta_filter': report('theta_filter', dropped='nan'),
                'recorder': report('recorder', **{'/state.gaps': 'x', '/command.gaps': 3})}
-    assert bench.drops_from(reports) == {'command@recorder': 3}
+    assert drops_from(reports) == {'command@recorder': 3}
 
 
 def test_the_markdown_table_puts_the_graph_beside_its_floors_and_names_the_machine() -> None:
     floor = {'floor_p50_us': 50.0, 'floor_p99_us': 300.0, 'floor_p999_us': 900.0,
              'floor_max_us': 2000.0, 'floor_overrun_fraction': 0.002}
-    row = bench.summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    row = summarise('composed', 'events', True, fake_result(), floor, 1.0)
     row['chain'] = {'latency_p50_us': 120.0, 'latency_p99_us': 700.0, 'miss_fraction': 0.01,
                     'cpu_us_per_sample': 300.0}
     row['cpu_ratio_to_chain'] = 1.5
-    here = bench.machine()
+    here = machine()
     doc = {'duration_s': 10.0, 'compensator': 'lugre', 'record': True, 'realtime': False,
            'configurations': [row], 'machine': here, 'machine_end': here,
            'date': '2026-12-16 10:00 UTC', 'command': 'furuta bench --markdown',
            'lockstep': [{'deploy': 'composed', 'executor': 'events', 'speed': 2.5,
                          'cpu_us_per_sample': 400.0}]}
-    lines = bench.markdown_lines(doc)
+    lines = markdown_lines(doc)
     assert str(here['cpus']) in lines[0] and here['kernel'] in lines[0]
     assert '`furuta bench --markdown`' in lines[0]
     graph = next(line for line in lines if line.startswith('| composed, events'))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from furuta_bringup.bench import DRIVER_SETS, BoardEmulator
+from furuta_bench.measure import DRIVER_SETS, BoardEmulator
 from furuta_bringup.graph import GraphRun, RunOptions
 
 pytestmark = pytest.mark.graph

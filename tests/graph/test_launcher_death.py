@@ -23,8 +23,8 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 
+from furuta_bench.measure import BoardEmulator
 from furuta_bringup.bagio import load_run
-from furuta_bringup.bench import BoardEmulator
 from furuta_ros.cdr import JointSample
 from furuta_ros.joint_state import joint_state_subscription
 from furuta_ros.launcher_tie import LAUNCHER_FD_ENV, dds_segments, remove_dds_segments

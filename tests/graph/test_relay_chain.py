@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 from rosbags.highlevel import AnyReader
 
-from furuta_bringup.bench import CHAIN_KEYS
+from furuta_bench.relay_chain import run_chain
+from furuta_bench.summary import CHAIN_KEYS
 from furuta_bringup.graph import GraphRun, RunOptions
-from furuta_bringup.relay_chain import run_chain
 
 pytestmark = pytest.mark.graph
 

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pytest
 
+from furuta_bench.measure import RssSampler
+from furuta_bench.summary import drops_from
 from furuta_bringup.bagio import load_run
-from furuta_bringup.bench import RssSampler, drops_from
 from furuta_bringup.graph import GraphRun, RunOptions
 
 pytestmark = pytest.mark.load

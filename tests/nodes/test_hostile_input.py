@@ -299,7 +299,7 @@ def test_recorder_survives_a_raising_write(harness: Harness, tmp_path: Path,
 
 def test_driver_survives_a_raising_command_callback_and_commands_0(
         harness: Harness, tmp_path: Path, monkeypatch: Any) -> None:
-    from furuta_bringup.bench import BoardEmulator
+    from furuta_bench.measure import BoardEmulator
     from furuta_hw.driver_node import DriverNode
 
     emulator = BoardEmulator(tmp_path / 'board', ())

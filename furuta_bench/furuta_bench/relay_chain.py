@@ -13,7 +13,7 @@ The source measures what the simulator measures: latency (stamp t_k -> the comma
 t_k received), misses (that command arrived after t_k + h, or not before sample k + 1
 was due) and overruns (whole periods the timer slept through). What the graph costs above
 these figures is the graph's own work. ``furuta bench`` runs the chain beside every
-configuration (:func:`run_chain`); ``python -m furuta_bringup.relay_chain --help`` runs
+configuration (:func:`run_chain`); ``python -m furuta_bench.relay_chain --help`` runs
 one part by hand.
 """
 
@@ -252,7 +252,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
 
     try:
         for part in parts:
-            cmd = [sys.executable, '-m', 'furuta_bringup.relay_chain', '--part', part,
+            cmd = [sys.executable, '-m', 'furuta_bench.relay_chain', '--part', part,
                    '--duration', f'{duration:g}', '--executor', executor]
             if realtime:
                 cmd.append('--realtime')

@@ -226,7 +226,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress.end('ok' if result.ok else 'with problems (below)')
     print_summary(result, args.compensator, args.settle)
     _say_logs(graph)
-    _finish_bag(args.bag, result.bag_repaired)
+    _finish_bag(args.bag, result)
     for problem in result.problems:
         print(f'furuta run: {problem}', file=sys.stderr)
     if result.interrupted:
@@ -243,17 +243,26 @@ def _say_logs(graph: Any) -> None:
     print(f'node logs in {kept}{why}', file=sys.stderr)
 
 
-def _finish_bag(bag: str | None, repaired: int | None = None) -> None:
+def _finish_bag(bag: str | None, result: Any = None) -> None:
     """Say where the bag is; repair it first if its recorder could not close it.
 
-    ``repaired``: the messages the run already recovered into it (recorder killed, disk
-    full); otherwise a bag left without metadata (an interrupted start) is repaired here.
+    ``result``: the RunResult of a run that reached its end, which has repaired the bag
+    already (``bag_repaired``; why it could not is among its problems). Without one (the
+    start failed or was interrupted) the bag is repaired here.
     """
-    from furuta_bringup.launcher import repair_if_unclosed
+    from furuta_bringup.recorder_node import repair_if_unclosed
 
     if not bag:
         return
-    recovered = repaired if repaired is not None else repair_if_unclosed(bag)
+    if result is not None:
+        recovered = result.bag_repaired
+    else:
+        try:
+            recovered = repair_if_unclosed(bag)
+        except (FurutaError, OSError) as exc:
+            print(f'bag: {bag} (the recorder did not close it and it cannot be repaired: '
+                  f'{exc})')
+            return
     if recovered is None:
         print(f'bag: {bag}')
     else:

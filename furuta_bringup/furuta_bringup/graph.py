@@ -855,14 +855,15 @@ class GraphRun:
 
     def _repair_bag(self, problems: list[str]) -> int | None:
         """Make the run's bag readable if the recorder could not close it (killed, or its
-        disk full); the messages recovered, None if it needed nothing."""
-        from furuta_bringup.recorder_node import repair_bag
+        disk full); the messages recovered, None if it needed nothing or cannot be (why
+        goes into ``problems``)."""
+        from furuta_bringup.recorder_node import repair_if_unclosed
 
-        bag = Path(self.opts.bag) if self.opts.bag else None
-        if bag is None or not bag.is_dir() or (bag / 'metadata.yaml').exists():
+        bag = self.opts.bag
+        if not bag:
             return None
         try:
-            return repair_bag(bag)
+            return repair_if_unclosed(bag)
         except (FurutaError, OSError) as exc:
             problems.append(f'the bag {bag} was not closed and cannot be repaired: {exc}')
             return None

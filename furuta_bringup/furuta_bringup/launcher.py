@@ -23,7 +23,6 @@ import signal
 import sys
 import threading
 from collections.abc import Callable
-from pathlib import Path
 
 from furuta_core.errors import ParameterError
 
@@ -135,23 +134,6 @@ class LauncherTie:
             except OSError:
                 pass
         self.read_fd = self._write_fd = -1
-
-
-# --- the bag after a run ----------------------------------------------------------------
-
-def repair_if_unclosed(bag: str | Path) -> int | None:
-    """Repair an MCAP bag its recorder could not close (no metadata.yaml); None if closed.
-
-    Returns the messages recovered. A recorder that got SIGINT or SIGTERM closes its bag
-    itself; one that was killed (or SIGKILLed after the stop's grace period) leaves no
-    metadata.yaml, which the repair rebuilds from what reached the disk.
-    """
-    path = Path(bag)
-    if not path.is_dir() or (path / 'metadata.yaml').exists() or not any(path.glob('*.mcap')):
-        return None
-    from furuta_bringup.recorder_node import repair_bag
-
-    return repair_bag(path)
 
 
 def choose_domain(domain_id: int | None) -> int:

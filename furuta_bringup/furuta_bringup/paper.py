@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from furuta_bringup.launcher import Interrupted, repair_if_unclosed
+from furuta_bringup.launcher import Interrupted
 from furuta_bringup.package_files import config_file
 from furuta_core.analysis import DEFAULT_SETTLE, PAPER_TABLE1
 from furuta_core.errors import FurutaError, ParameterError
@@ -150,6 +150,7 @@ def run_paper(out: Path, duration: float, deploy: str, params: Sequence[str],
             with GraphRun(opts) as graph:
                 outcome = graph.run()
             if outcome.interrupted:      # stopped like Ctrl-C: keep what it recorded
+                from furuta_bringup.recorder_node import repair_if_unclosed
                 repair_if_unclosed(bag)
                 raise Interrupted(outcome.interrupted)
             if not outcome.ok:

@@ -394,6 +394,9 @@ def repair_bag(path: str | Path) -> int:
     if (bag / 'metadata.yaml').exists():
         return 0
     files = sorted(bag.glob('*.mcap'))
+    if not files and any(bag.glob('*.db3')):
+        raise RecorderError(f'{bag} is a SQLite3 bag: rosbags commits its messages only when '
+                            'it closes it, so none reached the disk')
     if not files:
         raise RecorderError(f'{bag} holds no metadata.yaml and no .mcap file to repair')
     typestore = get_typestore(Stores.ROS2_JAZZY)
@@ -406,6 +409,20 @@ def repair_bag(path: str | Path) -> int:
         shutil.rmtree(bag.with_name(bag.name + '.repairing'), ignore_errors=True)
         raise
     return count
+
+
+def repair_if_unclosed(path: str | Path) -> int | None:
+    """Repair a bag its recorder could not close; the messages recovered, None if closed.
+
+    rosbags writes metadata.yaml when it closes a bag, MCAP or SQLite3 alike: a bag folder
+    without one was not closed (the recorder killed, or its disk full) and goes to
+    :func:`repair_bag`. No folder: nothing was recorded, None. Raises RecorderError (or
+    OSError) if the bag cannot be repaired, a SQLite3 one among them.
+    """
+    bag = Path(path)
+    if not bag.is_dir() or (bag / 'metadata.yaml').exists():
+        return None
+    return repair_bag(bag)
 
 
 def _channel_qos(metadata: Mapping[str, str]) -> list[Qos]:

@@ -184,6 +184,37 @@ def test_repair_keeps_the_distro_and_the_qos_of_a_killed_bag(tmp_path: Path) -> 
             '/t0': QOS[:1], '/t1': QOS}
 
 
+@pytest.mark.parametrize('storage', [StoragePlugin.MCAP, StoragePlugin.SQLITE3],
+                         ids=['mcap', 'sqlite3'])
+def test_repair_if_unclosed_takes_a_bag_without_metadata_in_either_storage(
+        tmp_path: Path, storage: StoragePlugin) -> None:
+    """One condition for both storages: a bag folder without metadata.yaml was not closed.
+    MCAP is repaired; SQLite3 is refused with the reason (rosbags commits only on close)."""
+    from furuta_bringup.recorder_node import RecorderError, repair_if_unclosed
+
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    assert repair_if_unclosed(tmp_path / 'none') is None        # nothing was recorded
+    for name in ('closed', 'killed'):
+        writer = BagWriter(tmp_path / name, storage_plugin=storage)
+        writer.open()
+        conn = writer.add_connection('/t', 'sensor_msgs/msg/JointState', typestore=typestore)
+        for k in range(12_000):             # MCAP: one chunk on disk, one being filled
+            writer.write(conn, 1_000 + k, bytes(150))
+        if name == 'closed':
+            writer.close()
+        else:
+            writer.abort()                  # as SIGKILL: no metadata.yaml
+    assert repair_if_unclosed(tmp_path / 'closed') is None
+    killed = tmp_path / 'killed'
+    if storage == StoragePlugin.MCAP:
+        recovered = repair_if_unclosed(killed)
+        assert recovered is not None and 0 < recovered < 12_000
+        assert repair_if_unclosed(killed) is None               # closed by the repair
+    else:
+        with pytest.raises(RecorderError, match='SQLite3 bag'):
+            repair_if_unclosed(killed)
+
+
 def test_with_distro_replaces_the_one_line_or_rewrites_the_yaml() -> None:
     from furuta_bringup.bagwriter import with_distro
 

@@ -72,3 +72,32 @@ def test_entry_modules_import_only_the_standard_library(module: str) -> None:
                                       'furuta_bench'}
     third_party = {m for m in new if m not in sys.stdlib_module_names}
     assert not third_party, sorted(third_party)
+
+
+#: a probe's first lines: furuta_bench is not found, as in a workspace built without it
+HIDE_BENCH = """
+import sys
+
+class NoBench:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] == 'furuta_bench':
+            raise ModuleNotFoundError(f'No module named {name!r}', name=name)
+
+sys.meta_path.insert(0, NoBench())
+"""
+
+
+def test_bench_without_its_package_says_what_is_missing() -> None:
+    """A workspace without furuta_bench: `furuta bench` names the package, no traceback;
+    every other command is unaffected."""
+    probe = HIDE_BENCH + ('from furuta_bringup.cli import main\n'
+                          'raise SystemExit(main(sys.argv[1:]))\n')
+    done = subprocess.run([sys.executable, '-c', probe, 'bench', '--duration', '3'],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2, done.stderr
+    assert 'Traceback' not in done.stderr
+    assert 'furuta bench: the benchmark harness, package furuta_bench, is not installed' in (
+        done.stderr)
+    other = subprocess.run([sys.executable, '-c', probe, 'params'], capture_output=True,
+                           text=True, timeout=300)
+    assert other.returncode == 0, other.stderr

@@ -427,7 +427,14 @@ def build_parser(bench: bool = False) -> argparse.ArgumentParser:
     p = sub.add_parser('bench', help='measure the 1 kHz loop in realtime: latency, misses, '
                        'drops, CPU, memory')
     if bench:     # furuta_bench (which imports furuta_bringup) loads only for a bench command
-        from furuta_bench.cli import add_arguments
+        try:
+            from furuta_bench.cli import add_arguments
+        except ModuleNotFoundError as exc:
+            if exc.name != 'furuta_bench':
+                raise
+            raise CliError('the benchmark harness, package furuta_bench, is not installed '
+                           '(`make setup` installs it; in a colcon workspace, build '
+                           'furuta_bench too)') from None
         add_arguments(p)
     paper.add_parser(sub)
     identify_cli.add_parser(sub)
@@ -441,7 +448,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if argv[:1] == ['board-emulator']:   # every option after it is the emulator's
         from furuta_hw.board_emulator import main as emulator_main
         return int(emulator_main(argv[1:]))
-    args = build_parser(bench=argv[:1] == ['bench']).parse_args(argv)
+    try:
+        parser = build_parser(bench=argv[:1] == ['bench'])
+    except CliError as exc:
+        print(f'furuta {argv[0]}: {exc}', file=sys.stderr)
+        return 2
+    args = parser.parse_args(argv)
     from furuta_bringup.launcher import handle_stop_signals, interrupt_code
 
     handle_stop_signals()      # SIGTERM and SIGHUP stop a command as Ctrl-C does

@@ -34,6 +34,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
 from furuta_bringup.launcher import Interrupted, LauncherTie, signal_name
+from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
 from furuta_ros.cdr import JointSample
@@ -54,13 +55,14 @@ SIM_TIME_NODES = ('theta_filter', 'controller', 'friction_compensator')
 #: the live view (furuta run --foxglove): a process of the run, never waited for
 VIEWER = 'viewer'
 
-#: topic -> (publishers, subscribers) the loop needs before it may start
-LOOP_TOPICS = {
+#: loop topic (furuta_core.contract.LOOP_TOPICS) -> (publishers, subscribers) the loop
+#: needs before it may start; a recorder adds one subscriber to each
+LOOP_ENDPOINTS: dict[str, tuple[int, int]] = {
     'joint_states': (1, 1),
     'state': (1, 2),
     'linear_control': (1, 1),
-    'command': (1, 1),
     'friction_estimate': (1, 0),
+    'command': (1, 1),
     'ground_truth': (1, 0),
 }
 
@@ -433,7 +435,7 @@ class Monitor(Node):
     def unmatched(self, lockstep: bool, recording: bool, hardware: bool = False) -> list[str]:
         """Loop topics that do not yet have their publishers and subscribers."""
         missing = []
-        for topic, (pubs, subs) in LOOP_TOPICS.items():
+        for topic, (pubs, subs) in LOOP_ENDPOINTS.items():
             if hardware and topic == 'ground_truth':
                 continue
             subs += 1 if recording else 0

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from enum import StrEnum
 from typing import Any, Protocol
 
-from furuta_core.contract import DRIVE, authorises
+from furuta_core.contract import authorises
 from furuta_core.errors import InputError, ParameterError
 from furuta_core.loop import period_ns
 from furuta_core.params import ParamValue, get_bool, get_float, get_int, get_str
@@ -66,8 +66,6 @@ from .protocol import (
 )
 from .sample_clock import SampleClock
 
-#: The command authority (the supervisor state in ``header.frame_id``) that may drive.
-BALANCING = DRIVE
 #: the launcher died: at most this long (s) to get the 0 V frame written and sent
 LAUNCHER_DEATH_FLUSH_S = 0.02
 #: Samples kept for zeroing (averaged potentiometer codes) and stamp -> index lookups.

@@ -42,3 +42,11 @@ def test_a_writer_need_not_match_the_monitors_own_subscription() -> None:
         driver.destroy_node()
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_the_discovery_check_covers_every_loop_topic_of_the_contract() -> None:
+    from furuta_bringup.graph import LOOP_ENDPOINTS
+    from furuta_core.contract import LOOP_TOPICS
+
+    assert tuple(LOOP_ENDPOINTS) == LOOP_TOPICS
+    assert all(pubs == 1 for pubs, _subs in LOOP_ENDPOINTS.values())

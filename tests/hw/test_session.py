@@ -18,10 +18,11 @@ from typing import Any
 
 import pytest
 
+from furuta_core.contract import DRIVE
 from furuta_core.params import resolve
 from furuta_hw import protocol as p
 from furuta_hw.link import LinkLost
-from furuta_hw.session import BALANCING, OK, BoardSession, DriverConfig, LinkState, ZeroRefused
+from furuta_hw.session import OK, BoardSession, DriverConfig, LinkState, ZeroRefused
 
 H = 1_000_000            # ns, the sample period
 T0 = 1_000_000_000_000   # ns, board sample 0 on the test's clock
@@ -142,7 +143,7 @@ class Rig:
             self.session.step()
         return self.session.latest_stamp_ns
 
-    def command(self, u: float | None, authority: str = BALANCING,
+    def command(self, u: float | None, authority: str = DRIVE,
                 stamp: int | None = None) -> list[p.Command]:
         """What the session wrote for this command."""
         n = len(self.link.sent)
@@ -370,7 +371,7 @@ def test_stop_now_and_close_write_0_v_amplifier_off_then_ignore_commands(rig: Ri
     rig.session.close()
     assert is_stop(rig.link.sent[-1]) and not rig.link.is_open
     n = len(rig.link.sent)
-    rig.session.command(rig.session.latest_stamp_ns, [2.0], BALANCING)
+    rig.session.command(rig.session.latest_stamp_ns, [2.0], DRIVE)
     assert len(rig.link.sent) == n
     rig.session.close()                           # idempotent
 
@@ -497,7 +498,7 @@ def test_reader_and_executor_threads_keep_every_invariant() -> None:
             while not stop.is_set():
                 k += 1
                 session.command(session.latest_stamp_ns, [1.0],
-                                'waiting' if k % 50 == 0 else BALANCING)
+                                'waiting' if k % 50 == 0 else DRIVE)
                 calls[0] += 1
         except BaseException as exc:  # noqa: BLE001
             errors.append(exc)

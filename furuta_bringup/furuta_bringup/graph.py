@@ -38,7 +38,13 @@ from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
 from furuta_ros.cdr import JointSample
-from furuta_ros.diagnostics import RUN_TOKEN_ENV, STATUS_MAC_KEY, STATUS_SEQ_KEY, status_mac
+from furuta_ros.diagnostics import (
+    MATCHED_PUBLISHERS,
+    RUN_TOKEN_ENV,
+    STATUS_MAC_KEY,
+    STATUS_SEQ_KEY,
+    status_mac,
+)
 from furuta_ros.joint_state import joint_state_subscription
 from furuta_ros.launcher_tie import dds_segments, remove_dds_segments
 from furuta_ros.main import make_executor
@@ -446,6 +452,8 @@ class Monitor(Node):
                 missing.append(f'{name} ({have_p}/{pubs} publishers, '
                                f'{have_s - own}/{subs} subscribers)')
         missing += self._unmatched_writers(hardware)
+        if recording:
+            missing += self._unmatched_recorder()
         clock = self.clock_topic
         if lockstep and self.count_subscribers(clock) < len(SIM_TIME_NODES):
             missing.append(f'{clock} ({self.count_subscribers(clock)}/'
@@ -484,6 +492,26 @@ class Monitor(Node):
                     if have is None or have < readers:
                         missing.append(f'{topic} ({node} has matched {value}/{readers} '
                                        'subscriptions)')
+        return missing
+
+    def _unmatched_recorder(self) -> list[str]:
+        """Loop topics whose recorder subscription has not matched every publisher yet.
+
+        Matching is one-sided: a writer may have matched the recorder's reader while that
+        reader has not matched the writer. Fast DDS drops what reaches a reader from a
+        writer it does not know, and a volatile reader that matches later starts after it:
+        a reliable bag then lacked sample 0 of one topic (issue 14).
+        """
+        report = self.reports.get('recorder')
+        if report is None:
+            return ['recorder (no diagnostics yet)']
+        missing = []
+        for topic in LOOP_TOPICS:
+            name = self.resolve_topic_name(topic)
+            writers = self.count_publishers(name)
+            have = count_value(report.values.get(name + MATCHED_PUBLISHERS))
+            if have is None or have < writers:
+                missing.append(f'{name} (recorder has matched {have}/{writers} publishers)')
         return missing
 
     def _loop_readers(self, topic: str) -> int:

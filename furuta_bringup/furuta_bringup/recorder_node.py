@@ -32,6 +32,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
 from rosbags.interfaces import (
     Connection,
     Qos,
@@ -53,11 +54,20 @@ from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
 from furuta_ros.cdr import decode_joint_state
-from furuta_ros.diagnostics import ERROR, OK, RUN_TOKEN_ENV, WARN, Diagnostics, StatusCheck
+from furuta_ros.diagnostics import (
+    ERROR,
+    MATCHED_PUBLISHERS,
+    OK,
+    RUN_TOKEN_ENV,
+    WARN,
+    Diagnostics,
+    StatusCheck,
+)
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.launcher_tie import on_launcher_death
 from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
+from furuta_ros.qos import RELIABLE_DEPTH
 from furuta_ros.realtime import apply_realtime_options
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
@@ -74,10 +84,13 @@ MAX_STATUSES_CHECKED = 64
 LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                       history=HistoryPolicy.KEEP_LAST, depth=1000)
 #: reliable_recording: what the publishers' writer history (furuta_ros.qos.RELIABLE_DEPTH)
-#: still holds is sent again until this reader has it; the deep reader queue takes the
-#: burst that follows a stall of this process.
+#: still holds is sent again until this reader has it. The reader queue is as deep as that
+#: history: Fast DDS keeps the samples that arrive after a lost one in it, undelivered, until
+#: the writer's next heartbeat (every 3 s by default) brings the repair, and a KEEP_LAST
+#: reader whose queue fills first gives the lost ones up. With depth 1000, a lockstep run
+#: under load lost 528 consecutive samples of one writer that way (issue 14).
 RELIABLE_LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
-                               history=HistoryPolicy.KEEP_LAST, depth=1000,
+                               history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
                                durability=DurabilityPolicy.VOLATILE)
 RELIABLE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                           history=HistoryPolicy.KEEP_LAST, depth=100,
@@ -220,6 +233,8 @@ class RecorderNode(Node):
         # the launcher died: the process leaves at once, the bag closed first
         on_launcher_death(self.close)
         self.tallies: dict[str, TopicTally] = {}
+        #: loop topic -> its subscription, whose matched publishers the diagnostics report
+        self._loop_subs: dict[str, Subscription] = {}
         #: recorded topic -> its type; its bag connection is added on its first message,
         #: when its publishers are known (rosbag2 stores their offered QoS per topic)
         self._types: dict[str, str] = {}
@@ -264,8 +279,10 @@ class RecorderNode(Node):
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
             incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
-        self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
-                                 event_callbacks=events)
+        sub = self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
+                                       event_callbacks=events)
+        if period:
+            self._loop_subs[name] = sub
 
     def _connect(self, name: str) -> Connection | None:
         """Add the bag connection of recorded topic ``name`` with the QoS its publishers
@@ -379,6 +396,8 @@ class RecorderNode(Node):
             values[f'{name}.undecodable'] = tally.undecodable
             if tally.period_ns:
                 values[f'{name}.gaps'] = tally.gaps
+        for name, sub in self._loop_subs.items():
+            values[f'{name}{MATCHED_PUBLISHERS}'] = sub.get_publisher_count()
         return level, state, values
 
 

@@ -141,6 +141,11 @@ class Diagnostics:
         self._pub.publish(msg)
 
 
+#: key suffix of a reader's matched publishers (the recorder's per loop topic): a writer's
+#: ``.matched`` is its own view, and a reader may match a writer later than the writer it
+#: (Fast DDS: a volatile reader then never gets what the writer sent before)
+MATCHED_PUBLISHERS = '.matched_publishers'
+
 #: publishers every node has, left out of the ``.matched`` counts
 _UNREPORTED = frozenset(('/rosout', '/parameter_events', '/diagnostics'))
 

@@ -105,22 +105,28 @@ class ReportedParameters:
                                                                   strict=True)}
             return
         # rclpy answers nothing at all if one parameter has no value (an empty array
-        # declared by type): ask for each one alone, that one is then None
-        values: dict[str, Any] = {}
-        for n in names:
-            request = GetParameters.Request()
-            request.names = [n]
-            self._clients[name][1].call_async(request).add_done_callback(
-                lambda f, n=n: self._on_one(name, names, values, n, f))
+        # declared by type): ask for each one alone, that one is then None. One request at
+        # a time: a service keeps the last 10 requests, and 27-40 sent at once lost some, so
+        # the node was never reported (unanswered in 15 of 16 lockstep runs under load)
+        self._ask_one(name, names, {})
+
+    def _ask_one(self, name: str, names: list[str], values: dict[str, Any]) -> None:
+        one = names[len(values)]
+        request = GetParameters.Request()
+        request.names = [one]
+        self._clients[name][1].call_async(request).add_done_callback(
+            lambda f: self._on_one(name, names, values, one, f))
 
     def _on_one(self, name: str, names: list[str], values: dict[str, Any], one: str,
                 future: Future) -> None:
         response = future.result()
         values[one] = plain(response.values[0]) if response is not None and response.values \
             else None
-        if len(values) == len(names):
-            self._asking.discard(name)
-            self.at_start[name] = {n: values[n] for n in names}
+        if len(values) < len(names):
+            self._ask_one(name, names, values)
+            return
+        self._asking.discard(name)
+        self.at_start[name] = {n: values[n] for n in names}
 
     def _on_event(self, event: ParameterEvent) -> None:
         name = self._full.get(event.node)

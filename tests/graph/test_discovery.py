@@ -50,3 +50,38 @@ def test_the_discovery_check_covers_every_loop_topic_of_the_contract() -> None:
 
     assert tuple(LOOP_ENDPOINTS) == LOOP_TOPICS
     assert all(pubs == 1 for pubs, _subs in LOOP_ENDPOINTS.values())
+
+
+def test_the_run_waits_until_the_recorder_has_matched_every_loop_publisher() -> None:
+    """Matching is one-sided: a writer that has matched the recorder's reader says nothing
+    of the reader, which drops what it gets before it matches the writer (a reliable bag
+    lacked sample 0 of /linear_control)."""
+    import rclpy
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from furuta_bringup.graph import Monitor, NodeReport
+    from furuta_core.contract import LOOP_TOPICS
+    from furuta_ros.qos import CONTROL_QOS
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['test_discovery'])
+    monitor = Monitor('', context, watch_loop=False)
+    controller = Node('controller_stand_in', context=context)
+    try:
+        controller.create_publisher(JointState, 'linear_control', CONTROL_QOS)
+        deadline = time.monotonic() + 30.0
+        while monitor.count_publishers('/linear_control') < 1:
+            assert time.monotonic() < deadline, 'the graph never showed the publisher'
+            time.sleep(0.05)
+        assert monitor._unmatched_recorder() == ['recorder (no diagnostics yet)']
+        matched = {f'/{t}.matched_publishers': '0' for t in LOOP_TOPICS}
+        monitor.reports['recorder'] = NodeReport('recorder', 0, 'recording', matched)
+        assert monitor._unmatched_recorder() == [
+            '/linear_control (recorder has matched 0/1 publishers)']
+        monitor.reports['recorder'].values['/linear_control.matched_publishers'] = '1'
+        assert monitor._unmatched_recorder() == []
+    finally:
+        controller.destroy_node()
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)

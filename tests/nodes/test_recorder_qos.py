@@ -115,3 +115,19 @@ def test_metadata_holds_distro_and_the_publishers_qos(harness: Harness, tmp_path
     assert run.topics['/state'] == ('sensor_msgs/msg/JointState', 5)
     assert run.run_info == {'a': 1}
     assert isinstance(analyze.analyze_run(run, None, 0.0, partial=True), dict)
+
+
+def test_the_recorder_reports_the_publishers_each_loop_reader_has_matched(
+        harness: Harness, tmp_path: Path) -> None:
+    # furuta run starts the loop only once these equal the graph's publishers: a writer that
+    # matched the recorder before the recorder matched it lost its first samples
+    recorder = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'bag'))])
+    assert recorder._report()[2]['/state.matched_publishers'] == 0
+    harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
+    assert harness.spin_until(
+        lambda: recorder._report()[2]['/state.matched_publishers'] == 1, timeout=30.0)
+    values = recorder._report()[2]
+    assert values['/command.matched_publishers'] == 0
+    assert '/clock.matched_publishers' not in values
+    recorder.close()

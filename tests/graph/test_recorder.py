@@ -20,6 +20,7 @@ import yaml
 from rosbags.highlevel import AnyReader
 
 from furuta_bringup.graph import BringupError, GraphRun, RunOptions, RunResult
+from furuta_bringup.recorder_node import NODE_PARAMETERS_KEY as NODE_PARAMETERS
 from furuta_bringup.recorder_node import SUMMARY_KEY as RECORDER_SUMMARY
 from furuta_bringup.recorder_node import repair_bag
 from furuta_core.closed_loop import ClosedLoop, resolve_all
@@ -308,6 +309,10 @@ def test_reliable_recording_loses_nothing_in_lockstep_under_load(
         assert summary[f'/{topic}']['messages'] >= n, topic
         stamps = read_topic(bag, f'/{topic}')
         assert [(s - EPOCH_NS) // 1_000_000 for s in sorted(stamps)] == list(range(n)), topic
+    # every node's parameters, also those that have one without a value (asked one by one)
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())
+    reported = json.loads(meta['rosbag2_bagfile_information']['custom_data'][NODE_PARAMETERS])
+    assert reported['unanswered'] == []
 
 
 def test_reliable_recorder_against_best_effort_publishers_fails_the_run(tmp_path: Path) -> None:

@@ -107,7 +107,7 @@ class ReportedParameters:
         # rclpy answers nothing at all if one parameter has no value (an empty array
         # declared by type): ask for each one alone, that one is then None. One request at
         # a time: a service keeps the last 10 requests, and 27-40 sent at once lost some, so
-        # the node was never reported (unanswered in 15 of 16 lockstep runs under load)
+        # the node was never reported (unanswered in 16 of 16 lockstep runs under load)
         self._ask_one(name, names, {})
 
     def _ask_one(self, name: str, names: list[str], values: dict[str, Any]) -> None:

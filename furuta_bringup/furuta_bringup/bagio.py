@@ -41,7 +41,7 @@ import yaml
 from numpy.typing import NDArray
 
 from furuta_core.analysis import StampGaps, align_to, loop_drops, stamp_gaps
-from furuta_core.contract import LOOP_TOPICS
+from furuta_core.contract import DRIVE, LOOP_TOPICS
 from furuta_core.errors import FurutaError
 from furuta_ros.cdr import decode_joint_state as _decode
 
@@ -143,8 +143,8 @@ class RunData:
 
     @property
     def balancing(self) -> NDArray[np.bool_]:
-        """Per sample: the supervisor state was 'balancing'."""
-        out: NDArray[np.bool_] = self.supervisor == 'balancing'
+        """Per sample: the supervisor state was the one that drives (contract.DRIVE)."""
+        out: NDArray[np.bool_] = self.supervisor == DRIVE
         return out
 
     @property

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from furuta_core.analysis import PAPER_TABLE1, RunStats, run_stats
+from furuta_core.contract import authorises
 from furuta_core.errors import FurutaError
 
 METHODS = ('none', 'coulomb', 'stiction', 'lugre', 'lugre_feedback')
@@ -286,7 +287,7 @@ def loop_arrays(result: Any) -> dict[str, Any]:
         'theta': np.array([state[s][1] for s in stamps]),
         'u_bar': np.array([control[s][0] for s in stamps]),
         'f_hat': np.array([estimate[s][0] for s in stamps]),
-        'balancing': np.array([sup.get(s) == 'balancing' for s in stamps]),
+        'balancing': np.array([authorises(sup.get(s, '')) for s in stamps]),
     }
 
 

@@ -20,7 +20,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -127,13 +127,23 @@ class Observer:
     The stand-in answers every joint_states sample with ``u`` V and ``frame_id = mode``,
     as the compensator does, until it has sent ``answer_limit`` commands (None: no limit):
     a lockstep board then waits for it (one sample per lockstep timeout).
+
+    ``services``: std_srvs/Trigger services to call (call_trigger), one client each for the
+    whole test, created here, before any can answer. A client created just before its call
+    can lose the answer: the EventsExecutor arms a new client's response callback on its
+    next spin, and rmw_fastrtps counts the unread responses before it enables the reader's
+    data_available listener, so a response that lands in between is never taken (seen
+    here: the driver ran the callback, the response sat in the client's reader, no
+    future completed; 2 of 3000 fresh clients, 0 of 3000 calls on one kept client).
     """
 
-    def __init__(self, fake_controller: bool = False, u: float = 0.0) -> None:
+    def __init__(self, fake_controller: bool = False, u: float = 0.0,
+                 services: Sequence[str] = ()) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
+        from std_srvs.srv import Trigger
 
         from furuta_ros.main import make_executor
         from furuta_ros.qos import CONTROL_QOS
@@ -158,6 +168,7 @@ class Observer:
                                       CONTROL_QOS)
         self._pub = (self.node.create_publisher(JointState, 'command', CONTROL_QOS)
                      if fake_controller else None)
+        self.clients = {name: self.node.create_client(Trigger, name) for name in services}
 
     def _on_diag(self, msg: Any) -> None:
         for s in msg.status:
@@ -722,16 +733,13 @@ def test_command_path_clamps_refuses_gates_estops_and_zeroes(tmp_path: Path) -> 
 
 
 def call_trigger(obs: Observer, service: str, timeout: float = 10.0) -> Any:
-    """Call a std_srvs/Trigger service from the observer; the response."""
+    """Call a std_srvs/Trigger service (one of the observer's ``services``); the response."""
     from std_srvs.srv import Trigger
-    client = obs.node.create_client(Trigger, service)
-    try:
-        obs.spin_until(client.service_is_ready, timeout, f'service {service}')
-        future = client.call_async(Trigger.Request())
-        obs.spin_until(future.done, timeout, f'the answer of {service}')
-        return future.result()
-    finally:
-        obs.node.destroy_client(client)
+    client = obs.clients[service]
+    obs.spin_until(client.service_is_ready, timeout, f'service {service}')
+    future = client.call_async(Trigger.Request())
+    obs.spin_until(future.done, timeout, f'the answer of {service}')
+    return future.result()
 
 
 #: The fault-path runs: a lockstep board (faults at a given sample after the release,
@@ -901,7 +909,8 @@ def test_lockstep_board_fault_latches_and_reset_waits_for_its_cause(tmp_path: Pa
     """BOARD_FAULT at sample 300 after the release, its cause lasting 2000 samples. The
     stand-in stops answering after 600 commands: the lockstep board then takes a sample per
     second, so the reset is asked while the cause is there, whatever the load."""
-    with processes() as procs, observer(fake_controller=True, u=U_STILL) as obs:
+    with processes() as procs, observer(fake_controller=True, u=U_STILL,
+                                        services=['/driver/reset']) as obs:
         obs.mode = 'balancing'
         link = lockstep_board(procs, tmp_path, '--fault-at', '0.3', '--fault-for', '2.0')
         driver = fault_driver(procs, tmp_path, link)

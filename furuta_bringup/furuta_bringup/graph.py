@@ -342,6 +342,10 @@ class NodeReport:
     values: dict[str, str] = field(default_factory=dict)
 
 
+#: Fast DDS's choice of builtin transports (Fast DDS >= 2.13), and the run's default
+TRANSPORTS_ENV = 'FASTDDS_BUILTIN_TRANSPORTS'
+DEFAULT_TRANSPORTS = 'UDPv4'
+
 #: the largest status the monitor reads: more values, or longer texts, are refused unread
 MAX_STATUS_VALUES = 512
 MAX_STATUS_TEXT = 4096
@@ -661,6 +665,11 @@ class GraphRun:
                                'pass --overwrite')
         tie = self._tie = self._tie or LauncherTie()
         env = {**tie.child_env(), RUN_TOKEN_ENV: self.token}
+        # UDP between the node processes unless the environment chooses: a process killed
+        # while its Fast DDS shared-memory listener holds its port's mutex (a plain
+        # process-shared mutex) leaves every writer to that port blocked in publish
+        # (docs/safety.md)
+        env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
         for name, module in targets.items():
             module = self.opts.modules.get(name, module)
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()

@@ -25,6 +25,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from furuta_bringup.bagio import load_run
 from furuta_bringup.bench import BoardEmulator
+from furuta_bringup.graph import TRANSPORTS_ENV
 from furuta_ros.cdr import JointSample
 from furuta_ros.joint_state import joint_state_subscription
 from furuta_ros.launcher_tie import LAUNCHER_FD_ENV, dds_segments, remove_dds_segments
@@ -154,15 +155,20 @@ class Launch:
 
 @pytest.fixture
 def launch(tmp_path: Path) -> Iterator[Callable[..., Launch]]:
-    """launch(*args) starts ``furuta run *args``; every run is stopped at the end."""
+    """launch(*args) starts ``furuta run *args``; every run is stopped at the end.
+
+    ``shm=True``: the nodes use Fast DDS's default transports, shared memory included (a run
+    uses UDP only unless the environment says otherwise), so that they own segments.
+    """
     runs: list[Launch] = []
 
-    def start(*args: str) -> Launch:
+    def start(*args: str, shm: bool = False) -> Launch:
         out = tmp_path / f'run{len(runs)}.out'
+        env = {**os.environ, TRANSPORTS_ENV: 'DEFAULT'} if shm else None
         with out.open('wb') as sink:
             # one process per node: every node's own tie to the launcher is what is tested
             popen = subprocess.Popen([str(FURUTA), 'run', '--deploy', 'processes', *args],
-                                     stdout=sink,
+                                     stdout=sink, env=env,
                                      stderr=subprocess.STDOUT, start_new_session=True)
         runs.append(Launch(popen, out))
         return runs[-1]
@@ -237,7 +243,7 @@ def test_sigkill_of_the_launcher_stops_every_node(launch: Callable[..., Launch],
     try:
         # lockstep: the loop balances (u != 0) however busy the machine is
         run: Launch = launch('--duration', '300', '--bag', str(bag),
-                             '--log-dir', str(tmp_path / 'logs'))
+                             '--log-dir', str(tmp_path / 'logs'), shm=True)
         nodes = run.wait_nodes(5)
         wait_for(lambda: bag_bytes(bag) > 2**20, STARTUP_S, 'the bag to hold a chunk')
         wait_for(lambda: any(u != 0.0 for _, u in truth.samples[-100:]), STARTUP_S,
@@ -382,7 +388,7 @@ def test_only_segments_whose_owner_has_gone_are_removed() -> None:
 
 def test_furuta_run_removes_the_segments_of_a_node_that_was_killed(
         launch: Callable[..., Launch], tmp_path: Path) -> None:
-    run: Launch = launch('--duration', '300', '--log-dir', str(tmp_path / 'logs'))
+    run: Launch = launch('--duration', '300', '--log-dir', str(tmp_path / 'logs'), shm=True)
     nodes = run.wait_nodes(4)
     sim_log = tmp_path / 'logs' / 'simulator.log'
     wait_for(lambda: 'sampling started' in sim_log.read_text(errors='replace'), STARTUP_S,

@@ -130,11 +130,12 @@ class Observer:
 
     ``services``: std_srvs/Trigger services to call (call_trigger), one client each for the
     whole test, created here, before any can answer. A client created just before its call
-    can lose the answer: the EventsExecutor arms a new client's response callback on its
-    next spin, and rmw_fastrtps counts the unread responses before it enables the reader's
-    data_available listener, so a response that lands in between is never taken (seen
-    here: the driver ran the callback, the response sat in the client's reader, no
-    future completed; 2 of 3000 fresh clients, 0 of 3000 calls on one kept client).
+    can lose the answer: rmw_fastrtps (Jazzy) enables a client's data_available listener
+    only when the EventsExecutor sets the client's response callback, and counts the
+    responses already there just before, so a response landing in between is never
+    announced nor taken (seen here: the driver ran the callback, the response sat in the
+    client's reader, no future completed; 2 of 3000 fresh clients, 0 of 3000 calls on one
+    kept client).
     """
 
     def __init__(self, fake_controller: bool = False, u: float = 0.0,

@@ -78,6 +78,16 @@ MONITOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST, depth=1000)
 
 
+#: s the graph must stay fully matched (every writer has matched every reader, the start
+#: service is there) before sampling starts: the nodes report a change of matches within
+#: 0.05 s (Diagnostics.MATCH_POLL_S), so this only rides out a reader that comes and goes
+MATCH_HOLD_S = 0.2
+
+#: s the end of a run waits at most for a last status from every node (they report at
+#: about 1 Hz), so the summary shows the final counts
+FINAL_REPORT_WAIT_S = 1.5
+
+
 class BringupError(RuntimeError):
     """The graph could not be started or did not run as asked."""
 
@@ -296,14 +306,15 @@ def check_compensator(opts: RunOptions) -> None:
     """A plugin compensator built once from this run's parameters, before anything starts:
     PluginError (one line naming it) if it is unknown, unusable or its from_params raises.
     The built-ins are checked by their nodes as before."""
-    import numpy as np
-
-    from furuta_core.design import gain_from_params
     from furuta_core.plugins import check_method
 
     plugin = check_method(opts.compensator)
     if plugin.builtin:
         return
+    import numpy as np
+
+    from furuta_core.design import gain_from_params
+
     values = resolved_parameters(opts)['friction_compensator']
     plugin.build(values, np.asarray(gain_from_params(values), dtype=float))
 
@@ -421,6 +432,14 @@ class Monitor(Node):
         self._last_seq[name] = seq
         self.reports[name] = NodeReport(name, status.level[0], status.message, values)
         return None
+
+    def sequence_numbers(self) -> dict[str, int]:
+        """The sequence number of each node's newest accepted status."""
+        return dict(self._last_seq)
+
+    def all_reported_since(self, seen: Mapping[str, int]) -> bool:
+        """Whether every node in ``seen`` has a newer status than its number there."""
+        return all(self._last_seq.get(name, 0) > seq for name, seq in seen.items())
 
     def watch_loop(self) -> None:
         """Subscribe to the loop signals (once)."""
@@ -808,7 +827,7 @@ class GraphRun:
             missing = monitor.unmatched(lockstep, bool(opts.bag), hardware)
             if not missing and (hardware or monitor.start_client.service_is_ready()):
                 matched_at = matched_at or time.monotonic()
-                if time.monotonic() - matched_at > 1.0:
+                if time.monotonic() - matched_at > MATCH_HOLD_S:
                     break
             else:
                 matched_at = None
@@ -855,9 +874,11 @@ class GraphRun:
                for n, p in self.procs.items() if n not in dead}
         rss = {n: process_rss_mb(p.pid) for n, p in self.procs.items() if n not in dead}
         # a last round of diagnostics so the summary shows final counts, and how the
-        # surviving nodes reacted to a death
-        final_wait = time.monotonic() + 1.5
-        while time.monotonic() < final_wait:
+        # surviving nodes reacted to a death: a status from every node that has reported,
+        # published after this moment (the period is 1 s)
+        reported = monitor.sequence_numbers()
+        final_wait = time.monotonic() + FINAL_REPORT_WAIT_S
+        while time.monotonic() < final_wait and not monitor.all_reported_since(reported):
             executor.spin_once(timeout_sec=0.05)
         codes = self.stop()
         bag_repaired = self._repair_bag(problems)

@@ -1,4 +1,5 @@
-"""/diagnostics at about 1 Hz, each status signed with the run's token.
+"""/diagnostics at about 1 Hz and on a change of matches, each status signed with the run's
+token.
 """
 
 from __future__ import annotations
@@ -99,12 +100,19 @@ class StatusCheck:
 
 
 class Diagnostics:
-    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock).
+    """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock), and
+    at once when a publisher's matched subscriptions change (checked every MATCH_POLL_S).
 
     Under ``furuta run`` (RUN_TOKEN_ENV set) each status carries a sequence number and the
     MAC of its content, so the launcher can tell its own nodes from anyone else on the
     domain: a copied status cannot be altered or replayed, and the token is never sent.
     """
+
+    #: s between looks at the matched counts: a run starts on them (``furuta run`` waits
+    #: until every writer has matched every reader), so a change is reported within this
+    #: time, not a whole period later. A look costs a few us; the report itself (its MAC,
+    #: the message) stays at the period, off the loop's thread most of the time.
+    MATCH_POLL_S = 0.05
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0, realtime: RealtimeReport | None = None) -> None:
@@ -116,8 +124,21 @@ class Diagnostics:
         self._name = node.get_fully_qualified_name()
         self._token = os.environ.get(RUN_TOKEN_ENV, '').encode()
         self._seq = 0
-        self._timer = node.create_timer(period, self.publish,
-                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._reported_matches: dict[str, int] = {}
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = node.create_timer(period, self.publish, clock=steady)
+        self._match_timer = node.create_timer(min(self.MATCH_POLL_S, period),
+                                              self._publish_if_matches_changed, clock=steady)
+
+    def _matches(self) -> dict[str, int]:
+        """``<topic>.matched``: the subscriptions each of the node's publishers has matched."""
+        return {f'{pub.topic_name}.matched': pub.get_subscription_count()
+                for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+
+    def _publish_if_matches_changed(self) -> None:
+        if self._matches() != self._reported_matches:
+            self.publish()
+            self._timer.reset()
 
     def publish(self) -> None:
         """Publish the current report now, with ``<topic>.matched`` per publisher."""
@@ -125,8 +146,7 @@ class Diagnostics:
         # the subscriptions each writer has matched (not the graph's view): a run starts
         # only once every writer has matched every reader, or a reliable recorder misses
         # the first samples of a writer that had not matched it yet
-        matched = {f'{pub.topic_name}.matched': pub.get_subscription_count()
-                   for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+        matched = self._reported_matches = self._matches()
         pairs = [(k, _fmt(v)) for k, v in {**values, **self._static, **matched}.items()]
         if self._token:
             self._seq += 1

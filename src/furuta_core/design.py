@@ -17,15 +17,17 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
 from numpy.polynomial import polynomial as npoly
 from numpy.typing import NDArray
 
 from .errors import ParameterError, SPRError, check_range
 from .model import LinearModel, linearization_max_rel_error
+
+if TYPE_CHECKING:
+    import control
 
 FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
@@ -65,10 +67,11 @@ def state_feedback_gain(model: LinearModel, omega1: float, zeta1: float, omega2:
                         zeta2: float) -> FloatArray:
     """Gain L (4,) of u_bar = -L x placing eig(A - B L) at the roots of (5).
 
-    Uses ``control.place``. For (nearly) repeated poles, which ``place`` refuses or places
-    inaccurately for a single input, it falls back to ``control.acker`` (the single-input
-    gain is unique, so both give the same L when both work). The result is verified: the
-    characteristic polynomial of A - B L must match (5).
+    Ackermann's formula (what ``control.acker`` computes; the single-input gain is
+    unique), in numpy: the controller and compensator nodes design L when they start, and
+    importing python-control costs them about 2 s of CPU on a small machine. Should it
+    miss, ``control.place`` is tried. The result is verified: the characteristic
+    polynomial of A - B L must match (5).
     """
     poles = closed_loop_poles_from_spec(omega1, zeta1, omega2, zeta2)
     a, b = model.A, model.B
@@ -81,15 +84,30 @@ def state_feedback_gain(model: LinearModel, omega1: float, zeta1: float, omega2:
         ok = np.all(np.isfinite(vec)) and np.all(np.abs(got - wanted) <= 1e-6 * scale)
         return vec if ok else None
 
-    try:
-        result = placed(control.place(a, b, poles))
-    except ValueError:
-        result = None
+    result = placed(ackermann_gain(a, b, wanted))
     if result is None:
-        result = placed(control.acker(a, b, poles))
+        import control
+
+        try:
+            result = placed(control.place(a, b, poles))
+        except ValueError:
+            result = None
     if result is None:
         raise ParameterError(f'pole placement failed for the poles {poles.tolist()} of (5)')
     return result
+
+
+def ackermann_gain(a: FloatArray, b: FloatArray, charpoly: FloatArray) -> FloatArray:
+    """Single-input gain L (n,) with det(sI - A + B L) = ``charpoly`` (descending, monic):
+    the last row of C^-1 p(A), C = [B, AB, ..., A^(n-1) B] (Ackermann's formula)."""
+    n = a.shape[0]
+    powers = [np.eye(n)]
+    for _ in range(n):
+        powers.append(a @ powers[-1])
+    controllability = np.column_stack([powers[k] @ b[:, 0] for k in range(n)])
+    p_of_a = sum(float(c) * powers[n - i] for i, c in enumerate(charpoly))
+    gain: FloatArray = np.linalg.solve(controllability, p_of_a)[-1, :]
+    return gain
 
 
 def _closed_loop(model: LinearModel, L: Sequence[float] | FloatArray) -> FloatArray:
@@ -127,6 +145,8 @@ def observer_transfer(model: LinearModel, L: Sequence[float] | FloatArray,
                       K: Sequence[float] | FloatArray, sigma0: float,
                       sigma1: float) -> control.TransferFunction:
     """G(s) = K (sI - A + B L)^{-1} B (sigma1 s + sigma0) of (14) as a TransferFunction."""
+    import control
+
     acl = _closed_loop(model, L)
     k_row = _vector('K', K).reshape(1, 4)
     plant = control.ss2tf(control.ss(acl, model.B, k_row, np.zeros((1, 1))))

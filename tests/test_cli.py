@@ -41,7 +41,8 @@ def test_design_with_a_parameter_file(tmp_path: object, capsys: pytest.CaptureFi
     from pathlib import Path
     f = Path(str(tmp_path)) / 'p.yaml'
     f.write_text('/**:\n  ros__parameters:\n    design:\n      omega1: 9.0\n')
-    assert main(['design', '--json', '--params', str(f)]) == 0
+    # the poles only: the coarsest box check (the robust figures are checked above)
+    assert main(['design', '--json', '--grid', '2', '--params', str(f)]) == 0
     out = json.loads(capsys.readouterr().out)
     magnitudes = sorted({round(abs(complex(re, im)), 6) for re, im in out['closed_loop_poles']})
     assert magnitudes == [5.0, 9.0]

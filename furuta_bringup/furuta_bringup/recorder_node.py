@@ -254,7 +254,8 @@ class RecorderNode(Node):
                                            self._guard)
         self._diag = Diagnostics(
             self, self._guard.report(self._report),
-            realtime=apply_realtime_options(self, self._params.values))
+            realtime=apply_realtime_options(self, self._params.values),
+            reader_matches=self._matched_publishers)
 
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)
@@ -396,9 +397,12 @@ class RecorderNode(Node):
             values[f'{name}.undecodable'] = tally.undecodable
             if tally.period_ns:
                 values[f'{name}.gaps'] = tally.gaps
-        for name, sub in self._loop_subs.items():
-            values[f'{name}{MATCHED_PUBLISHERS}'] = sub.get_publisher_count()
         return level, state, values
+
+    def _matched_publishers(self) -> dict[str, int]:
+        """Per loop topic, the publishers this recorder's reader has matched."""
+        return {f'{name}{MATCHED_PUBLISHERS}': sub.get_publisher_count()
+                for name, sub in self._loop_subs.items()}
 
 
 def repair_bag(path: str | Path) -> int:

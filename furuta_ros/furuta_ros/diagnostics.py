@@ -115,9 +115,13 @@ class Diagnostics:
     MATCH_POLL_S = 0.05
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
-                 period: float = 1.0, realtime: RealtimeReport | None = None) -> None:
+                 period: float = 1.0, realtime: RealtimeReport | None = None,
+                 reader_matches: Callable[[], Mapping[str, int]] | None = None) -> None:
+        """``reader_matches``: more match counts watched and reported like the
+        publishers' (the recorder's readers: ``<topic>`` + MATCHED_PUBLISHERS)."""
         self._node = node
         self._report = report
+        self._reader_matches = reader_matches
         # the process's realtime.* outcome, reported with every status
         self._static = realtime.diagnostics() if realtime is not None else {}
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
@@ -131,9 +135,13 @@ class Diagnostics:
                                               self._publish_if_matches_changed, clock=steady)
 
     def _matches(self) -> dict[str, int]:
-        """``<topic>.matched``: the subscriptions each of the node's publishers has matched."""
-        return {f'{pub.topic_name}.matched': pub.get_subscription_count()
-                for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+        """``<topic>.matched``: the subscriptions each of the node's publishers has matched,
+        and the ``reader_matches``."""
+        matches = {f'{pub.topic_name}.matched': pub.get_subscription_count()
+                   for pub in self._node.publishers if pub.topic_name not in _UNREPORTED}
+        if self._reader_matches is not None:
+            matches.update(self._reader_matches())
+        return matches
 
     def _publish_if_matches_changed(self) -> None:
         if self._matches() != self._reported_matches:

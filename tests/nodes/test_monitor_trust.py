@@ -80,3 +80,25 @@ def test_forged_replayed_and_altered_statuses_are_counted_not_read(
 def test_count_values_are_parsed_defensively(text: str | None, count: int | None) -> None:
     from furuta_bringup.graph import count_value
     assert count_value(text) == count
+
+
+def test_a_change_of_matches_is_reported_at_once_not_a_period_later(
+        harness: Harness, monkeypatch: pytest.MonkeyPatch) -> None:
+    """furuta run starts on the writers' ``.matched`` counts: a status goes out when they
+    change, though the period here is 100 s; none goes out while they stay."""
+    from std_msgs.msg import Empty
+
+    sim = Published(harness, monkeypatch, 'simulator')
+    sim.node.create_publisher(Empty, 'probe_topic', 1)
+    harness.spin_for(0.3)
+    before = len(sim.sent)       # the first look reports the counts it found
+    reader = harness.add(Node, node_name='probe_reader')
+    reader.create_subscription(Empty, 'probe_topic', lambda _m: None, 1)
+
+    def matched() -> bool:
+        return any(kv.key == '/probe_topic.matched' and kv.value == '1'
+                   for msg in sim.sent[before:] for kv in msg.status[0].values)
+    assert harness.spin_until(matched, timeout=30.0), [m.status[0].values for m in sim.sent]
+    sent = len(sim.sent)
+    harness.spin_for(0.5)
+    assert len(sim.sent) == sent      # unchanged counts: nothing until the period

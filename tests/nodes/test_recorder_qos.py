@@ -123,11 +123,11 @@ def test_the_recorder_reports_the_publishers_each_loop_reader_has_matched(
     # matched the recorder before the recorder matched it lost its first samples
     recorder = harness.add(RecorderNode, parameter_overrides=[
         Parameter('bag_path', value=str(tmp_path / 'bag'))])
-    assert recorder._report()[2]['/state.matched_publishers'] == 0
+    assert recorder._matched_publishers()['/state.matched_publishers'] == 0
     harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
     assert harness.spin_until(
-        lambda: recorder._report()[2]['/state.matched_publishers'] == 1, timeout=30.0)
-    values = recorder._report()[2]
+        lambda: recorder._matched_publishers()['/state.matched_publishers'] == 1, timeout=30.0)
+    values = recorder._matched_publishers()
     assert values['/command.matched_publishers'] == 0
     assert '/clock.matched_publishers' not in values
     recorder.close()

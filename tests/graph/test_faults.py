@@ -79,21 +79,28 @@ def no_nan_reached_the_actuator(bag: Path) -> None:
 
 @pytest.mark.parametrize('victim', ['controller', 'theta_filter', 'friction_compensator'])
 def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> None:
-    result, bag = run_and_kill(tmp_path, victim)
+    # reliable: the bag holds the commands the simulator got, the last one above all
+    result, bag = run_and_kill(tmp_path, victim, reliable_recording=True)
     assert victim in result.dead
     assert any(victim in p for p in result.problems), result.problems
     commands = read(bag, '/command')
     last_command = max(s for s, _ in commands)
+    sim = result.reports['simulator'].values
+    # a command the simulator got and the bag did not (the victim's writer died before
+    # its repair reached the recorder) may be newer than the bag's last: each one moves
+    # the bound by a period
+    unrecorded = max(0, int(sim['commands']) - len({s for s, _ in commands}))
+    print(f'{victim}: {unrecorded} commands the simulator got are not in the bag')
     truth = read(bag, '/ground_truth')
     # the simulator went on sampling after the death...
     after = [(s, m.effort[1]) for s, m in truth if s > last_command]
     assert len(after) > 200, 'the simulator did not run on after the death'
     # ...and its watchdog zeroed the held command within command_timeout (+1 sample)
-    late = [(s, u) for s, u in after if s > last_command + COMMAND_TIMEOUT_NS + PERIOD_NS]
+    bound = last_command + COMMAND_TIMEOUT_NS + (1 + unrecorded) * PERIOD_NS
+    late = [(s, u) for s, u in after if s > bound]
     assert late and all(u == 0.0 for _s, u in late), late[:5]
-    sim = result.reports['simulator'].values
     assert int(sim['watchdog_zeroed']) > 0
-    # the bag holds the run up to the death, and best effort lost nothing silently: every
+    # the bag holds the run up to the death, and the recording lost nothing silently: every
     # sample missing from /state between its first and last is one of the recorder's
     # counted gaps (a sample the realtime timer skipped, the filter never got, or the
     # recorder never got); every sample the simulator published in that range and the bag

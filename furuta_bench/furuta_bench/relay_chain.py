@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import threading
@@ -234,7 +235,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
     ``realtime``: each part with the preset of the node it stands for. CPU is every chain
     process's user + system time between the source's start and its report.
     """
-    from furuta_bringup.graph import process_cpu_seconds
+    from furuta_bringup.graph import DEFAULT_TRANSPORTS, TRANSPORTS_ENV, process_cpu_seconds
 
     parts = ['all'] if deploy == 'composed' else ['sink', *PARTS, 'source']
     procs: dict[str, subprocess.Popen[str]] = {}
@@ -250,6 +251,9 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
             elif line.startswith('{'):
                 done.set()
 
+    # the transport the graph's node processes use (GraphRun), or the floor is another's
+    env = {**os.environ}
+    env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
     try:
         for part in parts:
             cmd = [sys.executable, '-m', 'furuta_bench.relay_chain', '--part', part,
@@ -257,7 +261,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
             if realtime:
                 cmd.append('--realtime')
             procs[part] = subprocess.Popen(cmd, stdout=subprocess.PIPE,
-                                           stderr=subprocess.DEVNULL, text=True)
+                                           stderr=subprocess.DEVNULL, text=True, env=env)
         source = procs['all' if deploy == 'composed' else 'source']
         threading.Thread(target=read, args=(source.stdout,), daemon=True).start()
         if not started.wait(timeout):

@@ -49,3 +49,30 @@ def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path)
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts.get('/joint_states', 0) > 0 and counts.get('/command', 0) > 0
+
+
+@pytest.mark.parametrize('chosen', [None, 'DEFAULT'])
+def test_the_chain_uses_the_transport_of_the_graphs_node_processes(
+        chosen: str | None, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The floor talks over what GraphRun's processes talk over (UDP unless the
+    environment chooses), or the graph is compared with another transport."""
+    import furuta_bench.relay_chain as chain
+    from furuta_bringup.graph import DEFAULT_TRANSPORTS, TRANSPORTS_ENV
+
+    if chosen is None:
+        monkeypatch.delenv(TRANSPORTS_ENV, raising=False)
+    else:
+        monkeypatch.setenv(TRANSPORTS_ENV, chosen)
+    seen: list[str | None] = []
+
+    class Started(Exception):
+        pass
+
+    def popen(*_args: object, env: dict[str, str] | None = None, **_kw: object) -> None:
+        seen.append((env or {}).get(TRANSPORTS_ENV))
+        raise Started
+
+    monkeypatch.setattr(chain.subprocess, 'Popen', popen)
+    with pytest.raises(Started):
+        run_chain('processes', 'events', 1.0)
+    assert seen == [chosen or DEFAULT_TRANSPORTS]

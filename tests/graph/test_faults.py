@@ -92,13 +92,17 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
     unrecorded = max(0, int(sim['commands']) - len({s for s, _ in commands}))
     print(f'{victim}: {unrecorded} commands the simulator got are not in the bag')
     truth = read(bag, '/ground_truth')
-    # the simulator went on sampling after the death...
+    # the simulator went on sampling after the death (a writer blocked on the dead
+    # reader's shared-memory port published 2 more: docs/safety.md)... How many it
+    # publishes before the run stops (1.5 s after the death) is the machine's: 127 at
+    # load 10, where its timer slept through most periods.
     after = [(s, m.effort[1]) for s, m in truth if s > last_command]
-    assert len(after) > 200, 'the simulator did not run on after the death'
+    print(f'{victim}: {len(after)} samples recorded after the last command')
     # ...and its watchdog zeroed the held command within command_timeout (+1 sample)
     bound = last_command + COMMAND_TIMEOUT_NS + (1 + unrecorded) * PERIOD_NS
     late = [(s, u) for s, u in after if s > bound]
-    assert late and all(u == 0.0 for _s, u in late), late[:5]
+    assert len(late) >= 20, 'the simulator did not run on after the death'
+    assert all(u == 0.0 for _s, u in late), late[:5]
     assert int(sim['watchdog_zeroed']) > 0
     # the bag holds the run up to the death, and the recording lost nothing silently: every
     # sample missing from /state between its first and last is one of the recorder's

@@ -53,10 +53,11 @@ def test_light_commands_import_no_heavy_module(args: list[str]) -> None:
 
 
 def test_the_probe_sees_heavy_imports() -> None:
-    """The same probe on a command that needs python-control: it reports it."""
+    """The same probe on a command that needs scipy (the robust K's linear program): it
+    reports it."""
     code, modules = loaded_by('design', '--grid', '2', '--json')
     assert code == 0
-    assert 'control' in modules
+    assert 'scipy' in modules
 
 
 @pytest.mark.parametrize('module', ['furuta_ros.entry', 'furuta_control.entry', 'furuta_sim.entry',

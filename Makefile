@@ -44,6 +44,8 @@ PYTEST_RC_FILE ?=
 # ROS environment (tests/conftest.py also sets these, plus a per-run ROS_DOMAIN_ID).
 export RMW_IMPLEMENTATION ?= rmw_fastrtps_cpp
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+# numpy's BLAS threads spin for work: on two shared cores one thread is faster (tests/conftest.py)
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: load-test setup test test-under-load lint typecheck pytest demo colcon lock clean distclean
 

@@ -9,6 +9,10 @@ of them; subprocesses started by tests inherit them.
 - ROS_DOMAIN_ID: one per test run, from the OS's randomness (in 1..101, never 0; the
   same choice as `furuta run`), so two runs on one machine (a developer's and CI's, or two
   worktrees) rarely see each other and no other process can predict it.
+- OPENBLAS_NUM_THREADS=1: numpy's BLAS threads spin for work; beside other jobs on two
+  cores they cost more than they give (the design tests: 27 s with them, 17 s without,
+  beside two busy loops; the same wall time on a quiet machine, at half the CPU).
+  Also set by the Makefile, before this module's numpy is loaded.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from furuta_core.plugins import Registry, refresh
 PLUGIN_SITE = Path(__file__).resolve().parent / 'plugin_site'
 
 os.environ.setdefault('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp')
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(random_domain_id()))
 

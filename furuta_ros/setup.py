@@ -12,6 +12,8 @@ setup(
     # folder as a namespace package instead of the real package.
     package_dir={'': '.'},
     packages=find_packages(include=[package_name, f'{package_name}.*']),
+    # the Fast DDS profile every node process loads (furuta_ros.dds_profile)
+    package_data={package_name: ['fastdds_profiles.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{package_name}']),
         (f'share/{package_name}', ['package.xml']),

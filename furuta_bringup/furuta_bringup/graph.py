@@ -38,6 +38,7 @@ from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
 from furuta_ros.cdr import JointSample
+from furuta_ros.dds_profile import use_stack_profiles
 from furuta_ros.diagnostics import (
     MATCHED_PUBLISHERS,
     RUN_TOKEN_ENV,
@@ -752,6 +753,7 @@ class GraphRun:
         """Start, wait for discovery, run for the duration, stop; never leaves a process."""
         opts = self.opts
         started = time.monotonic()
+        use_stack_profiles()    # the nodes' (inherited) and the monitor's
         self.start_processes()
         context = rclpy.Context()
         rclpy.init(context=context, args=['furuta_run'])

@@ -25,6 +25,7 @@ from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import (
     check_params_file,
 )
+from furuta_ros.dds_profile import use_stack_profiles
 from furuta_ros.launcher_tie import leave_if_orphaned, stop_with_launcher
 
 EXECUTORS = ('events', 'single')
@@ -228,6 +229,7 @@ def run_nodes(factory: Callable[..., Sequence[Node]], args: Sequence[str] | None
     nodes: Sequence[Node] = ()
     code = 0
     try:
+        use_stack_profiles()
         # rclpy's handlers would shut the context down under a running callback
         rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
         stop.install()

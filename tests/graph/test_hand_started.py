@@ -211,8 +211,11 @@ def test_realtime_simulator_keeps_the_loop_nodes_on_wall_time(tmp_path: Path) ->
         procs.append(Proc('controller', [], tmp_path))
         procs.append(Proc('friction_compensator',
                           ['--ros-args', '-p', 'use_sim_time:=false'], tmp_path))
-        diag.spin_until(lambda: int(diag.last('/controller').get('received', '0')) > 500,
-                        STARTUP_S, 'the controller receiving states', procs)
+        # both: a node's status also goes out when its matches change, so the controller's
+        # can come before the simulator's first one
+        diag.spin_until(lambda: int(diag.last('/controller').get('received', '0')) > 500
+                        and bool(diag.last('/simulator')),
+                        STARTUP_S, 'the controller receiving states, a simulator status', procs)
         assert diag.last('/simulator').get('mode') == 'realtime'
         by_name = {p.name: p for p in procs}
         assert 'on wall time' in by_name['controller'].output()
@@ -231,10 +234,14 @@ def _entered(proc: Proc) -> bool:
     return proc.catches(signal.SIGTERM)
 
 
+#: a library each executable maps late in its imports (after rclpy): numpy for the
+#: controller, scipy (theta_filter's matrix exponential) for the composed process
+LATE_IMPORT = {'controller': '/numpy/', 'composed': '/scipy/'}
+
+
 def _importing(proc: Proc) -> bool:
-    """Entered, and python-control's matplotlib (imported by the node modules after rclpy,
-    about a second of imports even on an idle machine) not loaded yet."""
-    return _entered(proc) and not proc.has_loaded('/matplotlib/')
+    """Entered, and its late import (LATE_IMPORT) not loaded yet."""
+    return _entered(proc) and not proc.has_loaded(LATE_IMPORT[proc.name])
 
 
 @pytest.mark.parametrize('name', ['controller', 'composed'])
@@ -243,8 +250,8 @@ def test_stop_while_importing_is_quiet(tmp_path: Path, name: str) -> None:
         proc = Proc(name, [], tmp_path)
         procs.append(proc)
         wait_for(lambda: _entered(proc), STARTUP_S, 'the entry handler', procs)
-        assert _importing(proc), 'matplotlib was loaded already: this test no longer ' \
-                                 'stops the process while it imports'
+        assert _importing(proc), f'{LATE_IMPORT[name]} was loaded already: this test no ' \
+                                 'longer stops the process while it imports'
         assert_quiet(proc, proc.stop(signal.SIGINT))
 
 

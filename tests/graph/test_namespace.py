@@ -17,9 +17,10 @@ pytestmark = pytest.mark.graph
 FURUTA = Path(sys.executable).with_name('furuta')
 
 
-def start(tmp_path: Path, name: str, namespace: str, *args: str) -> subprocess.Popen[str]:
+def start(tmp_path: Path, name: str, namespace: str, *args: str,
+          duration: float = 2.0) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [str(FURUTA), 'run', '--namespace', namespace, '--duration', '2',
+        [str(FURUTA), 'run', '--namespace', namespace, '--duration', f'{duration:g}',
          '--bag', str(tmp_path / name), '--log-dir', str(tmp_path / f'{name}.logs'), *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -55,7 +56,9 @@ def test_an_invalid_namespace_is_refused_in_one_line(tmp_path: Path) -> None:
 def test_two_namespaced_runs_on_one_domain_do_not_cross(tmp_path: Path) -> None:
     domain = os.environ['ROS_DOMAIN_ID']
     # different plants: a loop fed by the other run's samples would not match its own truth
-    a = start(tmp_path, 'a', '/rig_a', '--domain-id', domain)
+    # a runs three times as long: b's nodes report while a's monitor listens and the other
+    # way round (with two equal runs, one ended before the other's nodes reported, once)
+    a = start(tmp_path, 'a', '/rig_a', '--domain-id', domain, duration=6.0)
     b = start(tmp_path, 'b', '/rig_b', '--domain-id', domain,
               '--set', 'simulator.initial_state=[0.0, 0.0, -0.03, 0.0]')
     outs = [finish(a), finish(b)]

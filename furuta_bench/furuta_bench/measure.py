@@ -181,7 +181,10 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
             concurrent.append(Floor(floor_seconds(args)))
 
     hardware = args.driver == 'hw'
-    emulator = BoardEmulator(work / f'{name}-board', args.params or ()) if hardware else None
+    # --realtime: the emulated board above the loop, as a real board is off the PC's CPUs
+    emulator = (BoardEmulator(work / f'{name}-board', args.params or (),
+                              ('--realtime',) if args.realtime else ())
+                if hardware else None)
     try:
         opts = RunOptions(compensator=args.compensator, mode='realtime', deploy=deploy,
                           executor=executor, duration=args.duration,

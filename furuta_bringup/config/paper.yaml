@@ -68,7 +68,7 @@ controller:
     arm_hold: 0.05  # how long theta must stay small and still before balancing [s]
     theta_limit: 0.7  # fault when |theta| exceeds this (margin inside the +-pi/4 pot range) [rad]
     phi_limit: 3.0  # fault when |phi| exceeds this [rad]
-    stale_after: 0.005  # fault when the newest state is older than this [s]
+    stale_after: 0.02  # fault (while balancing) when the newest state is older than this; the driver and simulator refuse commands older than command_timeout [s]
     excitation.amplitude: 0.0  # PRBS added to u_bar while balancing, for identification (0: off) [V]
     excitation.bit_period: 0.1  # duration of one PRBS bit [s]
     excitation.seed: 1  # PRBS generator seed

@@ -380,7 +380,8 @@ def build_parser(bench: bool = False) -> argparse.ArgumentParser:
                    help='time mode (default: lockstep; realtime with --driver hw)')
     p.add_argument('--deploy', choices=('processes', 'composed'), default='composed',
                    help='composed (default): the loop in one process, the one that keeps the '
-                   '1 ms deadline on a small machine; processes: one process per node')
+                   '1 ms deadline on a small machine (--driver hw: the driver in a second '
+                   'one); processes: one process per node')
     p.add_argument('--executor', choices=('events', 'single'), default='events')
     p.add_argument('--duration', type=float, default=10.0, help='s of sample time')
     p.add_argument('--params', action='append', metavar='FILE',

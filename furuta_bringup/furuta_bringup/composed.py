@@ -20,7 +20,8 @@ from furuta_sim.simulator_node import SimulatorNode
 
 
 def make_graph(options: argparse.Namespace) -> list[Node]:
-    """The nodes of the loop, the source (simulator or driver) first.
+    """The nodes of the loop, the source (simulator or driver, none with ``--driver none``)
+    first.
 
     Built downstream first, so their subscriptions exist early; listed with the source
     first because run_nodes destroys them in this order: on any stop (a signal, the
@@ -29,6 +30,8 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
     """
     downstream: list[Node] = [RecorderNode()] if options.record else []
     downstream += [FrictionCompensatorNode(), ControllerNode(), ThetaFilterNode()]
+    if options.driver == 'none':
+        return downstream
     if options.driver == 'hw':
         from furuta_hw.driver_node import DriverNode, prefer_short_switch_interval
         prefer_short_switch_interval()      # as the driver's own main() does
@@ -43,8 +46,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also run the recorder node (parameters: recorder.*) on the "
                         "loop's executor (furuta run does so in lockstep only; in realtime "
                         'it records in a process of its own)')
-    parser.add_argument('--driver', choices=('sim', 'hw'), default='sim',
-                        help='the simulator node, or the hardware driver node (driver.*)')
+    parser.add_argument('--driver', choices=('sim', 'hw', 'none'), default='sim',
+                        help='the simulator node, the hardware driver node (driver.*), or '
+                        "none: the loop nodes only (furuta run --driver hw runs the driver in "
+                        "a process of its own, off the loop's GIL)")
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -49,6 +49,7 @@ from furuta_ros.diagnostics import (
 from furuta_ros.joint_state import joint_state_subscription
 from furuta_ros.launcher_tie import dds_segments, remove_dds_segments
 from furuta_ros.main import make_executor
+from furuta_ros.throttle import throttled_logger
 
 #: node name -> python module of its executable
 NODE_MODULES = {
@@ -406,8 +407,8 @@ class Monitor(Node):
             refusal = self._refusal(status)
             if refusal is not None:
                 self.rejected[refusal] = self.rejected.get(refusal, 0) + 1
-                self.get_logger().warn(f'/diagnostics: refused a status ({refusal})',
-                                       throttle_duration_sec=5.0)
+                throttled_logger(self).warn(f'/diagnostics: refused a status ({refusal})',
+                                            throttle_duration_sec=5.0)
 
     def _refusal(self, status: DiagnosticStatus) -> str | None:
         """Why ``status`` is refused, or None after storing it in ``reports``."""
@@ -701,6 +702,12 @@ class GraphRun:
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]
+            if self.opts.driver == 'hw':
+                # the driver's serial reader thread would share the GIL with the loop's
+                # executor thread: in its own process, the 1 kHz hardware loop zeroed
+                # 53-219 commands in 30 s where it zeroed 1698-9876 (docs/performance.md)
+                targets = {'driver': NODE_MODULES['driver'], **targets}
+                extra['composed'] = ['--driver', 'none']
             if self.opts.bag and record_inside:
                 extra['composed'].append('--record')
         else:

@@ -69,6 +69,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import RELIABLE_DEPTH
 from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.throttle import throttled_logger
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
 RUN_INFO_TOPIC = '/furuta/run_info'
@@ -271,8 +272,8 @@ class RecorderNode(Node):
                 tally.add(data)
             else:   # recorded as it came (the bag is the record of the wire), not tallied
                 tally.undecodable += 1
-                self.get_logger().warn(f'{name}: a message that is not valid '
-                                       f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
+                throttled_logger(self).warn(f'{name}: a message that is not valid '
+                                            f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
             self._write(connections.get(name) or self._connect(name), data)
             if msg_type is DiagnosticArray:
                 self._check_statuses(data)
@@ -317,7 +318,7 @@ class RecorderNode(Node):
         policy = getattr(info.last_policy_kind, 'name', str(info.last_policy_kind))
         self.failure = (f'{topic}: a publisher offers QoS incompatible with the recorder '
                         f'({policy}); reliable_recording must be the same on every node')
-        self.get_logger().error(self.failure, throttle_duration_sec=5.0)
+        throttled_logger(self).error(self.failure, throttle_duration_sec=5.0)
 
     def _write_run_info(self, text: str) -> None:
         if not text:

@@ -39,6 +39,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import CONTROL_QOS
 from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.throttle import throttled_logger
 
 
 @dataclass(frozen=True)
@@ -109,8 +110,8 @@ class ControllerNode(Node):
         now_ns = self.get_clock().now().nanoseconds
         if stamp_ahead(stamp_ns, now_ns, self.period_ns):
             self.rejected_future += 1
-            self.get_logger().warn('state stamped in the future dropped',
-                                   throttle_duration_sec=1.0)
+            throttled_logger(self).warn('state stamped in the future dropped',
+                                        throttle_duration_sec=1.0)
             return
         self._repeat.answer(stamp_ns)
         if not all(math.isfinite(v) for v in x):
@@ -118,10 +119,10 @@ class ControllerNode(Node):
         self.counter.add(stamp_ns)
         self._last_state_ns = stamp_ns
         age_ns = now_ns - stamp_ns
-        if age_ns > self._stale_ns:
-            self.supervisor.stale(age_ns * 1e-9)
         t = stamp_seconds(stamp_ns)
-        state = self.supervisor.update(x, t)
+        # a stale state is judged by its age alone: not a calm sample, nor one to balance on
+        state = (self.supervisor.stale(age_ns * 1e-9) if age_ns > self._stale_ns
+                 else self.supervisor.update(x, t))
         u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
                  if state is SupervisorState.BALANCING else 0.0)
         self._out.publish(msg.sec, msg.nanosec, state.value, effort=(u_bar,))
@@ -171,6 +172,7 @@ class ControllerNode(Node):
             'rejected_future_stamps': self.rejected_future,
             'overruns': self.overruns, 'state_age_max_us': self.latency_max_us,
             'transitions': self.supervisor.transitions, 'repeats': self._repeat.repeats,
+            'stale_while_waiting': self.supervisor.stale_while_waiting,
         }
 
 

@@ -29,6 +29,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import CONTROL_QOS
 from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.throttle import throttled_logger
 
 
 class ThetaFilterNode(Node):
@@ -70,21 +71,22 @@ class ThetaFilterNode(Node):
             return
         if not (math.isfinite(phi) and math.isfinite(theta) and math.isfinite(phi_dot)):
             self.rejected += 1
-            self.get_logger().warn('non-finite joint state dropped', throttle_duration_sec=1.0)
+            throttled_logger(self).warn('non-finite joint state dropped',
+                                        throttle_duration_sec=1.0)
             return
         violation = self.bounds.violation(phi, phi_dot, theta)
         if violation:
             self.rejected_range += 1
-            self.get_logger().warn(f'joint state dropped: {violation}',
-                                   throttle_duration_sec=1.0)
+            throttled_logger(self).warn(f'joint state dropped: {violation}',
+                                        throttle_duration_sec=1.0)
             return
         if self._repeat.is_repeat(msg.stamp_ns):
             self._out.republish()
             return
         if stamp_ahead(msg.stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
             self.rejected_future += 1
-            self.get_logger().warn('joint state stamped in the future dropped',
-                                   throttle_duration_sec=1.0)
+            throttled_logger(self).warn('joint state stamped in the future dropped',
+                                        throttle_duration_sec=1.0)
             return
         self._repeat.answer(msg.stamp_ns)
         self.counter.add(msg.stamp_ns)

@@ -47,6 +47,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import CONTROL_QOS
 from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.throttle import throttled_logger
 
 _PAIRING_DEPTH = 16
 
@@ -111,8 +112,8 @@ class FrictionCompensatorNode(Node):
         if not stamp_ahead(stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
             return False
         self.rejected_future += 1
-        self.get_logger().warn('message stamped in the future dropped',
-                               throttle_duration_sec=1.0)
+        throttled_logger(self).warn('message stamped in the future dropped',
+                                    throttle_duration_sec=1.0)
         return True
 
     def _on_state(self, msg: JointSample) -> None:
@@ -169,7 +170,7 @@ class FrictionCompensatorNode(Node):
             f_hat = self.compensator.step(x, u_bar)
         except InputError:
             self.rejected += 1
-            self.get_logger().warn('non-finite input: command 0', throttle_duration_sec=1.0)
+            throttled_logger(self).warn('non-finite input: command 0', throttle_duration_sec=1.0)
             f_hat, enabled = 0.0, False
         u = actuator_command(u_bar, f_hat, enabled)
         if enabled and u != u_bar + f_hat:
@@ -178,9 +179,9 @@ class FrictionCompensatorNode(Node):
         if type(compensator) is ContainedCompensator \
                 and compensator.failures != self._plugin_failures:
             self._plugin_failures = compensator.failures
-            self.get_logger().error(f'{compensator.last_error}: F_hat = 0 for this sample '
-                                    '(counted: plugin_errors, plugin_non_finite)',
-                                    throttle_duration_sec=1.0)
+            throttled_logger(self).error(f'{compensator.last_error}: F_hat = 0 for this sample '
+                                         '(counted: plugin_errors, plugin_non_finite)',
+                                         throttle_duration_sec=1.0)
         self._publish(msg, supervisor_state, u, f_hat)
         if time.perf_counter() - started > self.period_ns * 1e-9:
             self.overruns += 1

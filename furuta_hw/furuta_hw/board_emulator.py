@@ -54,6 +54,7 @@ and the watchdog trips at an exact tick.
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import random
@@ -71,6 +72,7 @@ import yaml
 
 from furuta_core.errors import FurutaError
 from furuta_core.params import NODE_SPECS, read_params_file, resolve
+from furuta_core.realtime import PRESET_TIMER_SLACK_NS, RealtimeSettings, apply_realtime
 from furuta_core.rig import RigSimulation
 from furuta_core.sensors import RawSample
 
@@ -104,6 +106,8 @@ FIRMWARE = 'furuta-emu 1.0'
 WATCHDOG_RANGE = (2, 1000)
 #: --lockstep: wall time (s) to wait for the command of a sample before going on (a miss).
 LOCKSTEP_TIMEOUT = 1.0
+#: --realtime: SCHED_FIFO priority, above every loop node's (furuta_core.realtime.preset)
+BOARD_PRIORITY = 90
 #: --trace: the CSV header (sample index since the release; u in V over the sample before,
 #: applied through the DAC; the true state at the sample: rad, rad/s).
 TRACE_HEADER = 'k,u,phi,phi_dot,theta,theta_dot'
@@ -702,6 +706,11 @@ def build_parser() -> argparse.ArgumentParser:
                        metavar='S',
                        help='--lockstep: wall time to wait for a command before going on '
                             'without it, a lockstep miss (default: %(default)s s)')
+    board.add_argument('--realtime', action='store_true',
+                       help=f'SCHED_FIFO {BOARD_PRIORITY} (above every loop node of furuta run '
+                            "--realtime: a real board does not share the PC's CPUs), mlockall, "
+                            '1 us timer slack; what is not permitted is skipped with one line '
+                            'saying why')
     board.add_argument('--trace', type=Path, metavar='FILE',
                        help='write the applied output and the true plant state of every '
                             f'sample after the release to FILE (CSV: {TRACE_HEADER})')
@@ -815,6 +824,18 @@ def main(argv: Sequence[str] | None = None) -> int:
                              hold=not opts.no_hold, seed=seed + 1,
                              log=None if opts.quiet else sys.stderr, lockstep=opts.lockstep,
                              lockstep_timeout=opts.lockstep_timeout, trace=trace)
+    if opts.realtime:
+        report = apply_realtime(RealtimeSettings(BOARD_PRIORITY, frozenset(),
+                                                 PRESET_TIMER_SLACK_NS, True))
+        for warning in report.warnings:
+            print(f'furuta board-emulator: realtime: {warning}', file=sys.stderr)
+        if report.applied and not opts.quiet:
+            print('furuta board-emulator: realtime: ' + ', '.join(
+                f'{k}={v}' for k, v in report.applied.items()), file=sys.stderr)
+    # the imports' objects out of the collector's sight: a full collection is a stall of
+    # the board's 1 kHz timer (3.5-6 ms here, idle)
+    gc.collect()
+    gc.freeze()
     signal.signal(signal.SIGINT, emulator.stop)
     signal.signal(signal.SIGTERM, emulator.stop)
     signal.signal(signal.SIGUSR1, emulator.unplug_now)

@@ -51,6 +51,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import CONTROL_QOS
 from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.throttle import throttled_logger
 
 from .link import BoardLink
 from .session import BoardSession, DriverConfig, ZeroRefused
@@ -105,7 +106,7 @@ class DriverNode(Node):
         self._joints = JointStateWriter(pub, JOINTS, 2, 2, 0)
         self.session = BoardSession(
             cfg, BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns), self._publish,
-            self.get_logger(), now_ns=self._now_ns, host_ok=self.context.ok)
+            throttled_logger(self), now_ns=self._now_ns, host_ok=self.context.ok)
         on_launcher_death(self.session.zero_on_launcher_death, first=True)
         # an exception in any callback: counted, and the board is told 0 V, amplifier off
         self._guard = guard = CallbackGuard(self, self.session.stop_now)

@@ -10,6 +10,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from furuta_ros.cdr import JointSample
+from furuta_ros.throttle import throttled_logger
 
 #: The loop nodes whose clock follows the simulator's time mode when use_sim_time is unset.
 FOLLOWS_SIMULATOR_CLOCK = frozenset(('theta_filter', 'controller', 'friction_compensator'))
@@ -50,7 +51,7 @@ class ClockFollower:
         age_ns = node.get_clock().now().nanoseconds - sample.stamp_ns
         if age_ns > SIM_STAMP_AGE_NS:
             self.held_back += 1
-            node.get_logger().warn(
+            throttled_logger(node).warn(
                 f'sample stamped {age_ns * 1e-9:.0f} s ago and no /clock publisher yet: '
                 "waiting for a lockstep simulator's /clock (or set use_sim_time)",
                 throttle_duration_sec=2.0)

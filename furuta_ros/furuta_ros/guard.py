@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 from rclpy.node import Node
 
 from furuta_ros.diagnostics import ERROR, WARN
+from furuta_ros.throttle import throttled_logger
 
 Callback = TypeVar('Callback', bound=Callable[..., Any])
 
@@ -52,15 +53,15 @@ class CallbackGuard:
     def _failed(self, name: str, exc: Exception) -> None:
         self.errors += 1
         self.last_error = f'{name}: {exc!r}'
-        self._node.get_logger().error(
+        throttled_logger(self._node).error(
             f'callback {name} raised {exc!r}: counted (callback_errors), the node goes on',
             throttle_duration_sec=1.0)
         if self._on_error is not None:
             try:
                 self._on_error()
             except Exception as inner:  # noqa: BLE001 - the safe reaction must not kill it
-                self._node.get_logger().error(f'safe reaction after {name} failed: {inner!r}',
-                                              throttle_duration_sec=1.0)
+                throttled_logger(self._node).error(f'safe reaction after {name} failed: {inner!r}',
+                                                   throttle_duration_sec=1.0)
 
     def report(self, report: Callable[[], tuple[int, str, Mapping[str, Any]]]
                ) -> Callable[[], tuple[int, str, Mapping[str, Any]]]:

@@ -15,6 +15,7 @@ from sensor_msgs.msg import JointState
 
 from furuta_ros.cdr import JointSample, decode_joint_state
 from furuta_ros.clock import CLOCK_FOLLOWERS
+from furuta_ros.throttle import throttled_logger
 
 _U32 = struct.Struct('<I')
 
@@ -132,8 +133,8 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
             try:
                 sample = JointSample.from_msg(deserialize_message(data, JointState))
             except Exception:  # noqa: BLE001 - undecodable: dropped, like rmw would
-                node.get_logger().warn(f'undecodable message on {topic} dropped',
-                                       throttle_duration_sec=1.0)
+                throttled_logger(node).warn(f'undecodable message on {topic} dropped',
+                                            throttle_duration_sec=1.0)
                 return
         if follower is not None and follower.pending and not follower.admit(sample):
             return

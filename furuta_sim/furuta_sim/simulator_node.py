@@ -58,6 +58,7 @@ from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import CLOCK_QOS, CONTROL_QOS
 from furuta_ros.realtime import apply_realtime_options
 from furuta_ros.stamps import ns_to_stamp
+from furuta_ros.throttle import throttled_logger
 
 #: lockstep: resend a sample that got no command for this long (s, wall time)
 RETRY_S = 0.1
@@ -261,12 +262,13 @@ class SimulatorNode(Node):
             return
         if not math.isfinite(u):
             self.rejected += 1
-            self.get_logger().warn('non-finite command ignored', throttle_duration_sec=1.0)
+            throttled_logger(self).warn('non-finite command ignored', throttle_duration_sec=1.0)
             return
         if stamp_ns not in self._issued:
             self.rejected_stamps += 1
-            self.get_logger().warn('command for a sample this simulator did not issue (a '
-                                   'future or unknown stamp) ignored', throttle_duration_sec=1.0)
+            throttled_logger(self).warn('command for a sample this simulator did not issue (a '
+                                        'future or unknown stamp) ignored',
+                                        throttle_duration_sec=1.0)
             return
         if self._sample_ns - stamp_ns > self._command_timeout_ns:
             # too old to apply (the watchdog holds 0 V), but an answer all the same: its
@@ -328,8 +330,8 @@ class SimulatorNode(Node):
             return
         if now - self._published_wall > self._lockstep_timeout:
             self.misses += 1
-            self.get_logger().warn('lockstep: no command in time, holding the last one',
-                                   throttle_duration_sec=1.0)
+            throttled_logger(self).warn('lockstep: no command in time, holding the last one',
+                                        throttle_duration_sec=1.0)
             self._answered = True
             self._advance()
 
@@ -375,7 +377,8 @@ class SimulatorNode(Node):
                     self.get_logger().info(f'pendulum push {msg.velocity[i]:g} rad/s')
             except InputError as exc:
                 self.rejected_disturbances += 1
-                self.get_logger().warn(f'disturbance refused: {exc}', throttle_duration_sec=1.0)
+                throttled_logger(self).warn(f'disturbance refused: {exc}',
+                                            throttle_duration_sec=1.0)
 
     def hold_zero(self) -> None:
         """0 V from now on, whatever is held (the launcher died: the process leaves at once,

@@ -260,8 +260,9 @@ SUPERVISOR = (
     _f('theta_limit', 'fault when |theta| exceeds this (margin inside the +-pi/4 pot range)',
        'rad', 0.01, 0.785, default=0.7),
     _f('phi_limit', 'fault when |phi| exceeds this', 'rad', 0.01, 100.0, default=3.0),
-    _f('stale_after', 'fault when the newest state is older than this', 's', 1e-4, 1.0,
-       default=0.005),
+    _f('stale_after', 'fault (while balancing) when the newest state is older than this; '
+       'the driver and simulator refuse commands older than command_timeout', 's', 1e-4, 1.0,
+       default=0.02),
 )
 
 EXCITATION = (

@@ -18,8 +18,12 @@ Rules of :meth:`Supervisor.update`, evaluated per sample:
   WAITING, theta beyond the limits is not a fault (the pendulum is not up yet).
 * BALANCING -> FAULT when |theta| > theta_limit or |phi| > phi_limit.
 * WAITING or BALANCING -> FAULT when x or t is not finite.
-* :meth:`Supervisor.stale` faults WAITING or BALANCING when the newest state is older
-  than stale_after (a NaN age counts as stale). Call it only once a state has arrived.
+* :meth:`Supervisor.stale`, for a newest state older than stale_after (a NaN age counts as
+  stale): BALANCING -> FAULT; WAITING stays WAITING, its calm count restarts and the event
+  is counted (``stale_while_waiting``). The output is 0 while waiting anyway, and a start
+  transient (the first samples of a realtime source come out late, once) must not latch a
+  fault before anyone balances; a stale sample is no evidence that the pendulum is held
+  still. Call it only once a state has arrived, and do not pass a stale sample to update().
 
 FAULT is latched: update() and stale() leave it; arm() goes to WAITING, disarm() to
 DISARMED. ``fault_reason`` is '' except in FAULT.
@@ -59,7 +63,7 @@ class SupervisorConfig:
     arm_hold: float = 0.05
     theta_limit: float = 0.7
     phi_limit: float = 3.0
-    stale_after: float = 0.005
+    stale_after: float = 0.02
 
     def __post_init__(self) -> None:
         if not isinstance(self.auto_arm, bool):
@@ -93,6 +97,8 @@ class Supervisor:
         self.state = SupervisorState.WAITING if config.auto_arm else SupervisorState.DISARMED
         self.fault_reason = ''
         self.transitions = 0
+        #: stale states (or silences) while WAITING: each restarted the calm count
+        self.stale_while_waiting = 0
         self._calm_since: float | None = None
 
     @property
@@ -147,14 +153,18 @@ class Supervisor:
         return self.state
 
     def stale(self, age: float) -> SupervisorState:
-        """Fault WAITING/BALANCING if the newest state is older than stale_after (age in s)."""
-        st = self.state
-        if st is SupervisorState.WAITING or st is SupervisorState.BALANCING:
-            a = float(age)
-            if not a <= self.config.stale_after:
-                self._go(SupervisorState.FAULT,
-                         f'state stale: newest state is {a * 1e3:.3f} ms old, limit '
-                         f'{self.config.stale_after * 1e3:g} ms')
+        """The newest state is ``age`` s old: past stale_after, BALANCING faults and WAITING
+        restarts its calm count."""
+        a = float(age)
+        if a <= self.config.stale_after:     # NaN is stale: the comparison is False
+            return self.state
+        if self.state is SupervisorState.BALANCING:
+            self._go(SupervisorState.FAULT,
+                     f'state stale: newest state is {a * 1e3:.3f} ms old, limit '
+                     f'{self.config.stale_after * 1e3:g} ms')
+        elif self.state is SupervisorState.WAITING:
+            self._calm_since = None
+            self.stale_while_waiting += 1
         return self.state
 
     def arm(self) -> bool:

@@ -40,7 +40,7 @@ def balancing(cfg: SupervisorConfig = CFG) -> tuple[Supervisor, int]:
 
 def test_paper_config() -> None:
     assert (CFG.auto_arm, CFG.arm_theta, CFG.arm_theta_dot, CFG.arm_hold, CFG.theta_limit,
-            CFG.phi_limit, CFG.stale_after) == (True, 0.05, 0.5, 0.05, 0.7, 3.0, 0.005)
+            CFG.phi_limit, CFG.stale_after) == (True, 0.05, 0.5, 0.05, 0.7, 3.0, 0.02)
     assert Supervisor(CFG).state is S.WAITING
     sup = Supervisor(replace(CFG, auto_arm=False))
     assert sup.state is S.DISARMED and not sup.enabled
@@ -116,18 +116,35 @@ def test_phi_beyond_limit_faults(phi: float) -> None:
     assert sup.update(CALM, t_of(k + 3)) is S.FAULT
 
 
-@pytest.mark.parametrize('start', ['waiting', 'balancing'])
-def test_stale_state_faults(start: str) -> None:
-    sup = balancing()[0] if start == 'balancing' else Supervisor(CFG)
-    assert sup.stale(0.004) is S(start)
-    assert sup.stale(CFG.stale_after) is S(start)
-    assert sup.stale(0.0051) is S.FAULT
+def test_stale_state_faults_while_balancing() -> None:
+    sup = balancing()[0]
+    assert sup.stale(0.019) is S.BALANCING
+    assert sup.stale(CFG.stale_after) is S.BALANCING
+    assert sup.stale(0.0201) is S.FAULT
     assert 'stale' in sup.fault_reason
     assert sup.update(CALM, t_of(10_000)) is S.FAULT
+    assert sup.stale_while_waiting == 0
+
+
+def test_stale_state_while_waiting_restarts_the_calm_count_without_a_fault() -> None:
+    """A late first sample (a realtime source starting) does not latch a fault before
+    anyone balances, and balancing still needs arm_hold of calm samples after it."""
+    hold = round(CFG.arm_hold / H)
+    sup = Supervisor(CFG)
+    for k in range(hold):                                  # one sample short of balancing
+        assert sup.update(CALM, t_of(k)) is S.WAITING
+    assert sup.stale(0.032) is S.WAITING and sup.fault_reason == ''
+    assert sup.stale(math.nan) is S.WAITING
+    assert sup.stale_while_waiting == 2
+    k = hold
+    while sup.update(CALM, t_of(k)) is S.WAITING:
+        k += 1
+    assert k - hold == hold                                # a whole hold again: 51 samples
+    assert sup.stale(CFG.stale_after) is S.BALANCING       # the limit itself is not stale
 
 
 def test_stale_nan_age_faults_and_disarmed_ignores_staleness() -> None:
-    sup = Supervisor(CFG)
+    sup = balancing()[0]
     assert sup.stale(math.nan) is S.FAULT
     sup.disarm()
     assert sup.stale(10.0) is S.DISARMED

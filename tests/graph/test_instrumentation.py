@@ -102,9 +102,13 @@ def driver_run(tmp_path: Path, delay: float) -> dict[str, float]:
                                                  'driver': dict(DRIVER_SETS)})
         with GraphRun(opts) as run:
             result = run.run()
+            processes = set(run.procs)
     finally:
         emulator.stop()
     assert not result.dead, result.problems
+    # composed on the rig: the driver's serial thread in a process of its own, off the GIL
+    # of the loop's executor thread
+    assert processes == {'driver', 'composed'}
     return {k: float(v) for k, v in result.reports['driver'].values.items() if _is_number(v)}
 
 

@@ -211,6 +211,23 @@ def balancing_controller(harness: Harness) -> tuple[ControllerNode, Wire, SimClo
     return node, wire, clock, t0
 
 
+def test_controller_waits_through_a_late_first_state(harness: Harness) -> None:
+    """A realtime source's first sample, 30 ms late: waiting, counted, then balancing."""
+    node = harness.add(ControllerNode, parameter_overrides=[Parameter('arm_hold', value=0.0)])
+    wire = Wire(harness, 'linear_control', ('state',))
+    clock = SimClock(harness, node)
+    t0 = 10**9
+    clock.set(t0 + 30 * PERIOD_NS)
+    out = wire.send('state', joint(t0, [0.0, 0.0], [0.0, 0.0]), wait_for=t0)
+    assert out is not None and out.header.frame_id == 'waiting' and out.effort[0] == 0.0
+    assert node.supervisor.stale_while_waiting == 1
+    for k in range(31, 34):
+        clock.set(t0 + k * PERIOD_NS)
+        out = wire.send('state', joint(t0 + k * PERIOD_NS, [0.0, 0.0], [0.0, 0.0]),
+                        wait_for=t0 + k * PERIOD_NS)
+    assert out is not None and out.header.frame_id == 'balancing'
+
+
 def test_controller_faults_on_stale_state(harness: Harness) -> None:
     node, wire, clock, t0 = balancing_controller(harness)
     clock.set(t0 + 60 * PERIOD_NS)

@@ -4,8 +4,10 @@ on one domain that do not see each other's loop (real processes, lockstep)."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -56,12 +58,29 @@ def test_an_invalid_namespace_is_refused_in_one_line(tmp_path: Path) -> None:
 def test_two_namespaced_runs_on_one_domain_do_not_cross(tmp_path: Path) -> None:
     domain = os.environ['ROS_DOMAIN_ID']
     # different plants: a loop fed by the other run's samples would not match its own truth
-    # a runs three times as long: b's nodes report while a's monitor listens and the other
-    # way round (with two equal runs, one ended before the other's nodes reported, once)
-    a = start(tmp_path, 'a', '/rig_a', '--domain-id', domain, duration=6.0)
-    b = start(tmp_path, 'b', '/rig_b', '--domain-id', domain,
-              '--set', 'simulator.initial_state=[0.0, 0.0, -0.03, 0.0]')
-    outs = [finish(a), finish(b)]
+    # a samples until b is done (then Ctrl-C: exit 130, its bag closed), and b starts once
+    # a samples: each monitor listens while the other run's nodes report. With two fixed
+    # durations one run ended before the other's nodes had been discovered (twice).
+    a = start(tmp_path, 'a', '/rig_a', '--domain-id', domain, duration=600.0)
+    try:
+        a_log = tmp_path / 'a.logs' / 'composed.log'
+        deadline = time.monotonic() + 120.0
+        while not (a_log.exists() and 'sampling started' in a_log.read_text(errors='replace')):
+            assert a.poll() is None and time.monotonic() < deadline, 'run a did not start'
+            time.sleep(0.1)
+        b = start(tmp_path, 'b', '/rig_b', '--domain-id', domain,
+                  '--set', 'simulator.initial_state=[0.0, 0.0, -0.03, 0.0]')
+        out_b = finish(b)
+    finally:
+        a.send_signal(signal.SIGINT)
+        try:
+            out_a, _ = a.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            a.kill()
+            out_a, _ = a.communicate()
+    assert a.returncode == 128 + signal.SIGINT, out_a
+    assert 'Traceback' not in out_a
+    outs = [out_a, out_b]
     for out in outs:
         assert 'controller fault' not in out
     for name, ns in (('a', '/rig_a'), ('b', '/rig_b')):
@@ -76,4 +95,5 @@ def test_two_namespaced_runs_on_one_domain_do_not_cross(tmp_path: Path) -> None:
         assert run.truth is not None
         assert (run.truth['theta'][0] > 0) == (ns == '/rig_a')
     # each monitor refused the other run's statuses, and stopped for none of them
-    assert all('/diagnostics: refused' in out for out in outs)
+    for name, out in zip('ab', outs, strict=True):
+        assert '/diagnostics: refused' in out, f'run {name} heard no status of the other:\n{out}'

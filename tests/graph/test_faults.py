@@ -43,8 +43,10 @@ def read(bag: Path, topic: str) -> list[tuple[int, Any]]:
 
 def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
                  duration: float = 30.0, sets: dict | None = None,
-                 after_bytes: int = 3 * 2**20 // 2, **extra: Any) -> tuple[RunResult, Path]:
-    """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run)."""
+                 after_bytes: int = 3 * 2**20 // 2, after_log: str | None = None,
+                 **extra: Any) -> tuple[RunResult, Path]:
+    """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run) and,
+    if given, a node log holds ``after_log``."""
     bag = tmp_path / 'bag'
     opts = RunOptions(compensator='coulomb', mode=mode, duration=duration, bag=str(bag),
                       sets={**LENIENT, **(sets or {})}, timeout=90.0, **extra)
@@ -54,7 +56,10 @@ def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
             deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline:
                 size = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
-                if size > after_bytes and victim in run.procs:
+                logged = after_log is None or any(
+                    after_log in log.read_text(errors='replace')
+                    for log in Path(run.log_dir).glob('*.log'))
+                if size > after_bytes and logged and victim in run.procs:
                     run.procs[victim].send_signal(signal.SIGKILL)
                     return
                 time.sleep(0.02)
@@ -124,12 +129,20 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
 
 
 def test_a_dead_simulator_faults_the_controller(tmp_path: Path) -> None:
-    result, bag = run_and_kill(tmp_path, 'simulator',
-                               sets={'controller': {'stale_after': 0.005}})
+    # killed while balancing: waiting, a stale state only restarts the calm count (and at
+    # load 4 a 5 ms limit kept the controller waiting until the kill); 50 ms: a loaded
+    # machine's stall does not fault it first, and the 50 ms check still faults it at once
+    result, bag = run_and_kill(tmp_path, 'simulator', sets={'controller': {'stale_after': 0.05}},
+                               after_log='supervisor: balancing')
     assert 'simulator' in result.dead
     controller = result.reports['controller']
     assert controller.message == 'fault'
     assert 'stale' in controller.values['fault_reason']
+    # the fault came with the death: no state before the simulator's last sample faulted
+    last_sample = max(stamp for stamp, _m in read(bag, '/ground_truth'))
+    faulted = [stamp for stamp, m in read(bag, '/linear_control') if m.header.frame_id == 'fault']
+    assert all(stamp >= last_sample - 5 * PERIOD_NS for stamp in faulted), (
+        f'the controller faulted {(last_sample - min(faulted)) * 1e-6:.0f} ms before the death')
     diag_states = [st.message for _s, m in read(bag, '/diagnostics') for st in m.status
                    if st.name.endswith('/controller')]
     assert diag_states[-1] == 'fault'

@@ -26,6 +26,7 @@ START = {'simulator': {'initial_state': [0.0, 0.0, 0.02, 0.0], 'lockstep_timeout
 FUTURE_SEC = 2_000_000_000
 INJECT_AT_NS = EPOCH_NS + 1_000_000_000      # sim time: well into balancing
 SENDS = 3                                     # each hostile message, a few times
+MATCH_HOLD_S = 1.0                            # s the intruder's writers have been matched
 
 
 class Intruder:
@@ -65,17 +66,24 @@ class Intruder:
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 self.applied[stamp] = msg.effort[1]
             node.create_subscription(JointState, 'ground_truth', on_truth, MONITOR_QOS)
+            matched_since: float | None = None
             while not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.01)
+                if command.get_subscription_count() > 0 and joints.get_subscription_count() > 0:
+                    matched_since = matched_since or time.monotonic()
+                else:
+                    matched_since = None
+                # this writer sees a reader before that reader has matched it, and a reader
+                # drops what comes from a writer it does not know yet: under load all three
+                # sends were lost at theta_filter. So the match must have held MATCH_HOLD_S.
                 if (self.injected_at_ns is None and self.applied
-                        and max(self.applied) >= INJECT_AT_NS
-                        and command.get_subscription_count() > 0
-                        and joints.get_subscription_count() > 0):
+                        and max(self.applied) >= INJECT_AT_NS and matched_since is not None
+                        and time.monotonic() - matched_since >= MATCH_HOLD_S):
                     self.injected_at_ns = max(self.applied)
                     for _ in range(SENDS):
                         command.publish(hostile(effort=[10.0], frame='balancing'))
                         joints.publish(hostile(position=[0.0, 0.01], velocity=[0.0, math.nan]))
-                        time.sleep(0.01)
+                        time.sleep(0.05)
         except Exception as exc:  # noqa: BLE001 - reported by the test
             self.error = repr(exc)
         finally:

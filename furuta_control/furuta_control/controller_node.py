@@ -148,6 +148,10 @@ class ControllerNode(Node):
                 self.get_logger().error(f'fault: {self.supervisor.fault_reason}')
             else:
                 self.get_logger().info(f'supervisor: {self.supervisor.state.value}')
+            # at once, not at the next 1 Hz status: a fault is news (furuta run's last
+            # report after a death waits 1.5 s, and a status just before the fault came
+            # first at load 4)
+            self._diag.publish()
 
     def _on_arm(self, _req: Trigger.Request, resp: Trigger.Response) -> Trigger.Response:
         resp.success = self.supervisor.arm()

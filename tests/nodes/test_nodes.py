@@ -314,3 +314,26 @@ def test_every_loop_node_applies_and_reports_its_realtime_settings(harness: Harn
     assert harness.spin_until(lambda: len(statuses) >= 3)
     for node in nodes:
         assert statuses[node.get_fully_qualified_name()]['realtime_timer_slack_ns'] == '50000'
+
+
+def test_controller_reports_a_supervisor_transition_at_once(harness: Harness) -> None:
+    """No waiting for the next 1 Hz status: with the periodic timer off, a transition
+    still reaches /diagnostics (furuta run's last report after a death relies on it)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    node = harness.add(ControllerNode, parameter_overrides=[Parameter('arm_hold', value=0.0)])
+    wire = Wire(harness, 'linear_control', ('state',))
+    clock = SimClock(harness, node)
+    seen: list[str] = []
+    harness.node.create_subscription(
+        DiagnosticArray, '/diagnostics',
+        lambda m: seen.extend(s.message for s in m.status if s.name.endswith('controller')), 10)
+    assert harness.spin_until(lambda: bool(seen))       # matched: a status came through
+    node._diag._timer.cancel()
+    harness.spin_for(0.3)                               # match-change statuses settle
+    seen.clear()
+    t0 = 10**9
+    clock.set(t0)
+    out = wire.send('state', joint(t0, [0.0, 0.0], [0.0, 0.0]), wait_for=t0)
+    assert out is not None and out.header.frame_id == 'balancing'
+    assert harness.spin_until(lambda: 'balancing' in seen)

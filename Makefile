@@ -3,7 +3,9 @@
 #   make setup      create .venv (python3 -m venv), install the pinned requirements, the
 #                   eight packages and the example compensator plugin (examples/) in editable
 #                   mode; a no-op while nothing it depends on changed
-#   make test       setup, then ruff, mypy (strict, every package) and pytest; fails if any fails
+#   make test       setup, then ruff, mypy (strict, every package) and pytest (the tests
+#                   without a whole graph on PYTEST_WORKERS workers, then the whole-graph
+#                   tests one at a time); fails if any fails
 #   make test-under-load
 #                   make test with BUSY_LOOPS (default 2: one per core here) CPU-bound
 #                   processes beside it, stopped however it ends; prints the wall time
@@ -58,11 +60,26 @@ $(STAMP): Makefile requirements.txt $(wildcard $(LOCK)) $(PKG_META) $(PLUGIN_MET
 	$(PIP_INSTALL) --no-deps --no-build-isolation --use-pep517 $(foreach d,$(PKG_DIRS) $(PLUGIN_DIRS),-e $(d))
 	@touch $@
 
+# pytest runs in two phases. First the tests that start no whole graph (core, analysis,
+# node tests in a private Context, the board protocol: CPU-bound and independent), on
+# PYTEST_WORKERS pytest-xdist workers, each on a ROS domain of its own (tests/conftest.py):
+# 932 tests in 90 s here instead of ~170 s. Then the whole-graph tests one at a time, so
+# each finds the machine as a user's run would (beside the busy loops, under load).
+# PYTEST_ARGS goes to both (narrow with -k; -m replaces the phase's marker: use make pytest).
+PYTEST_WORKERS ?= 2
 test: setup
 	@rc=0; \
 	echo '== ruff check'; $(BIN)/ruff check . || rc=1; \
 	echo '== mypy'; $(BIN)/mypy || rc=1; \
-	echo '== pytest'; $(PY) -m pytest $(PYTEST_ARGS); prc=$$?; \
+	echo '== pytest 1/2: tests without a whole graph, $(PYTEST_WORKERS) workers'; \
+	$(PY) -m pytest -n $(PYTEST_WORKERS) -m 'not graph and not load' $(PYTEST_ARGS); p1=$$?; \
+	echo '== pytest 2/2: whole-graph tests, one at a time'; \
+	$(PY) -m pytest -m 'graph and not load' $(PYTEST_ARGS); p2=$$?; \
+	if [ $$p1 -eq 5 ] && [ $$p2 -eq 5 ]; then prc=5; \
+	elif [ $$p1 -ne 0 ] && [ $$p1 -ne 5 ]; then prc=$$p1; \
+	elif [ $$p2 -ne 0 ] && [ $$p2 -ne 5 ]; then prc=$$p2; \
+	else prc=0; fi; \
+	echo "make test: pytest exit codes $$p1 (without a graph), $$p2 (whole graph)"; \
 	if [ -n '$(PYTEST_RC_FILE)' ]; then echo $$prc > '$(PYTEST_RC_FILE)'; fi; \
 	if [ $$prc -eq 5 ]; then echo 'make test: pytest ran no tests (exit 5)' >&2; rc=1; \
 	elif [ $$prc -ne 0 ]; then rc=1; fi; \

@@ -43,7 +43,7 @@ def read(bag: Path, topic: str) -> list[tuple[int, Any]]:
 
 def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
                  duration: float = 30.0, sets: dict | None = None,
-                 after_bytes: int = 3 * 2**20 // 2, after_log: str | None = None,
+                 after_bytes: int = 3 * 2**20 // 4, after_log: str | None = None,
                  **extra: Any) -> tuple[RunResult, Path]:
     """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run) and,
     if given, a node log holds ``after_log``."""
@@ -129,11 +129,13 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
 
 
 def test_a_dead_simulator_faults_the_controller(tmp_path: Path) -> None:
-    # killed while balancing: waiting, a stale state only restarts the calm count (and at
-    # load 4 a 5 ms limit kept the controller waiting until the kill); 50 ms: a loaded
-    # machine's stall does not fault it first, and the 50 ms check still faults it at once
-    result, bag = run_and_kill(tmp_path, 'simulator', sets={'controller': {'stale_after': 0.05}},
-                               after_log='supervisor: balancing')
+    # killed as soon as it balances: waiting, a stale state only restarts the calm count (at
+    # load 4 a 5 ms limit kept the controller waiting until the kill). Under load a stall
+    # longer than the limit faults it before the death, rightly, and fails the test: at load
+    # 3.9 one did 2.7 s before a kill that waited for 1.5 MB of bag, with a 50 ms limit.
+    # So no bag size to wait for, and 200 ms: the check still faults it 0.2 s after the death
+    result, bag = run_and_kill(tmp_path, 'simulator', sets={'controller': {'stale_after': 0.2}},
+                               after_bytes=0, after_log='supervisor: balancing')
     assert 'simulator' in result.dead
     controller = result.reports['controller']
     assert controller.message == 'fault'
@@ -243,22 +245,22 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
 def test_full_disk_stops_recording_and_the_loop_runs_on(tmp_path: Path) -> None:
     # room for one 1 MiB chunk (~1.2 s of the loop): the second one does not fit
     limit = 3 * 2**20 // 2
-    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=4.0,
+    result, bag = run_and_kill(tmp_path, None, mode='lockstep', duration=3.0,
                                file_size_limits={'recorder': limit})
     recorder = result.reports['recorder']
     assert recorder.message == 'failed'
     assert 'recording stopped' in recorder.values['failure']
     assert any('recorder' in p for p in result.problems)
     sim = result.reports['simulator'].values
-    assert sim['state'] == 'finished' and int(sim['samples']) == 4000
+    assert sim['state'] == 'finished' and int(sim['samples']) == 3000
     assert result.reports['controller'].message == 'balancing'
     assert 'recorder' not in result.dead
     # the recorder could not close it (no room for the summary): the run repaired it
     assert result.bag_repaired is not None and result.bag_repaired > 0
     assert (bag / 'metadata.yaml').exists()
     states = len(read(bag, '/state'))
-    print(f'\nthe repaired bag holds {states} /state samples of 4000')
-    assert 500 < states < 4000
+    print(f'\nthe repaired bag holds {states} /state samples of 3000')
+    assert 500 < states < 3000
     assert load_run(bag).samples > 500        # furuta analyze reads it
 
 

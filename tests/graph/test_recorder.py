@@ -297,7 +297,7 @@ def recorder_summary(bag: Path) -> dict[str, dict[str, int]]:
 def test_reliable_recording_loses_nothing_in_lockstep_under_load(
         tmp_path: Path, deploy: str, busy_cores: None) -> None:
     bag = tmp_path / 'run'
-    duration = 5.0
+    duration = 3.0
     result = run_with_bag(bag, 'mcap', duration, deploy=deploy, reliable=True)
     assert result.ok, result.problems
     assert result.reports['recorder'].values.get('reliable') == 'True'

@@ -101,7 +101,9 @@ class StatusCheck:
 
 class Diagnostics:
     """Publishes one DiagnosticStatus on /diagnostics at about 1 Hz (steady clock), and
-    at once when a publisher's matched subscriptions change (checked every MATCH_POLL_S).
+    at once when a publisher's matched subscriptions change or a new reader of the status
+    matches (checked every MATCH_POLL_S): ``furuta run`` starts the loop once it has every
+    node's status, which would otherwise come up to a period after it matched.
 
     Under ``furuta run`` (RUN_TOKEN_ENV set) each status carries a sequence number and the
     MAC of its content, so the launcher can tell its own nodes from anyone else on the
@@ -129,6 +131,7 @@ class Diagnostics:
         self._token = os.environ.get(RUN_TOKEN_ENV, '').encode()
         self._seq = 0
         self._reported_matches: dict[str, int] = {}
+        self._status_readers = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._timer = node.create_timer(period, self.publish, clock=steady)
         self._match_timer = node.create_timer(min(self.MATCH_POLL_S, period),
@@ -144,7 +147,9 @@ class Diagnostics:
         return matches
 
     def _publish_if_matches_changed(self) -> None:
-        if self._matches() != self._reported_matches:
+        readers = self._pub.get_subscription_count()
+        new_reader, self._status_readers = readers > self._status_readers, readers
+        if new_reader or self._matches() != self._reported_matches:
             self.publish()
             self._timer.reset()
 

@@ -43,7 +43,7 @@ def read(bag: Path, topic: str) -> list[tuple[int, Any]]:
 
 def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
                  duration: float = 30.0, sets: dict | None = None,
-                 after_bytes: int = 3 * 2**20 // 4, after_log: str | None = None,
+                 after_bytes: int = 3 * 2**20 // 2, after_log: str | None = None,
                  **extra: Any) -> tuple[RunResult, Path]:
     """Run with a bag; SIGKILL ``victim`` once the bag holds ``after_bytes`` (mid-run) and,
     if given, a node log holds ``after_log``."""
@@ -55,11 +55,12 @@ def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
         def killer() -> None:
             deadline = time.monotonic() + 60.0
             while time.monotonic() < deadline:
+                # (the bag's first MiB chunk reaches the file ~1.2 s into the run)
                 size = sum(f.stat().st_size for f in bag.glob('*.mcap')) if bag.exists() else 0
                 logged = after_log is None or any(
                     after_log in log.read_text(errors='replace')
                     for log in Path(run.log_dir).glob('*.log'))
-                if size > after_bytes and logged and victim in run.procs:
+                if (size > after_bytes or after_bytes <= 0) and logged and victim in run.procs:
                     run.procs[victim].send_signal(signal.SIGKILL)
                     return
                 time.sleep(0.02)
@@ -132,9 +133,10 @@ def test_a_dead_simulator_faults_the_controller(tmp_path: Path) -> None:
     # killed as soon as it balances: waiting, a stale state only restarts the calm count (at
     # load 4 a 5 ms limit kept the controller waiting until the kill). Under load a stall
     # longer than the limit faults it before the death, rightly, and fails the test: at load
-    # 3.9 one did 2.7 s before a kill that waited for 1.5 MB of bag, with a 50 ms limit.
-    # So no bag size to wait for, and 200 ms: the check still faults it 0.2 s after the death
-    result, bag = run_and_kill(tmp_path, 'simulator', sets={'controller': {'stale_after': 0.2}},
+    # 3.9 one did 2.7 s before a kill that waited for 1.5 MB of bag. So no bag size to wait
+    # for. The limit stays 50 ms: with 200 ms, 1 quiet run in 10 ended before the
+    # controller's stale check had reported
+    result, bag = run_and_kill(tmp_path, 'simulator', sets={'controller': {'stale_after': 0.05}},
                                after_bytes=0, after_log='supervisor: balancing')
     assert 'simulator' in result.dead
     controller = result.reports['controller']

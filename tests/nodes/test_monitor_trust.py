@@ -102,3 +102,18 @@ def test_a_change_of_matches_is_reported_at_once_not_a_period_later(
     sent = len(sim.sent)
     harness.spin_for(0.5)
     assert len(sim.sent) == sent      # unchanged counts: nothing until the period
+
+
+def test_a_new_reader_of_the_status_gets_it_at_once_not_a_period_later(
+        harness: Harness, monkeypatch: pytest.MonkeyPatch) -> None:
+    """furuta run's monitor starts the loop once it holds every node's status: a node
+    sends it when a new /diagnostics reader matches, though the period here is 100 s."""
+    sim = Published(harness, monkeypatch, 'simulator')
+    harness.spin_for(0.3)
+    before = len(sim.sent)
+    reader = harness.add(Node, node_name='status_reader')
+    reader.create_subscription(DiagnosticArray, '/diagnostics', lambda _m: None, 10)
+    assert harness.spin_until(lambda: len(sim.sent) > before, timeout=30.0)
+    sent = len(sim.sent)
+    harness.spin_for(0.5)
+    assert len(sim.sent) == sent      # the same readers: nothing until the period

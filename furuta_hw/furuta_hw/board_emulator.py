@@ -830,8 +830,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for warning in report.warnings:
             print(f'furuta board-emulator: realtime: {warning}', file=sys.stderr)
         if report.applied and not opts.quiet:
-            print('furuta board-emulator: realtime: ' + ', '.join(
-                f'{k}={v}' for k, v in report.applied.items()), file=sys.stderr)
+            print(f'furuta board-emulator: realtime: {report.applied_text()}', file=sys.stderr)
     # the imports' objects out of the collector's sight: a full collection is a stall of
     # the board's 1 kHz timer (3.5-6 ms here, idle)
     gc.collect()

@@ -19,6 +19,5 @@ def apply_realtime_options(node: Node, values: Mapping[str, ParamValue]) -> Real
     for warning in report.warnings:
         node.get_logger().warn(f'realtime: {warning}')
     if report.applied:
-        node.get_logger().info('realtime: ' + ', '.join(
-            f'{k}={v}' for k, v in report.applied.items()))
+        node.get_logger().info(f'realtime: {report.applied_text()}')
     return report

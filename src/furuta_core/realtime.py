@@ -91,6 +91,10 @@ class RealtimeReport:
     applied: dict[str, str] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
 
+    def applied_text(self) -> str:
+        """The applied settings as one line: ``setting=value, ...``."""
+        return ', '.join(f'{k}={v}' for k, v in self.applied.items())
+
     def diagnostics(self) -> dict[str, str]:
         """``realtime_<setting>`` per applied setting, ``realtime_warnings`` if any."""
         out = {f'realtime_{k}': v for k, v in self.applied.items()}

@@ -9,6 +9,7 @@ import pytest
 from furuta_core.errors import ParameterError
 from furuta_core.params import resolve
 from furuta_core.realtime import (
+    RealtimeReport,
     RealtimeSettings,
     apply_realtime,
     as_params,
@@ -79,3 +80,9 @@ def test_the_preset_keeps_the_recorder_off_the_loops_cpu() -> None:
     assert preset('simulator', 'composed', 2).cpu_affinity == frozenset()   # one process
     with pytest.raises(ValueError, match='no realtime preset'):
         preset('viewer', 'processes', 2)
+
+
+def test_the_applied_settings_read_as_one_line() -> None:
+    report = RealtimeReport(applied={'priority': '90', 'mlockall': 'True'})
+    assert report.applied_text() == 'priority=90, mlockall=True'
+    assert RealtimeReport().applied_text() == ''

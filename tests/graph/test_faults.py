@@ -60,7 +60,7 @@ def run_and_kill(tmp_path: Path, victim: str | None, mode: str = 'realtime',
                 logged = after_log is None or any(
                     after_log in log.read_text(errors='replace')
                     for log in Path(run.log_dir).glob('*.log'))
-                if (size > after_bytes or after_bytes <= 0) and logged and victim in run.procs:
+                if size >= after_bytes and logged and victim in run.procs:
                     run.procs[victim].send_signal(signal.SIGKILL)
                     return
                 time.sleep(0.02)

@@ -18,7 +18,8 @@ runs in realtime mode on the simulator (with the recorder, into a temporary bag,
   sampling (and the benchmark's own monitor process apart); RSS per process (MiB);
 * the chain floor: the same topology, executor, QoS and deployment with nodes that do no
   work (:mod:`furuta_bench.relay_chain`: a 1 kHz source, three relays, a sink in the
-  recorder's place), run right after each configuration; its latency, misses and CPU us
+  recorder's place, grouped into processes as the graph's nodes are), run right after
+  each configuration; its latency, misses and CPU us
   per sample stand beside the graph's (``chain`` in ``--json``), and the graph's CPU per
   sample is also given as a ratio to the chain's;
 * the timer floor: the wake-up lateness (us) of a bare Python 1 kHz loop (absolute deadlines,

@@ -221,7 +221,8 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
     row = summarise(deploy, executor, record, result, floor, monitor_cpu, args.driver)
     if hardware:
         row['emulator_cpu_percent'] = emulator_cpu
-    chain = run_chain(deploy, executor, args.duration, realtime=args.realtime)
+    chain = run_chain(deploy, executor, args.duration, realtime=args.realtime,
+                      record=record, driver=args.driver)
     row['chain'] = {k: float(chain.get(k, math.nan)) for k in CHAIN_KEYS}
     if 'problem' in chain:
         row['problems'].append(f'bare chain: {chain["problem"]}')

@@ -7,7 +7,13 @@ on ``joint_states`` and ``ground_truth``; ``filter`` relays joint_states to ``st
 linear_control and publishes ``command`` and ``friction_estimate``; the source takes
 ``command`` for sample k as its command; a ``sink`` subscribes to all six topics in the
 recorder's place. Each relay decodes its input (raw CDR, as the loop nodes do) and
-publishes one message filled in place, with the stamp of the sample it came from.
+publishes the CDR bytes of one message (as the loop nodes do: JointStateWriter) with the
+stamp of the sample it came from.
+
+The parts are grouped into processes as the graph's nodes are (:func:`chain_processes`):
+composed, the relays share the source's process (the driver's: a process of its own) and
+the sink has one of its own, as the recorder has in realtime; without a recorder there is
+no sink.
 
 The source measures what the simulator measures: latency (stamp t_k -> the command for
 t_k received), misses (that command arrived after t_k + h, or not before sample k + 1
@@ -37,7 +43,7 @@ from furuta_core.contract import JOINTS
 from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
 from furuta_ros.cdr import JointSample
-from furuta_ros.joint_state import joint_state_subscription
+from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.main import run_nodes
 from furuta_ros.qos import CONTROL_QOS
 
@@ -50,16 +56,23 @@ PARTS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
 }
 SINK_TOPICS = ('joint_states', 'ground_truth', 'state', 'linear_control', 'friction_estimate',
                'command')
-#: what the source waits for before it samples: topic -> (publishers, subscribers)
+#: what the source waits for before it samples: topic -> (publishers, subscribers), the
+#: sink's subscription included
 EXPECTED = {'joint_states': (1, 2), 'ground_truth': (1, 1), 'state': (1, 3),
             'linear_control': (1, 2), 'command': (1, 2), 'friction_estimate': (1, 1)}
+#: the parts in the order a process builds them: subscribers before their publishers
+BUILD_ORDER = ('sink', *PARTS, 'source')
 SETTLE_S = 1.0          # after the graph counts match: let every writer match its readers
 STARTED = 'chain: sampling started'
 
 
-def _message() -> JointState:
-    return JointState(name=list(JOINTS), position=[0.0, 0.0], velocity=[0.0, 0.0],
-                      effort=[0.0, 0.0])
+ZEROS = (0.0, 0.0)
+
+
+def _writer(node: Node, topic: str) -> JointStateWriter:
+    """A publisher of JointState bytes, as the loop nodes publish theirs."""
+    return JointStateWriter(node.create_publisher(JointState, topic, CONTROL_QOS), JOINTS,
+                            2, 2, 2)
 
 
 class RelayNode(Node):
@@ -68,8 +81,7 @@ class RelayNode(Node):
     def __init__(self, part: str) -> None:
         super().__init__(f'chain_{part}')
         inputs, outputs = PARTS[part]
-        self._pubs = [self.create_publisher(JointState, t, CONTROL_QOS) for t in outputs]
-        self._msg = _message()
+        self._outs = [_writer(self, topic) for topic in outputs]
         for topic in inputs[:-1]:       # held inputs (the compensator's state)
             joint_state_subscription(self, topic, self._hold, CONTROL_QOS)
         joint_state_subscription(self, inputs[-1], self._relay, CONTROL_QOS)
@@ -79,11 +91,8 @@ class RelayNode(Node):
         self.held = sample
 
     def _relay(self, sample: JointSample) -> None:
-        msg = self._msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = sample.sec, sample.nanosec
-        msg.header.frame_id = sample.frame_id
-        for pub in self._pubs:
-            pub.publish(msg)
+        for out in self._outs:
+            out.publish(sample.sec, sample.nanosec, sample.frame_id, ZEROS, ZEROS, ZEROS)
 
 
 class SinkNode(Node):
@@ -102,14 +111,16 @@ class SinkNode(Node):
 class SourceNode(Node):
     """The 1 kHz source: publishes sample k stamped t_k, times the command for t_k."""
 
-    def __init__(self, duration_s: float, report: Callable[[str], None] = print) -> None:
+    def __init__(self, duration_s: float, report: Callable[[str], None] = print,
+                 sink: bool = True) -> None:
         super().__init__('chain_source')
         self._report = report
+        self._expected = {topic: (pubs, subs - (0 if sink else 1))
+                          for topic, (pubs, subs) in EXPECTED.items()}
         self._samples_due = round(duration_s * 1e9 / PERIOD_NS)
-        self._joint_pub = self.create_publisher(JointState, 'joint_states', CONTROL_QOS)
-        self._truth_pub = self.create_publisher(JointState, 'ground_truth', CONTROL_QOS)
+        self._joint_out = _writer(self, 'joint_states')
+        self._truth_out = _writer(self, 'ground_truth')
         joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
-        self._msg = _message()
         self.latency = Histogram()
         self.samples = self.misses = self.overruns = 0
         self._start_ns = self._sample_ns = 0
@@ -120,7 +131,7 @@ class SourceNode(Node):
         self._timer = self.create_timer(PERIOD_NS * 1e-9, self._on_tick, clock=steady)
 
     def _matched(self) -> bool:
-        for topic, (pubs, subs) in EXPECTED.items():
+        for topic, (pubs, subs) in self._expected.items():
             name = self.resolve_topic_name(topic)
             if self.count_publishers(name) < pubs or self.count_subscribers(name) < subs:
                 return False
@@ -155,10 +166,9 @@ class SourceNode(Node):
         self._publish(self._sample_ns + due * PERIOD_NS)
 
     def _publish(self, stamp_ns: int) -> None:
-        msg = self._msg
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        self._joint_pub.publish(msg)
-        self._truth_pub.publish(msg)
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        self._joint_out.publish(sec, nanosec, '', ZEROS, ZEROS, ZEROS)
+        self._truth_out.publish(sec, nanosec, '', ZEROS, ZEROS, ZEROS)
         self._sample_ns = stamp_ns
         self._answered = False
         self.samples += 1
@@ -183,27 +193,41 @@ class SourceNode(Node):
 
 
 #: part -> the graph node whose place it takes (for the realtime preset)
-STANDS_FOR = {'source': 'simulator', 'all': 'simulator', 'filter': 'theta_filter',
-              'controller': 'controller', 'compensator': 'friction_compensator',
-              'sink': 'recorder'}
+STANDS_FOR = {'source': 'simulator', 'filter': 'theta_filter', 'controller': 'controller',
+              'compensator': 'friction_compensator', 'sink': 'recorder'}
+
+
+def parse_parts(text: str) -> list[str]:
+    """``--part``: ``all`` (source and relays, and the sink) or a comma-separated list of
+    parts, in build order; ValueError naming what is allowed."""
+    if text == 'all':
+        return list(BUILD_ORDER)
+    parts = [p.strip() for p in text.split(',')]
+    unknown = [p for p in parts if p not in BUILD_ORDER]
+    if unknown or not parts:
+        raise ValueError(f'unknown chain part(s) {", ".join(unknown) or "(none)"}: '
+                         f'all, or a comma-separated list of {", ".join(BUILD_ORDER)}')
+    return [p for p in BUILD_ORDER if p in parts]
 
 
 def make_nodes(options: argparse.Namespace) -> list[Node]:
-    """The nodes of ``--part`` (``all``: the whole chain in one process, sink first)."""
+    """The nodes of ``--part`` (built sink first, source last)."""
     def report(line: str) -> None:
         print(line, flush=True)
 
+    parts: list[str] = options.part
     if options.realtime:
-        deploy = 'composed' if options.part == 'all' else 'processes'
-        outcome = apply_realtime(preset(STANDS_FOR[options.part], deploy))
+        # the settings of the graph node that leads the process, as GraphRun gives them
+        # (composed: the simulator's, or theta_filter's in the loop process beside the
+        # driver's)
+        lead = min(parts, key=('source', *PARTS, 'sink').index)
+        outcome = apply_realtime(preset(STANDS_FOR[lead], options.deploy))
         for warning in outcome.warnings:
             print(f'realtime: {warning}', file=sys.stderr, flush=True)
-
-    parts = ['sink', *PARTS, 'source'] if options.part == 'all' else [options.part]
     nodes: list[Node] = []
     for part in parts:
         if part == 'source':
-            nodes.append(SourceNode(options.duration, report))
+            nodes.append(SourceNode(options.duration, report, sink=not options.no_sink))
         elif part == 'sink':
             nodes.append(SinkNode())
         else:
@@ -211,13 +235,26 @@ def make_nodes(options: argparse.Namespace) -> list[Node]:
     return nodes
 
 
+def _parts_argument(text: str) -> list[str]:
+    try:
+        return parse_parts(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument('--part', choices=('all', 'source', 'sink', *PARTS), default='all',
-                        help='which part of the chain this process runs (default: all)')
+    parser.add_argument('--part', type=_parts_argument, default=list(BUILD_ORDER),
+                        help='which parts of the chain this process runs: all, or a comma-'
+                        f'separated list of {", ".join(BUILD_ORDER)} (default: all)')
     parser.add_argument('--duration', type=float, default=10.0, metavar='S',
                         help='s of 1 kHz sampling (default: %(default)s)')
     parser.add_argument('--realtime', action='store_true',
                         help="the graph's --realtime scheduling preset for this part")
+    parser.add_argument('--deploy', choices=('composed', 'processes'), default='composed',
+                        help='the deployment whose --realtime preset applies (default: '
+                        '%(default)s)')
+    parser.add_argument('--no-sink', action='store_true',
+                        help='the source does not wait for a sink (the graph records nothing)')
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -228,16 +265,33 @@ def main(args: Sequence[str] | None = None) -> int:
 
 # --- the runner (furuta bench) ------------------------------------------------------------
 
-def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,
-              timeout: float = 60.0) -> dict[str, Any]:
-    """Run the chain composed or one process per part; its figures, CPU us per sample too.
+def chain_processes(deploy: str, record: bool = True, driver: str = 'sim'
+                    ) -> list[list[str]]:
+    """The chain's parts grouped into processes as ``furuta run`` groups the graph's nodes
+    in realtime: one process per part, or composed the loop in one (with ``driver='hw'``
+    the source in a second), and the sink, standing for the recorder, in one of its own;
+    no sink without ``record``."""
+    if deploy == 'processes':
+        groups = [[part] for part in ('source', *PARTS)]
+    elif driver == 'hw':
+        groups = [['source'], list(PARTS)]
+    else:
+        groups = [['source', *PARTS]]
+    return [['sink'], *groups] if record else groups
 
-    ``realtime``: each part with the preset of the node it stands for. CPU is every chain
-    process's user + system time between the source's start and its report.
+
+def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,
+              timeout: float = 60.0, record: bool = True, driver: str = 'sim'
+              ) -> dict[str, Any]:
+    """Run the chain grouped as the graph is (:func:`chain_processes`); its figures, CPU
+    us per sample too.
+
+    ``realtime``: each process with the preset of the graph node that leads it. CPU
+    is every chain process's user + system time between the source's start and its report.
     """
     from furuta_bringup.graph import DEFAULT_TRANSPORTS, TRANSPORTS_ENV, process_cpu_seconds
 
-    parts = ['all'] if deploy == 'composed' else ['sink', *PARTS, 'source']
+    groups = chain_processes(deploy, record, driver)
     procs: dict[str, subprocess.Popen[str]] = {}
     lines: list[str] = []
     started = threading.Event()
@@ -255,14 +309,17 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
     env = {**os.environ}
     env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
     try:
-        for part in parts:
+        for group in groups:
+            part = ','.join(group)
             cmd = [sys.executable, '-m', 'furuta_bench.relay_chain', '--part', part,
-                   '--duration', f'{duration:g}', '--executor', executor]
+                   '--duration', f'{duration:g}', '--executor', executor, '--deploy', deploy]
             if realtime:
                 cmd.append('--realtime')
+            if not record:
+                cmd.append('--no-sink')
             procs[part] = subprocess.Popen(cmd, stdout=subprocess.PIPE,
                                            stderr=subprocess.DEVNULL, text=True, env=env)
-        source = procs['all' if deploy == 'composed' else 'source']
+        source = next(p for part, p in procs.items() if 'source' in part.split(','))
         threading.Thread(target=read, args=(source.stdout,), daemon=True).start()
         if not started.wait(timeout):
             return {'problem': 'the chain did not start'}

@@ -17,11 +17,12 @@ from furuta_bringup.graph import GraphRun, RunOptions
 pytestmark = pytest.mark.graph
 
 
-@pytest.mark.parametrize('deploy', ['composed', 'processes'])
-def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(deploy: str
-                                                                           ) -> None:
-    chain = run_chain(deploy, 'events', 2.0, timeout=90.0)
-    print(f'\nbare chain {deploy}: {chain}')
+@pytest.mark.parametrize(('deploy', 'record', 'processes'),
+                         [('composed', True, 2), ('processes', True, 5), ('composed', False, 1)])
+def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
+        deploy: str, record: bool, processes: int) -> None:
+    chain = run_chain(deploy, 'events', 2.0, timeout=90.0, record=record)
+    print(f'\nbare chain {deploy}, record={record}: {chain}')
     assert 'problem' not in chain, chain
     for key in CHAIN_KEYS:
         assert key in chain
@@ -33,7 +34,9 @@ def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(depl
     assert 0.0 <= chain['miss_fraction'] <= 1.0
     assert chain['misses'] >= chain['published'] - chain['latency_count']
     assert chain['cpu_us_per_sample'] > 0.0
-    assert chain['processes'] == (1 if deploy == 'composed' else 5)
+    # grouped as furuta run groups the graph: realtime, the recorder has a process
+    # of its own; no recorder, no sink (the source would wait for it forever)
+    assert chain['processes'] == processes
 
 
 def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path) -> None:
@@ -49,6 +52,21 @@ def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path)
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts.get('/joint_states', 0) > 0 and counts.get('/command', 0) > 0
+
+
+@pytest.mark.parametrize(('deploy', 'record', 'driver', 'groups'), [
+    ('composed', True, 'sim', [['sink'], ['source', 'filter', 'controller', 'compensator']]),
+    ('composed', False, 'hw', [['source'], ['filter', 'controller', 'compensator']]),
+    ('processes', False, 'sim', [['source'], ['filter'], ['controller'], ['compensator']]),
+])
+def test_the_chain_is_grouped_into_processes_as_the_graph_is(
+        deploy: str, record: bool, driver: str, groups: list[list[str]]) -> None:
+    from furuta_bench.relay_chain import chain_processes, parse_parts
+
+    assert chain_processes(deploy, record, driver) == groups
+    assert parse_parts('source,sink') == ['sink', 'source']     # subscribers built first
+    with pytest.raises(ValueError, match='comma-separated list of sink'):
+        parse_parts('filter,recorder')
 
 
 @pytest.mark.parametrize('chosen', [None, 'DEFAULT'])

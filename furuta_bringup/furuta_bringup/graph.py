@@ -29,8 +29,10 @@ import psutil
 import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_srvs.srv import Trigger
 
 from furuta_bringup.launcher import Interrupted, LauncherTie, signal_name
@@ -370,6 +372,41 @@ DEFAULT_TRANSPORTS = 'UDPv4'
 #: the largest status the monitor reads: more values, or longer texts, are refused unread
 MAX_STATUS_VALUES = 512
 MAX_STATUS_TEXT = 4096
+
+
+#: s between the run loop's looks at the processes and the reports (a death is seen
+#: within this time)
+SUPERVISE_PERIOD_S = 0.05
+
+
+class SpinSlices:
+    """Spins an executor for about ``period`` s per call, running every callback due
+    meanwhile in that one call.
+
+    A spin_once() call per callback costs the launcher its CPU when it watches the loop:
+    4 topics at 1 kHz (a lockstep graph: several times that) meant thousands of rounds a
+    second of the run loop's checks (a waitpid per process, the reports) beside the
+    callbacks; measured with py-spy, 78 % of the launcher's samples in a --driver hw run.
+    A steady timer on ``node`` completes the call's future (the events executor's bounded
+    call returns only once it runs out of events: a 1 kHz stream never does).
+    """
+
+    def __init__(self, node: Node, executor: Any, period: float = SUPERVISE_PERIOD_S
+                 ) -> None:
+        self._executor = executor
+        self._period = period
+        self._future: Future = Future()
+        self._timer = node.create_timer(period, self._complete,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _complete(self) -> None:
+        if not self._future.done():
+            self._future.set_result(None)
+
+    def spin(self) -> None:
+        """Run callbacks until the next tick of the timer (at most two periods)."""
+        self._future = Future()
+        self._executor.spin_until_future_complete(self._future, timeout_sec=2 * self._period)
 
 
 class Monitor(Node):
@@ -861,9 +898,10 @@ class GraphRun:
         interrupted = 0
         at_finish: NodeReport | None = None
         last_report: NodeReport | None = None
+        slices = SpinSlices(monitor, executor)
         try:
             while time.monotonic() < run_deadline:
-                executor.spin_once(timeout_sec=0.05)
+                slices.spin()
                 if self.dead():
                     break
                 sim = monitor.reports.get(source)
@@ -888,7 +926,7 @@ class GraphRun:
         reported = monitor.sequence_numbers()
         final_wait = time.monotonic() + FINAL_REPORT_WAIT_S
         while time.monotonic() < final_wait and not monitor.all_reported_since(reported):
-            executor.spin_once(timeout_sec=0.05)
+            slices.spin()
         codes = self.stop()
         bag_repaired = self._repair_bag(problems)
         if not finished and not dead and not problems and not hardware:

@@ -386,9 +386,10 @@ class SpinSlices:
     A spin_once() call per callback costs the launcher its CPU when it watches the loop:
     4 topics at 1 kHz (a lockstep graph: several times that) meant thousands of rounds a
     second of the run loop's checks (a waitpid per process, the reports) beside the
-    callbacks; measured with py-spy, 78 % of the launcher's samples in a --driver hw run.
-    A steady timer on ``node`` completes the call's future (the events executor's bounded
-    call returns only once it runs out of events: a 1 kHz stream never does).
+    callbacks: with py-spy, 25 % of the launcher's samples in a --driver hw run were in the
+    waitpid calls alone. A steady timer on ``node`` completes the call's future (the events
+    executor's bounded call returns only once it runs out of events: beside a lockstep
+    graph it never does).
     """
 
     def __init__(self, node: Node, executor: Any, period: float = SUPERVISE_PERIOD_S

@@ -145,10 +145,19 @@ class SourceNode(Node):
             elif self._matched_at is None:
                 self._matched_at = time.monotonic()
             elif time.monotonic() - self._matched_at > SETTLE_S:
-                self.state = 'running'
-                self._start_ns = self._sample_ns = now_ns
+                # t_0 is the timer's next due time, as the simulator takes it: a grid
+                # started at this tick's wake-up would stamp every later tick that woke
+                # sooner into the period before, answered a whole period late
+                until_ns = (self._timer.time_until_next_call() or 0) % PERIOD_NS
+                self._start_ns = self._sample_ns = now_ns + until_ns
+                self.state = 'starting'
                 self._report(STARTED)
-                self._publish(now_ns)
+            return
+        if self.state == 'starting':
+            if now_ns < self._start_ns - PERIOD_NS // 2:
+                return                  # the overdue tick of the grid point before t_0
+            self.state = 'running'
+            self._publish(self._start_ns)
             return
         if self.state != 'running':
             return

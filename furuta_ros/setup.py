@@ -13,7 +13,7 @@ setup(
     package_dir={'': '.'},
     packages=find_packages(include=[package_name, f'{package_name}.*']),
     # the Fast DDS profile every node process loads (furuta_ros.dds_profile)
-    package_data={package_name: ['fastdds_profiles.xml']},
+    package_data={package_name: ['fastdds_profiles.xml', 'fastdds_profiles_loopback.xml']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{package_name}']),
         (f'share/{package_name}', ['package.xml']),

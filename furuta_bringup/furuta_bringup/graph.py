@@ -40,7 +40,8 @@ from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
 from furuta_ros.cdr import JointSample
-from furuta_ros.dds_profile import use_stack_profiles
+from furuta_ros.dds_profile import TRANSPORTS_ENV as TRANSPORTS_ENV
+from furuta_ros.dds_profile import use_stack_profiles, wants_udp_only
 from furuta_ros.diagnostics import (
     MATCHED_PUBLISHERS,
     RUN_TOKEN_ENV,
@@ -366,7 +367,6 @@ class NodeReport:
 
 
 #: Fast DDS's choice of builtin transports (Fast DDS >= 2.13), and the run's default
-TRANSPORTS_ENV = 'FASTDDS_BUILTIN_TRANSPORTS'
 DEFAULT_TRANSPORTS = 'UDPv4'
 
 #: the largest status the monitor reads: more values, or longer texts, are refused unread
@@ -826,7 +826,10 @@ class GraphRun:
         """Start, wait for discovery, run for the duration, stop; never leaves a process."""
         opts = self.opts
         started = time.monotonic()
-        use_stack_profiles()    # the nodes' (inherited) and the monitor's
+        # the monitor's participant talks as the nodes do (UDP only unless the environment
+        # chooses): a node must not send to a shared-memory port of the launcher either
+        use_stack_profiles(wants_udp_only(
+            {**os.environ, TRANSPORTS_ENV: os.environ.get(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)}))
         self.start_processes()
         context = rclpy.Context()
         rclpy.init(context=context, args=['furuta_run'])

@@ -1,17 +1,26 @@
-"""The stack's Fast DDS profile (furuta_ros/fastdds_profiles.xml): every node process loads
-it unless the user chose a profile file, and its reliable writers then get their samples
-acknowledged within the profile's heartbeat period (Fast DDS default: 3 s)."""
+"""The stack's Fast DDS profiles (furuta_ros/fastdds_profiles*.xml): every node process loads
+one unless the user chose a profile file, its reliable writers then get their samples
+acknowledged within the profile's heartbeat period (Fast DDS default: 3 s), and a process
+that asks for UDP only on a LOCALHOST range gets no shared-memory data path."""
 
 from __future__ import annotations
 
 import os
 import subprocess
 import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
-from furuta_ros.dds_profile import CWD_PROFILES, PROFILES_ENV, profiles_file, use_stack_profiles
+from furuta_ros.dds_profile import (
+    CWD_PROFILES,
+    PROFILES_ENV,
+    RANGE_ENV,
+    TRANSPORTS_ENV,
+    profiles_file,
+    use_stack_profiles,
+)
 
 #: a node process started through furuta_ros.main.run_nodes, as every node of the stack is:
 #: a reliable writer that, once matched, publishes one sample and prints how long (s) the
@@ -58,9 +67,19 @@ def test_stack_profiles_unless_the_user_chose_a_file(
         monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv(PROFILES_ENV, raising=False)
+    monkeypatch.delenv(TRANSPORTS_ENV, raising=False)
     use_stack_profiles()
     assert os.environ[PROFILES_ENV] == str(profiles_file())
     assert profiles_file().is_file()
+    # UDP only on a LOCALHOST range: the loopback file, also over an inherited stack file
+    monkeypatch.setenv(TRANSPORTS_ENV, 'UDPv4')
+    monkeypatch.setenv(RANGE_ENV, 'LOCALHOST')
+    use_stack_profiles()
+    assert os.environ[PROFILES_ENV] == str(profiles_file(udp_only=True))
+    assert profiles_file(udp_only=True).is_file()
+    monkeypatch.setenv(RANGE_ENV, 'SUBNET')     # rmw honours the variable there itself
+    use_stack_profiles()
+    assert os.environ[PROFILES_ENV] == str(profiles_file())
     monkeypatch.setenv(PROFILES_ENV, '/elsewhere/mine.xml')
     use_stack_profiles()
     assert os.environ[PROFILES_ENV] == '/elsewhere/mine.xml'
@@ -84,3 +103,73 @@ def test_node_process_writer_is_acknowledged_within_the_heartbeat_period() -> No
     assert out[0] == 'True', out
     # 50 ms heartbeats: ~0.06 s measured; without the profile 2.1-3.0 s
     assert float(out[1]) < 1.0, out
+
+
+def _without_locators(path: Path) -> bytes:
+    root = ET.parse(path).getroot()
+    for parent in root.iter():
+        for child in list(parent):
+            if child.tag.endswith('defaultUnicastLocatorList'):
+                parent.remove(child)
+    return ET.tostring(root)
+
+
+def test_the_loopback_profile_is_the_stack_profile_with_udp_data_locators() -> None:
+    assert _without_locators(profiles_file(udp_only=True)) == _without_locators(profiles_file())
+    assert b'127.0.0.1' in profiles_file(udp_only=True).read_bytes()
+    assert b'127.0.0.1' not in profiles_file().read_bytes()
+
+
+#: a process that subscribes as a node does and prints the names of its Fast DDS threads once
+#: it has received from a publisher in another process
+SUBSCRIBER = """
+import os, time
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Int32
+from furuta_ros.dds_profile import use_stack_profiles
+use_stack_profiles()
+rclpy.init()
+node = Node('transport_probe')
+got = []
+node.create_subscription(Int32, 'transport_probe', got.append, 10)
+deadline = time.monotonic() + 30.0
+while not got and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.05)
+names = [open(f'/proc/self/task/{t}/comm').read().strip() for t in os.listdir('/proc/self/task')]
+print(len(got), ' '.join(sorted(n for n in names if n.startswith('dds.'))), flush=True)
+"""
+
+PUBLISHER = """
+import rclpy
+from rclpy.node import Node
+from std_msgs.msg import Int32
+from furuta_ros.dds_profile import use_stack_profiles
+use_stack_profiles()
+rclpy.init()
+node = Node('transport_source')
+pub = node.create_publisher(Int32, 'transport_probe', 10)
+node.create_timer(0.01, lambda: pub.publish(Int32(data=1)))
+rclpy.spin(node)
+"""
+
+
+@pytest.mark.parametrize(('transports', 'shared_memory'), [('UDPv4', False), ('DEFAULT', True)])
+def test_a_localhost_process_that_asks_for_udp_receives_over_udp_only(
+        transports: str, shared_memory: bool) -> None:
+    """rmw_fastrtps adds a shared-memory transport on a LOCALHOST range whatever
+    FASTDDS_BUILTIN_TRANSPORTS says; Fast DDS gives each shared-memory data port a listening
+    thread dds.shm.<port> (dds.shm.wdog is the transport's watchdog, there either way)."""
+    env = {k: v for k, v in os.environ.items() if k != PROFILES_ENV}
+    env.update({TRANSPORTS_ENV: transports, RANGE_ENV: 'LOCALHOST'})
+    source = subprocess.Popen([sys.executable, '-c', PUBLISHER], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        out = subprocess.run([sys.executable, '-c', SUBSCRIBER], env=env, capture_output=True,
+                             text=True, timeout=60, check=True).stdout.split()
+    finally:
+        source.kill()
+        source.wait()
+    assert int(out[0]) > 0, out
+    listening = [n for n in out[1:] if n.startswith('dds.shm.') and n[8:].isdigit()]
+    assert bool(listening) is shared_memory, out

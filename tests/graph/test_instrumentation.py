@@ -122,8 +122,12 @@ def test_the_driver_counts_an_injected_controller_delay_as_misses(tmp_path: Path
           f"latency p50={fast['latency_p50_us']:.0f} us")
     for drv in (slow, fast):
         assert drv['samples'] >= 2000 and drv['latency_count'] > 0
-    # a 2 ms controller answers at most every other 1 ms sample, each one late
-    assert slow['misses'] / slow['samples'] > 0.8
+    # a 2 ms controller answers at most every other 1 ms sample, each one late: every
+    # answered sample is a miss (counted once, at its answer or when the next sample came),
+    # but the first, which comes before the driver holds a command. Not a share of all
+    # samples: those before the first command are no misses, and a loaded machine has more
+    # of them (0.78 of 4901 at load 3.9, where 0.8 was asserted)
+    assert slow['misses'] >= slow['latency_count'] - 1, slow
     # a command cannot come back sooner than the controller slept
     assert slow['latency_p50_us'] >= DELAY * 1e6
     # the undelayed run's misses and latency are figures of the machine (printed above;

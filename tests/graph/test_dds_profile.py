@@ -90,16 +90,23 @@ def test_stack_profiles_unless_the_user_chose_a_file(
     assert PROFILES_ENV not in os.environ
 
 
-def test_node_process_writer_is_acknowledged_within_the_heartbeat_period() -> None:
+def _run_beside(peer: str, script: str, **env_vars: str) -> list[str]:
+    """The words ``script`` prints while ``peer`` runs in a process beside it (killed after),
+    both without a profile file chosen (the stack's profiles decide) and with ``env_vars``."""
     env = {k: v for k, v in os.environ.items() if k != PROFILES_ENV}
-    reader = subprocess.Popen([sys.executable, '-c', READER], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    env.update(env_vars)
+    other = subprocess.Popen([sys.executable, '-c', peer], env=env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        out = subprocess.run([sys.executable, '-c', WRITER], env=env, capture_output=True,
-                             text=True, timeout=60, check=True).stdout.split()
+        return subprocess.run([sys.executable, '-c', script], env=env, capture_output=True,
+                              text=True, timeout=60, check=True).stdout.split()
     finally:
-        reader.kill()
-        reader.wait()
+        other.kill()
+        other.wait()
+
+
+def test_node_process_writer_is_acknowledged_within_the_heartbeat_period() -> None:
+    out = _run_beside(READER, WRITER)
     assert out[0] == 'True', out
     # 50 ms heartbeats: ~0.06 s measured; without the profile 2.1-3.0 s
     assert float(out[1]) < 1.0, out
@@ -160,16 +167,8 @@ def test_a_localhost_process_that_asks_for_udp_receives_over_udp_only(
     """rmw_fastrtps adds a shared-memory transport on a LOCALHOST range whatever
     FASTDDS_BUILTIN_TRANSPORTS says; Fast DDS gives each shared-memory data port a listening
     thread dds.shm.<port> (dds.shm.wdog is the transport's watchdog, there either way)."""
-    env = {k: v for k, v in os.environ.items() if k != PROFILES_ENV}
-    env.update({TRANSPORTS_ENV: transports, RANGE_ENV: 'LOCALHOST'})
-    source = subprocess.Popen([sys.executable, '-c', PUBLISHER], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        out = subprocess.run([sys.executable, '-c', SUBSCRIBER], env=env, capture_output=True,
-                             text=True, timeout=60, check=True).stdout.split()
-    finally:
-        source.kill()
-        source.wait()
+    out = _run_beside(PUBLISHER, SUBSCRIBER, **{TRANSPORTS_ENV: transports,
+                                                RANGE_ENV: 'LOCALHOST'})
     assert int(out[0]) > 0, out
     listening = [n for n in out[1:] if n.startswith('dds.shm.') and n[8:].isdigit()]
     assert bool(listening) is shared_memory, out

@@ -298,7 +298,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
     ``realtime``: each process with the preset of the graph node that leads it. CPU
     is every chain process's user + system time between the source's start and its report.
     """
-    from furuta_bringup.graph import DEFAULT_TRANSPORTS, TRANSPORTS_ENV, process_cpu_seconds
+    from furuta_bringup.graph import node_environment, process_cpu_seconds
 
     groups = chain_processes(deploy, record, driver)
     procs: dict[str, subprocess.Popen[str]] = {}
@@ -315,8 +315,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
                 done.set()
 
     # the transport the graph's node processes use (GraphRun), or the floor is another's
-    env = {**os.environ}
-    env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
+    env = node_environment(os.environ)
     try:
         for group in groups:
             part = ','.join(group)

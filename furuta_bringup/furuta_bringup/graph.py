@@ -369,6 +369,16 @@ class NodeReport:
 #: Fast DDS's choice of builtin transports (Fast DDS >= 2.13), and the run's default
 DEFAULT_TRANSPORTS = 'UDPv4'
 
+
+def node_environment(base: Mapping[str, str]) -> dict[str, str]:
+    """``base`` with the transports the stack's node processes use: UDP unless ``base``
+    chooses. A process killed while its Fast DDS shared-memory listener holds its port's
+    mutex (a plain process-shared mutex) leaves every writer to that port blocked in publish
+    (docs/safety.md)."""
+    env = dict(base)
+    env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
+    return env
+
 #: the largest status the monitor reads: more values, or longer texts, are refused unread
 MAX_STATUS_VALUES = 512
 MAX_STATUS_TEXT = 4096
@@ -759,12 +769,7 @@ class GraphRun:
             raise BringupError(f'bag {self.opts.bag} exists already; choose another --bag or '
                                'pass --overwrite')
         tie = self._tie = self._tie or LauncherTie()
-        env = {**tie.child_env(), RUN_TOKEN_ENV: self.token}
-        # UDP between the node processes unless the environment chooses: a process killed
-        # while its Fast DDS shared-memory listener holds its port's mutex (a plain
-        # process-shared mutex) leaves every writer to that port blocked in publish
-        # (docs/safety.md)
-        env.setdefault(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)
+        env = node_environment({**tie.child_env(), RUN_TOKEN_ENV: self.token})
         for name, module in targets.items():
             module = self.opts.modules.get(name, module)
             log = open(self.log_dir / f'{name}.log', 'wb')  # noqa: SIM115 - closed in stop()
@@ -828,8 +833,7 @@ class GraphRun:
         started = time.monotonic()
         # the monitor's participant talks as the nodes do (UDP only unless the environment
         # chooses): a node must not send to a shared-memory port of the launcher either
-        use_stack_profiles(wants_udp_only(
-            {**os.environ, TRANSPORTS_ENV: os.environ.get(TRANSPORTS_ENV, DEFAULT_TRANSPORTS)}))
+        use_stack_profiles(wants_udp_only(node_environment(os.environ)))
         self.start_processes()
         context = rclpy.Context()
         rclpy.init(context=context, args=['furuta_run'])

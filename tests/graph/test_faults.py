@@ -94,9 +94,13 @@ def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> 
     sim = result.reports['simulator'].values
     # a command the simulator got and the bag did not (the victim's writer died before
     # its repair reached the recorder) may be newer than the bag's last: each one moves
-    # the bound by a period
-    unrecorded = max(0, int(sim['commands']) - len({s for s, _ in commands}))
-    print(f'{victim}: {unrecorded} commands the simulator got are not in the bag')
+    # the bound by a period. The bag also holds the commands the simulator refused as
+    # older than command_timeout (late on a loaded machine), which it never held: R4, at
+    # load 4.5, held a command one period newer than the bag's last with the counts equal
+    held = int(sim['commands']) + int(sim['stale_commands'])
+    unrecorded = max(0, held - len({s for s, _ in commands}))
+    print(f'{victim}: {unrecorded} commands the simulator got are not in the bag '
+          f"({sim['stale_commands']} of its commands came too late to hold)")
     truth = read(bag, '/ground_truth')
     # the simulator went on sampling after the death (a writer blocked on the dead
     # reader's shared-memory port published 2 more: docs/safety.md)... How many it
@@ -179,8 +183,10 @@ def test_pendulum_falls_fault_latches_and_rearm_works(tmp_path: Path) -> None:
         armed_at.append(armed_at[0] if armed_at else sim_time)
         if sim_time >= armed_at[0] + 0.5:
             raise KeyboardInterrupt
+    # reliable: the bag must hold the latched stretch. Best effort, a recorder starved at
+    # load 4.5 lost every 'fault' sample of it (R4), as best effort may
     opts = RunOptions(compensator='lugre', mode='lockstep', duration=120.0, bag=str(bag),
-                      timeout=240.0, progress=end_after_the_rearm)
+                      timeout=240.0, progress=end_after_the_rearm, reliable_recording=True)
 
     def operator() -> None:
         ctx = rclpy.Context()

@@ -5,10 +5,10 @@ graph, and nothing else: a 1 kHz ``source`` (the simulator's place) publishes Jo
 on ``joint_states`` and ``ground_truth``; ``filter`` relays joint_states to ``state``;
 ``controller`` relays state to ``linear_control``; ``compensator`` takes state and
 linear_control and publishes ``command`` and ``friction_estimate``; the source takes
-``command`` for sample k as its command; a ``sink`` subscribes to all six topics in the
-recorder's place. Each relay decodes its input (raw CDR, as the loop nodes do) and
-publishes the CDR bytes of one message (as the loop nodes do: JointStateWriter) with the
-stamp of the sample it came from.
+``command`` for sample k as its command; a ``sink`` reads all six topics in the
+recorder's place (raw, in batches, with the recorder's QoS). Each relay decodes its input
+(raw CDR, as the loop nodes do) and publishes the CDR bytes of one message (as the loop
+nodes do: JointStateWriter) with the stamp of the sample it came from.
 
 The parts are grouped into processes as the graph's nodes are (:func:`chain_processes`):
 composed, the relays share the source's process (the driver's: a process of its own) and
@@ -42,10 +42,11 @@ from sensor_msgs.msg import JointState
 from furuta_core.contract import JOINTS
 from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
+from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import JointSample
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.main import run_nodes
-from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.qos import CONTROL_QOS, RECORDING_QOS
 
 PERIOD_NS = 1_000_000
 #: part -> (inputs, outputs): the loop's topology
@@ -96,16 +97,22 @@ class RelayNode(Node):
 
 
 class SinkNode(Node):
-    """Subscribes to every chain topic raw, as the recorder does, and counts."""
+    """Reads every chain topic raw and in batches, as the recorder does, and counts."""
 
     def __init__(self) -> None:
         super().__init__('chain_sink')
         self.received = 0
+        self._batch = BatchReader(self, RECORDING_BATCH_S)
         for topic in SINK_TOPICS:
-            self.create_subscription(JointState, topic, self._count, CONTROL_QOS, raw=True)
+            self._batch.subscribe(JointState, topic, RECORDING_QOS, self._count)
 
-    def _count(self, _data: bytes) -> None:
+    def _count(self, _data: bytes, _received_ns: int) -> None:
         self.received += 1
+
+    def destroy_node(self) -> None:
+        """Destroy the batch readers too (the node does not hold them)."""
+        self._batch.destroy()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
 
 class SourceNode(Node):

@@ -33,13 +33,14 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from furuta_bringup.launcher import Interrupted, LauncherTie, signal_name
 from furuta_core.contract import LOOP_TOPICS
 from furuta_core.errors import FurutaError, ParameterError
 from furuta_core.params import check_params_file
-from furuta_ros.cdr import JointSample
+from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.dds_profile import TRANSPORTS_ENV as TRANSPORTS_ENV
 from furuta_ros.dds_profile import use_stack_profiles, wants_udp_only
 from furuta_ros.diagnostics import (
@@ -49,7 +50,7 @@ from furuta_ros.diagnostics import (
     STATUS_SEQ_KEY,
     status_mac,
 )
-from furuta_ros.joint_state import joint_state_subscription
+from furuta_ros.joint_state import decode_sample
 from furuta_ros.launcher_tie import dds_segments, remove_dds_segments
 from furuta_ros.main import make_executor
 from furuta_ros.throttle import throttled_logger
@@ -445,7 +446,7 @@ class Monitor(Node):
             'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
-        self._watching = False
+        self._batch: BatchReader | None = None
         if watch_loop:
             self.watch_loop()
         self.start_client = self.create_client(Trigger, 'simulator/start')
@@ -493,18 +494,33 @@ class Monitor(Node):
 
     def watch_loop(self) -> None:
         """Subscribe to the loop signals (once)."""
-        if self._watching:
+        if self._batch is not None:
             return
+        # raw, decoded without a Python JointState, and read in batches (no executor
+        # callback per message): the monitor keeps up with a fast lockstep graph on a
+        # loaded machine, and costs a realtime one little
+        self._batch = BatchReader(self, RECORDING_BATCH_S)
         for topic in self.samples:
-            # raw + decoded (no Python JointState per message): the monitor keeps up with
-            # a fast lockstep graph on a loaded machine
-            joint_state_subscription(self, topic, self._recorder(topic), MONITOR_QOS)
-        self._watching = True
+            self._batch.subscribe(JointState, topic, MONITOR_QOS, self._recorder(topic))
+
+    def drain_loop(self) -> None:
+        """Take the loop signals the monitor's readers still hold (at the end of a run)."""
+        if self._batch is not None:
+            self._batch.drain()
+
+    def destroy_node(self) -> None:
+        """Destroy the loop readers too (the node does not hold them)."""
+        if self._batch is not None:
+            self._batch.destroy()
+        super().destroy_node()  # type: ignore[no-untyped-call]
 
     def _recorder(self, topic: str) -> Any:
         store = self.samples[topic]
 
-        def on_msg(msg: JointSample) -> None:
+        def on_msg(data: bytes, _received_ns: int) -> None:
+            msg = decode_sample(self, topic, data)
+            if msg is None:
+                return
             stamp_ns = msg.stamp_ns
             store.append((stamp_ns, [*msg.position, *msg.velocity, *msg.effort]))
             if topic == 'linear_control':
@@ -535,7 +551,7 @@ class Monitor(Node):
 
     def _own_readers(self, name: str) -> int:
         """The monitor's own subscriptions on the resolved topic ``name`` (0 or 1)."""
-        watched = self._watching and any(self.resolve_topic_name(t) == name
+        watched = self._batch is not None and any(self.resolve_topic_name(t) == name
                                          for t in self.samples)
         return 1 if watched else 0
 
@@ -936,6 +952,7 @@ class GraphRun:
         while time.monotonic() < final_wait and not monitor.all_reported_since(reported):
             slices.spin()
         codes = self.stop()
+        monitor.drain_loop()
         bag_repaired = self._repair_bag(problems)
         if not finished and not dead and not problems and not hardware:
             problems.append(f'the run did not finish within {timeout:g} s')

@@ -1,8 +1,10 @@
 """recorder node: writes every loop topic to a rosbag2 bag (MCAP or SQLite3) with rosbags.
 
 Subscriptions are *raw*: the serialized CDR bytes go to the bag untouched, so recording
-costs one callback and one buffered write per message and no (de)serialisation. The
-sample stamp is read straight from the CDR header to count gaps per loop topic.
+costs one buffered write per message and no (de)serialisation. The sample stamp is read
+straight from the CDR header to count gaps per loop topic. The loop topics and /clock are
+read in batches (:mod:`furuta_ros.batch_reader`, every 10 ms), not with an
+executor callback per message, and each message is stored with the time DDS received it.
 
 Loss on a crash: rosbags writes an MCAP bag in chunks of 1 MiB, so SIGKILL or power loss
 loses at most the chunk being filled (about 1.5 s of the loop's data at 1 kHz) plus the
@@ -53,6 +55,7 @@ from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
+from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import decode_joint_state
 from furuta_ros.diagnostics import (
     ERROR,
@@ -67,7 +70,7 @@ from furuta_ros.guard import CallbackGuard
 from furuta_ros.launcher_tie import on_launcher_death
 from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
-from furuta_ros.qos import RELIABLE_DEPTH
+from furuta_ros.qos import RECORDING_QOS, RELIABLE_DEPTH
 from furuta_ros.realtime import apply_realtime_options
 from furuta_ros.throttle import throttled_logger
 
@@ -82,8 +85,6 @@ NODE_PARAMETERS_KEY = 'furuta.node_parameters'
 #: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
 MAX_STATUSES_CHECKED = 64
 
-LOOP_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                      history=HistoryPolicy.KEEP_LAST, depth=1000)
 #: reliable_recording: what the publishers' writer history (furuta_ros.qos.RELIABLE_DEPTH)
 #: still holds is sent again until this reader has it. The reader queue is as deep as that
 #: history: Fast DDS keeps the samples that arrive after a lost one in it, undelivered, until
@@ -231,6 +232,7 @@ class RecorderNode(Node):
                 "byte (furuta_bringup.bagwriter.fast_path_verified): writing with rosbags' "
                 'own, slower code')
         self._guard = CallbackGuard(self)
+        self._batch = BatchReader(self, RECORDING_BATCH_S, self._guard)
         # the launcher died: the process leaves at once, the bag closed first
         on_launcher_death(self.close)
         self.tallies: dict[str, TopicTally] = {}
@@ -243,13 +245,13 @@ class RecorderNode(Node):
         period = period_ns(get_float(values, 'period'))
         self.reliable = get_bool(values, 'reliable_recording')
         for topic in LOOP_TOPICS:
-            self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else LOOP_QOS,
+            self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else RECORDING_QOS,
                          period)
         # the run's token is in this process's environment, never in the bag: each status
         # is checked as it arrives and the verdicts are stored (STATUS_CHECK_KEY)
         self.status_check = StatusCheck(os.environ.get(RUN_TOKEN_ENV, '').encode())
         self._record('/diagnostics', DiagnosticArray, RELIABLE_QOS, 0)
-        self._record('/clock', Clock, LOOP_QOS, 0)
+        self._record('/clock', Clock, RECORDING_QOS, 0)
         self._write_run_info(get_str(values, 'run_info'))
         self.reported = ReportedParameters(self, _run_nodes(get_str(values, 'run_info')),
                                            self._guard)
@@ -267,22 +269,27 @@ class RecorderNode(Node):
         check = decodable(msg_type)
         connections = self._connections
 
-        def on_raw(data: bytes) -> None:
+        def on_raw(data: bytes, received_ns: int) -> None:
             if check(data):
                 tally.add(data)
             else:   # recorded as it came (the bag is the record of the wire), not tallied
                 tally.undecodable += 1
                 throttled_logger(self).warn(f'{name}: a message that is not valid '
                                             f'{ros_type} CDR (counted)', throttle_duration_sec=5.0)
-            self._write(connections.get(name) or self._connect(name), data)
+            self._write(connections.get(name) or self._connect(name), data, received_ns)
             if msg_type is DiagnosticArray:
                 self._check_statuses(data)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
             incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
-        sub = self.create_subscription(msg_type, topic, self._guard(on_raw), qos, raw=True,
-                                       event_callbacks=events)
+        if msg_type is DiagnosticArray:     # about 5 messages a second: one callback each
+            sub = self.create_subscription(
+                msg_type, topic, self._guard(lambda data: on_raw(data, time.time_ns())), qos,
+                raw=True, event_callbacks=events)
+        else:
+            sub = self._batch.subscribe(msg_type, topic, qos, self._guard(on_raw),
+                                        event_callbacks=events)
         if period:
             self._loop_subs[name] = sub
 
@@ -335,14 +342,15 @@ class RecorderNode(Node):
                                           typestore=self.typestore,
                                           offered_qos_profiles=[RUN_INFO_QOS])
         msg = self.typestore.types['std_msgs/msg/String'](data=text)
-        self._write(conn, bytes(self.typestore.serialize_cdr(msg, 'std_msgs/msg/String')))
+        self._write(conn, bytes(self.typestore.serialize_cdr(msg, 'std_msgs/msg/String')),
+                    time.time_ns())
 
-    def _write(self, conn: Connection | None, data: bytes) -> None:
+    def _write(self, conn: Connection | None, data: bytes, log_ns: int) -> None:
         writer = self.writer
         if writer is None or conn is None:
             return
         try:
-            writer.write(conn, time.time_ns(), data)
+            writer.write(conn, log_ns, data)
             self.written += 1
         except OSError as exc:
             # disk full or gone: stop recording, say why, leave the control loop alone
@@ -355,8 +363,12 @@ class RecorderNode(Node):
                 pass
 
     def close(self) -> None:
-        """Flush and close the bag (idempotent)."""
+        """Take what the readers still hold, flush and close the bag (idempotent)."""
         if self.writer is not None:
+            try:
+                self._batch.drain()
+            except Exception as exc:  # noqa: BLE001 - closing after a signal: keep what is in
+                print(f'[recorder] the last batch was not read: {exc!r}', file=sys.stderr)
             for name in self._types:       # a topic nobody sent: in the bag, no messages
                 if name not in self._connections:
                     self._connect(name)
@@ -382,6 +394,7 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         """Close the bag before the node goes."""
         self.close()
+        self._batch.destroy()
         super().destroy_node()  # type: ignore[no-untyped-call]
 
     def _report(self) -> tuple[int, str, dict[str, object]]:

@@ -127,16 +127,24 @@ def joint_state_subscription(node: Node, topic: str, callback: Callable[[JointSa
     follower = CLOCK_FOLLOWERS.get(node)
 
     def on_raw(data: bytes) -> None:
-        try:
-            sample = decode_joint_state(data)
-        except (ValueError, struct.error, UnicodeDecodeError):
-            try:
-                sample = JointSample.from_msg(deserialize_message(data, JointState))
-            except Exception:  # noqa: BLE001 - undecodable: dropped, like rmw would
-                throttled_logger(node).warn(f'undecodable message on {topic} dropped',
-                                            throttle_duration_sec=1.0)
-                return
+        sample = decode_sample(node, topic, data)
+        if sample is None:
+            return
         if follower is not None and follower.pending and not follower.admit(sample):
             return
         callback(sample)
     return node.create_subscription(JointState, topic, on_raw, qos, raw=True)
+
+
+def decode_sample(node: Node, topic: str, data: bytes) -> JointSample | None:
+    """The JointSample in CDR ``data`` received on ``topic``; None (logged, throttled) if
+    it is not a JointState."""
+    try:
+        return decode_joint_state(data)
+    except (ValueError, struct.error, UnicodeDecodeError):
+        try:
+            return JointSample.from_msg(deserialize_message(data, JointState))
+        except Exception:  # noqa: BLE001 - undecodable: dropped, like rmw would
+            throttled_logger(node).warn(f'undecodable message on {topic} dropped',
+                                        throttle_duration_sec=1.0)
+            return None

@@ -21,6 +21,13 @@ CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
 RELIABLE_DEPTH = 2000
 
 
+#: The recorder's loop readers (and the bare chain's sink): best effort, deep enough for the
+#: messages between two batches (furuta_ros.batch_reader) and for a recorder that falls
+#: behind for a while; what it loses beyond that it counts as gaps.
+RECORDING_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
+                           history=HistoryPolicy.KEEP_LAST, depth=1000)
+
+
 RELIABLE_CONTROL_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                                   history=HistoryPolicy.KEEP_LAST, depth=RELIABLE_DEPTH,
                                   durability=DurabilityPolicy.VOLATILE)

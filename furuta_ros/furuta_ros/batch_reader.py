@@ -1,0 +1,99 @@
+"""Raw subscriptions read in batches: a steady timer takes what arrived since its last tick.
+
+A node served one executor callback per message pays a wake-up and a dispatch for each: at
+1 kHz on seven topics, py-spy put 80 % of the recorder's main thread in the native
+executor and 18 % in its own code. Read in batches, the messages wait in the reader's DDS
+history (its QoS depth must hold ``period_s`` of them) and the process wakes once per
+``period_s``. Each batch is handed on in the order DDS received the messages, across
+topics, with their reception time.
+
+The executor must not serve these subscriptions as well: each is created by the node (so
+its graph presence, matched-publisher count and QoS event callbacks are the usual ones)
+and then left out of the node's subscription list, the list the executor serves.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.subscription import Subscription
+
+#: the recorder's (and the bare chain's sink's) batch period, s: its readers (RECORDING_QOS,
+#: depth 1000, or RELIABLE_DEPTH) hold 10 ms many times over, also in a fast lockstep run
+RECORDING_BATCH_S = 0.01
+#: ``on_message(data, received_ns)``: CDR bytes and DDS reception time, ns since the epoch
+OnMessage = Callable[[bytes, int], None]
+
+
+class BatchReader:
+    """The raw subscriptions of one node that a steady ``period_s`` timer drains.
+
+    ``on_message`` callbacks should be guarded (furuta_ros.guard): one that raises ends its
+    batch, and the messages after it wait for the next one.
+    """
+
+    def __init__(self, node: Node, period_s: float,
+                 wrap: Callable[[Callable[[], None]], Callable[[], None]] = lambda f: f
+                 ) -> None:
+        self._node = node
+        self._readers: list[tuple[Subscription, OnMessage]] = []
+        self.batches = 0
+        self.largest_batch = 0
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._timer = node.create_timer(period_s, wrap(self._on_tick), clock=steady)
+
+    def subscribe(self, msg_type: Any, topic: str, qos: QoSProfile, on_message: OnMessage,
+                  **kwargs: Any) -> Subscription:
+        """A raw subscription to ``topic`` whose messages go to ``on_message`` in batches;
+        ``kwargs`` go to ``Node.create_subscription`` (event_callbacks...)."""
+        node = self._node
+        sub = node.create_subscription(msg_type, topic, _never_called, qos, raw=True, **kwargs)
+        # out of the list the executor serves (and destroy_node destroys: destroy() does)
+        node._subscriptions.remove(sub)  # noqa: SLF001 - rclpy has no public way
+        self._readers.append((sub, on_message))
+        return sub
+
+    def _on_tick(self) -> None:
+        self.drain()
+
+    def drain(self) -> int:
+        """Take every message waiting on every subscription, hand them on in reception
+        order; the number handed on."""
+        batch: list[tuple[int, int, OnMessage, bytes]] = []
+        for sub, on_message in self._readers:
+            handle = sub.handle
+            with handle:
+                while True:
+                    taken = handle.take_message(sub.msg_type, True)
+                    if taken is None:
+                        break
+                    data, info = taken
+                    received = int(info.get('received_timestamp') or 0) or time.time_ns()
+                    # the index keeps one topic's order where two stamps are equal
+                    batch.append((received, len(batch), on_message, data))
+        batch.sort(key=lambda item: (item[0], item[1]))
+        for received, _index, on_message, data in batch:
+            on_message(data, received)
+        if batch:
+            self.batches += 1
+            self.largest_batch = max(self.largest_batch, len(batch))
+        return len(batch)
+
+    def destroy(self) -> None:
+        """Destroy the subscriptions and the timer (the node does not know them)."""
+        self._node.destroy_timer(self._timer)
+        for sub, _on_message in self._readers:
+            handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
+            for handler in handlers:     # (rclpy annotates the list as one EventHandler)
+                self._node.remove_waitable(handler)
+            sub.destroy()
+        self._readers.clear()
+
+
+def _never_called(_data: bytes) -> None:
+    raise AssertionError('a batch-read subscription was served by the executor')

@@ -12,9 +12,10 @@ Per bag (see furuta_core.analysis for the maths):
 * samples (aligned samples in the bag), window_samples, dropped (samples of the sampling
   grid missing from at least one of /state, /linear_control, /friction_estimate, /command
   where they overlap) and dropped_by_topic (gaps in each topic's own stamps).
-* latency: receive time of /command in the bag (the recorder's clock) minus its header
-  stamp: p50/p99/max in us. It includes the recorder's own delivery delay, so it is an
-  upper bound of the loop latency. None in lockstep, where stamps are sim time.
+* latency: receive time of /command in the bag (when the recorder's DDS reader got it,
+  system clock) minus its header stamp: p50/p99/max in us. It includes the delivery to
+  the recorder's process, so it is an upper bound of the loop latency. None in lockstep,
+  where stamps are sim time.
 * faults: entries into the supervisor's 'fault' state (from /linear_control's frame_id),
   with the controller's fault_reason values from /diagnostics when recorded.
 * timing: the simulator's (or driver's) last diagnostics, the run's timing health: its

@@ -41,7 +41,7 @@ class BatchReader:
                  wrap: Callable[[Callable[[], None]], Callable[[], None]] = lambda f: f
                  ) -> None:
         self._node = node
-        self._readers: list[tuple[Subscription, OnMessage]] = []
+        self._readers: list[tuple[Subscription, OnMessage, int]] = []
         self.batches = 0
         self.largest_batch = 0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -55,20 +55,22 @@ class BatchReader:
         sub = node.create_subscription(msg_type, topic, _never_called, qos, raw=True, **kwargs)
         # out of the list the executor serves (and destroy_node destroys: destroy() does)
         node._subscriptions.remove(sub)  # noqa: SLF001 - rclpy has no public way
-        self._readers.append((sub, on_message))
+        # at most a history's worth per batch: a flood that arrives as fast as it is taken
+        # must not keep one batch going (its surplus is lost, and counted by the stamps)
+        self._readers.append((sub, on_message, max(1, int(qos.depth))))
         return sub
 
     def _on_tick(self) -> None:
         self.drain()
 
     def drain(self) -> int:
-        """Take every message waiting on every subscription, hand them on in reception
-        order; the number handed on."""
+        """Take what waits on every subscription (at most its QoS depth each), hand it on
+        in reception order; the number of messages handed on."""
         batch: list[tuple[int, int, OnMessage, bytes]] = []
-        for sub, on_message in self._readers:
+        for sub, on_message, limit in self._readers:
             handle = sub.handle
             with handle:
-                while True:
+                for _ in range(limit):
                     taken = handle.take_message(sub.msg_type, True)
                     if taken is None:
                         break
@@ -87,7 +89,7 @@ class BatchReader:
     def destroy(self) -> None:
         """Destroy the subscriptions and the timer (the node does not know them)."""
         self._node.destroy_timer(self._timer)
-        for sub, _on_message in self._readers:
+        for sub, _on_message, _limit in self._readers:
             handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
             for handler in handlers:     # (rclpy annotates the list as one EventHandler)
                 self._node.remove_waitable(handler)

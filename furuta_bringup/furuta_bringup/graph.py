@@ -31,7 +31,6 @@ import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -53,6 +52,7 @@ from furuta_ros.diagnostics import (
 from furuta_ros.joint_state import decode_sample
 from furuta_ros.launcher_tie import dds_segments, remove_dds_segments
 from furuta_ros.main import make_executor
+from furuta_ros.qos import RECORDING_QOS
 from furuta_ros.throttle import throttled_logger
 
 #: node name -> python module of its executable
@@ -79,9 +79,9 @@ LOOP_ENDPOINTS: dict[str, tuple[int, int]] = {
 }
 
 
-#: The monitor listens best effort (as the loop publishes) with a deep queue for bursts.
-MONITOR_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT,
-                         history=HistoryPolicy.KEEP_LAST, depth=1000)
+#: The monitor reads the loop topics as the recorder does (best effort, in batches): its
+#: readers' depth must hold a batch period's samples, as the recorder's do.
+MONITOR_QOS = RECORDING_QOS
 
 
 #: s the graph must stay fully matched (every writer has matched every reader, the start

@@ -10,17 +10,19 @@ import pytest
 
 rclpy = pytest.importorskip('rclpy')
 
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
+
+from furuta_ros.main import make_executor  # noqa: E402
 
 
 class Harness:
-    """A private context, an executor, and a test node that publishes and collects."""
+    """A private context, an executor ('single' or 'events', furuta_ros.main.make_executor),
+    and a test node that publishes and collects."""
 
-    def __init__(self) -> None:
+    def __init__(self, executor: str = 'single') -> None:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(executor, self.context)
         self.node = Node('test_harness', context=self.context)
         self.executor.add_node(self.node)
         self.nodes: list[Node] = [self.node]
@@ -54,6 +56,16 @@ class Harness:
 @pytest.fixture
 def harness() -> Iterator[Harness]:
     h = Harness()
+    try:
+        yield h
+    finally:
+        h.close()
+
+
+@pytest.fixture
+def events_harness() -> Iterator[Harness]:
+    """A harness on the EventsExecutor, the nodes' default."""
+    h = Harness('events')
     try:
         yield h
     finally:

@@ -5,57 +5,46 @@ from __future__ import annotations
 
 import time
 
-import rclpy
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from furuta_ros.batch_reader import BatchReader
 from furuta_ros.cdr import decode_joint_state
-from furuta_ros.main import make_executor
 from furuta_ros.qos import RECORDING_QOS
+
+from .conftest import Harness
 
 MESSAGES = 300
 
 
-def test_messages_arrive_in_batches_in_reception_order_and_the_readers_leave() -> None:
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = make_executor('events', context)
-    node = Node('batches', context=context)
-    try:
-        batch = BatchReader(node, 0.02)
-        got: list[tuple[str, int, int]] = []
-        subs = [batch.subscribe(JointState, topic, RECORDING_QOS,
-                                lambda data, received, t=topic: got.append(
-                                    (t, decode_joint_state(data).nanosec, received)))
-                for topic in ('first', 'second')]
-        pubs = [node.create_publisher(JointState, topic, 10) for topic in ('first', 'second')]
-        executor.add_node(node)
-        deadline = time.monotonic() + 10.0
-        while not all(sub.get_publisher_count() for sub in subs):
-            assert time.monotonic() < deadline, 'the publishers never matched'
-            executor.spin_once(timeout_sec=0.01)
-        # alternating topics, one message per iteration, spun in between: the executor
-        # would have served each at once (its callback raises), the timer takes them later
-        for k in range(MESSAGES):
-            msg = JointState()
-            msg.header.stamp.nanosec = k
-            pubs[k % 2].publish(msg)
-            executor.spin_once(timeout_sec=0.0005)
-        while len(got) < MESSAGES and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.01)
-        assert [k for _t, k, _r in got] == list(range(MESSAGES))
-        assert [t for t, _k, _r in got] == ['first', 'second'] * (MESSAGES // 2)
-        received = [r for _t, _k, r in got]
-        assert received == sorted(received)
-        assert abs(received[-1] - time.time_ns()) < 60e9     # the epoch's ns, not steady
-        assert batch.largest_batch > 1 and batch.batches < MESSAGES / 2, (
-            batch.batches, batch.largest_batch)
-        batch.destroy()
-        while node.count_subscribers('first') or node.count_subscribers('second'):
-            assert time.monotonic() < deadline, 'the readers are still on the graph'
-            executor.spin_once(timeout_sec=0.01)
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown(context=context)
+def test_messages_arrive_in_batches_in_reception_order_and_the_readers_leave(
+        events_harness: Harness) -> None:
+    h = events_harness
+    node = h.node
+    batch = BatchReader(node, 0.02)
+    got: list[tuple[str, int, int]] = []
+    subs = [batch.subscribe(JointState, topic, RECORDING_QOS,
+                            lambda data, received, t=topic: got.append(
+                                (t, decode_joint_state(data).nanosec, received)))
+            for topic in ('first', 'second')]
+    pubs = [node.create_publisher(JointState, topic, 10) for topic in ('first', 'second')]
+    assert h.spin_until(lambda: all(sub.get_publisher_count() for sub in subs)), (
+        'the publishers never matched')
+    # alternating topics, one message per iteration, spun in between: the executor would
+    # have served each at once (its callback raises), the timer takes them later
+    for k in range(MESSAGES):
+        msg = JointState()
+        msg.header.stamp.nanosec = k
+        pubs[k % 2].publish(msg)
+        h.executor.spin_once(timeout_sec=0.0005)
+    h.spin_until(lambda: len(got) >= MESSAGES)
+    assert [k for _t, k, _r in got] == list(range(MESSAGES))
+    assert [t for t, _k, _r in got] == ['first', 'second'] * (MESSAGES // 2)
+    received = [r for _t, _k, r in got]
+    assert received == sorted(received)
+    assert abs(received[-1] - time.time_ns()) < 60e9     # the epoch's ns, not steady
+    assert batch.largest_batch > 1 and batch.batches < MESSAGES / 2, (
+        batch.batches, batch.largest_batch)
+    batch.destroy()
+    assert h.spin_until(lambda: not node.count_subscribers('first')
+                        and not node.count_subscribers('second')), (
+        'the readers are still on the graph')

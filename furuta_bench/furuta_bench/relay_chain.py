@@ -44,6 +44,7 @@ from furuta_core.realtime import apply_realtime, preset
 from furuta_core.timing import Histogram
 from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import JointSample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.main import run_nodes
 from furuta_ros.qos import CONTROL_QOS, RECORDING_QOS
@@ -121,6 +122,7 @@ class SourceNode(Node):
     def __init__(self, duration_s: float, report: Callable[[str], None] = print,
                  sink: bool = True) -> None:
         super().__init__('chain_source')
+        self._now_ns = now_ns_reader(self)
         self._report = report
         self._expected = {topic: (pubs, subs - (0 if sink else 1))
                           for topic, (pubs, subs) in EXPECTED.items()}
@@ -145,7 +147,7 @@ class SourceNode(Node):
         return True
 
     def _on_tick(self) -> None:
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if self.state == 'waiting':
             if not self._matched():
                 self._matched_at = None
@@ -193,7 +195,7 @@ class SourceNode(Node):
         if self.state != 'running' or self._answered or sample.stamp_ns != self._sample_ns:
             return
         self._answered = True
-        late_ns = self.get_clock().now().nanoseconds - sample.stamp_ns
+        late_ns = self._now_ns() - sample.stamp_ns
         self.latency.add(late_ns * 1e-3)
         if late_ns > PERIOD_NS:
             self.misses += 1

@@ -32,6 +32,7 @@ from furuta_core.params import ParamValue, get_float
 from furuta_core.supervisor import Supervisor, SupervisorConfig, SupervisorState
 from furuta_core.timing import StampCounter
 from furuta_ros.cdr import JointSample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
@@ -63,6 +64,7 @@ class ControllerNode(Node):
 
     def __init__(self, supervisor: Supervisor | None = None, **kwargs: object) -> None:
         super().__init__('controller', **kwargs)  # type: ignore[arg-type]
+        self._now_ns = now_ns_reader(self)
         self._params = ParameterBinding(self, 'controller', ControllerConfig.from_params,
                                         self._on_params)
         config: ControllerConfig = self._params.config
@@ -78,7 +80,7 @@ class ControllerNode(Node):
         self.overruns = 0
         self.latency_max_us = 0.0
         self._last_state_ns: int | None = None
-        self._last_reason = ''
+        self._last_transition: tuple[SupervisorState, str] | None = None
         self._pub = self.create_publisher(JointState, 'linear_control',
                                           self._params.publisher_qos())
         self._out = JointStateWriter(self._pub, ['arm'], 0, 0, 1)
@@ -107,7 +109,7 @@ class ControllerNode(Node):
         if self._repeat.is_repeat(stamp_ns):
             self._out.republish()
             return
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if stamp_ahead(stamp_ns, now_ns, self.period_ns):
             self.rejected_future += 1
             throttled_logger(self).warn('state stamped in the future dropped',
@@ -125,7 +127,7 @@ class ControllerNode(Node):
                  else self.supervisor.update(x, t))
         u_bar = (linear_control(self.gain, x) + self.excitation.value(t)
                  if state is SupervisorState.BALANCING else 0.0)
-        self._out.publish(msg.sec, msg.nanosec, state.value, effort=(u_bar,))
+        self._out.publish(msg.sec, msg.nanosec, state, effort=(u_bar,))   # a str enum
         self._log_transition()
         elapsed = time.perf_counter() - started
         if elapsed > self.period_ns * 1e-9:
@@ -135,15 +137,17 @@ class ControllerNode(Node):
     def _check_stale(self) -> None:
         if self._last_state_ns is None:
             return
-        age_ns = self.get_clock().now().nanoseconds - self._last_state_ns
+        age_ns = self._now_ns() - self._last_state_ns
         if age_ns > self._stale_ns:
             self.supervisor.stale(age_ns * 1e-9)
             self._log_transition()
 
     def _log_transition(self) -> None:
-        reason = self.supervisor.state.value + self.supervisor.fault_reason
-        if reason != self._last_reason:
-            self._last_reason = reason
+        # every sample: compare the parts, build no string (the enum's .value is a property)
+        supervisor = self.supervisor
+        transition = (supervisor.state, supervisor.fault_reason)
+        if transition != self._last_transition:
+            self._last_transition = transition
             if self.supervisor.state is SupervisorState.FAULT:
                 self.get_logger().error(f'fault: {self.supervisor.fault_reason}')
             else:

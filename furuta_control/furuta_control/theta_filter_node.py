@@ -22,6 +22,7 @@ from furuta_core.params import ParamValue, get_float
 from furuta_core.sensors import ReadingBounds
 from furuta_core.timing import StampCounter
 from furuta_ros.cdr import JointSample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import ERROR, OK, Diagnostics
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
@@ -38,6 +39,7 @@ class ThetaFilterNode(Node):
     def __init__(self, make_filter: Callable[[Mapping[str, ParamValue]], ThetaFilter]
                  = ThetaFilter.from_params, **kwargs: object) -> None:
         super().__init__('theta_filter', **kwargs)  # type: ignore[arg-type]
+        self._now_ns = now_ns_reader(self)
         self._params = ParameterBinding(self, 'theta_filter', make_filter)
         self.filter: ThetaFilter = self._params.config
         values = self._params.values
@@ -83,7 +85,7 @@ class ThetaFilterNode(Node):
         if self._repeat.is_repeat(msg.stamp_ns):
             self._out.republish()
             return
-        if stamp_ahead(msg.stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
+        if stamp_ahead(msg.stamp_ns, self._now_ns(), self.period_ns):
             self.rejected_future += 1
             throttled_logger(self).warn('joint state stamped in the future dropped',
                                         throttle_duration_sec=1.0)

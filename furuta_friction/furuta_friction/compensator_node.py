@@ -40,6 +40,7 @@ from furuta_core.params import ParamValue, get_float
 from furuta_core.plugins import registry
 from furuta_core.timing import StampCounter
 from furuta_ros.cdr import JointSample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import OK, WARN, Diagnostics
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
@@ -63,6 +64,7 @@ class FrictionCompensatorNode(Node):
     def __init__(self, make_compensator: Callable[[Mapping[str, ParamValue]], Compensator]
                  = build_compensator, **kwargs: object) -> None:
         super().__init__('friction_compensator', **kwargs)  # type: ignore[arg-type]
+        self._now_ns = now_ns_reader(self)
         for reason in registry().broken.values():
             self.get_logger().warn(reason)
         self._params = ParameterBinding(self, 'friction_compensator', make_compensator,
@@ -109,7 +111,7 @@ class FrictionCompensatorNode(Node):
 
     def _future(self, stamp_ns: int) -> bool:
         """A stamp ahead of this node's clock: counted, never paired or answered."""
-        if not stamp_ahead(stamp_ns, self.get_clock().now().nanoseconds, self.period_ns):
+        if not stamp_ahead(stamp_ns, self._now_ns(), self.period_ns):
             return False
         self.rejected_future += 1
         throttled_logger(self).warn('message stamped in the future dropped',

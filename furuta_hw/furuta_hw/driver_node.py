@@ -43,6 +43,7 @@ from std_srvs.srv import Trigger
 
 from furuta_core.contract import JOINTS
 from furuta_ros.cdr import JointSample, as_sample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import Diagnostics
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
@@ -96,6 +97,7 @@ class DriverNode(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__('driver', **kwargs)  # type: ignore[arg-type]
+        self._now_ns = now_ns_reader(self)
         self._params = ParameterBinding(self, 'driver', DriverConfig.from_params,
                                         self._on_params)
         cfg: DriverConfig = self._params.config
@@ -128,9 +130,6 @@ class DriverNode(Node):
 
     def _on_params(self, config: DriverConfig, _values: object) -> None:
         self.session.configure(config)
-
-    def _now_ns(self) -> int:
-        return self.get_clock().now().nanoseconds
 
     def _publish(self, stamp_ns: int, phi: float, theta: float, phi_dot: float) -> None:
         """One sample on joint_states (the session's reader thread)."""

@@ -5,6 +5,7 @@ time with a lockstep /clock, wall time without).
 from __future__ import annotations
 
 import weakref
+from collections.abc import Callable
 
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -78,3 +79,19 @@ def follow_simulator_clock(node: Node) -> ClockFollower | None:
         return None
     follower = CLOCK_FOLLOWERS[node] = ClockFollower(node)
     return follower
+
+
+def now_ns_reader(node: Node) -> Callable[[], int]:
+    """``node``'s clock as a call that returns its time in ns (sim time once it is active).
+
+    The loop reads its clock several times a sample; rclpy's ``Clock.now`` builds a ``Time``
+    for each read, about 2.2 us against 0.9 us for the same read of the clock handle on
+    this machine class. The node keeps its clock object when use_sim_time changes (rclpy's
+    TimeSource switches that clock's ROS time override), so one reader serves the node's life.
+    """
+    handle = node.get_clock().handle   # what Clock.now reads, without the Time around it
+
+    def now_ns() -> int:
+        with handle:
+            return handle.get_now().nanoseconds
+    return now_ns

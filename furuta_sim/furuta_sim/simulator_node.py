@@ -49,6 +49,7 @@ from furuta_core.params import ParamValue, get_bool, get_float, get_str
 from furuta_core.rig import RigSimulation
 from furuta_core.timing import Histogram, StampCounter
 from furuta_ros.cdr import JointSample, as_sample
+from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import ERROR, OK, WARN, Diagnostics
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
@@ -73,6 +74,7 @@ class SimulatorNode(Node):
     def __init__(self, make_rig: Callable[[Mapping[str, ParamValue]], RigSimulation]
                  = RigSimulation, **kwargs: object) -> None:
         super().__init__('simulator', **kwargs)  # type: ignore[arg-type]
+        self._now_ns = now_ns_reader(self)
         self._params = ParameterBinding(self, 'simulator', make_rig, self._on_params)
         values = self._params.values
         self.rig: RigSimulation = self._params.config
@@ -188,7 +190,7 @@ class SimulatorNode(Node):
             # may be overdue already (a tick queued behind this callback): its grid is kept.
             assert self._tick_timer is not None
             until_ns = (self._tick_timer.time_until_next_call() or 0) % self.period_ns
-            self._start_ns = self.get_clock().now().nanoseconds + until_ns
+            self._start_ns = self._now_ns() + until_ns
             self._sample_ns = self._start_ns
             self._first_tick = True
         self.get_logger().info(f'sampling started ({"lockstep" if self.lockstep else "realtime"})')
@@ -275,7 +277,7 @@ class SimulatorNode(Node):
             # lateness is the tail of the latency, as the driver's stale commands
             self.stale_commands += 1
             if not self.lockstep and self.state == 'running':
-                self.latency.add((self.get_clock().now().nanoseconds - stamp_ns) * 1e-3)
+                self.latency.add((self._now_ns() - stamp_ns) * 1e-3)
             return
         self.commands.add(stamp_ns)
         if not authorises(msg.frame_id):
@@ -287,7 +289,7 @@ class SimulatorNode(Node):
             self._held_stamp_ns, self._held_u = stamp_ns, u
             if not self.lockstep and self.state == 'running':
                 # every applied command, also a late one: late ones are the tail that matters
-                late_ns = self.get_clock().now().nanoseconds - stamp_ns
+                late_ns = self._now_ns() - stamp_ns
                 self.latency.add(late_ns * 1e-3)
         if self.state != 'running' or stamp_ns != self._sample_ns or self._answered:
             return
@@ -338,7 +340,7 @@ class SimulatorNode(Node):
     def _on_tick(self) -> None:
         if self.state != 'running':
             return
-        now_ns = self.get_clock().now().nanoseconds
+        now_ns = self._now_ns()
         if self._first_tick:
             if now_ns < self._start_ns - self.period_ns // 2:
                 return                 # the overdue tick of the grid point before t_0

@@ -79,11 +79,6 @@ LOOP_ENDPOINTS: dict[str, tuple[int, int]] = {
 }
 
 
-#: The monitor reads the loop topics as the recorder does (best effort, in batches): its
-#: readers' depth must hold a batch period's samples, as the recorder's do.
-MONITOR_QOS = RECORDING_QOS
-
-
 #: s the graph must stay fully matched (every writer has matched every reader, the start
 #: service is there) before sampling starts: the nodes report a change of matches within
 #: 0.05 s (Diagnostics.MATCH_POLL_S), so this only rides out a reader that comes and goes
@@ -498,10 +493,11 @@ class Monitor(Node):
             return
         # raw, decoded without a Python JointState, and read in batches (no executor
         # callback per message): the monitor keeps up with a fast lockstep graph on a
-        # loaded machine, and costs a realtime one little
+        # loaded machine, and costs a realtime one little. As the recorder's, the readers'
+        # depth (RECORDING_QOS) must hold a batch period's samples
         self._batch = BatchReader(self, RECORDING_BATCH_S)
         for topic in self.samples:
-            self._batch.subscribe(JointState, topic, MONITOR_QOS, self._recorder(topic))
+            self._batch.subscribe(JointState, topic, RECORDING_QOS, self._recorder(topic))
 
     def drain_loop(self) -> None:
         """Take the loop signals the monitor's readers still hold (at the end of a run)."""

@@ -148,10 +148,10 @@ class ControllerNode(Node):
         transition = (supervisor.state, supervisor.fault_reason)
         if transition != self._last_transition:
             self._last_transition = transition
-            if self.supervisor.state is SupervisorState.FAULT:
-                self.get_logger().error(f'fault: {self.supervisor.fault_reason}')
+            if supervisor.state is SupervisorState.FAULT:
+                self.get_logger().error(f'fault: {supervisor.fault_reason}')
             else:
-                self.get_logger().info(f'supervisor: {self.supervisor.state.value}')
+                self.get_logger().info(f'supervisor: {supervisor.state.value}')
             # at once, not at the next 1 Hz status: a fault is news (furuta run's last
             # report after a death waits 1.5 s, and a status just before the fault came
             # first at load 4)

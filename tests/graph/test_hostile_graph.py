@@ -16,9 +16,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from furuta_bringup.graph import MONITOR_QOS, GraphRun, RunOptions
+from furuta_bringup.graph import GraphRun, RunOptions
 from furuta_core.closed_loop import ClosedLoop, resolve_all
 from furuta_core.rig import EPOCH_NS
+from furuta_ros.qos import RECORDING_QOS
 
 pytestmark = pytest.mark.graph
 
@@ -65,7 +66,7 @@ class Intruder:
             def on_truth(msg: JointState) -> None:
                 stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
                 self.applied[stamp] = msg.effort[1]
-            node.create_subscription(JointState, 'ground_truth', on_truth, MONITOR_QOS)
+            node.create_subscription(JointState, 'ground_truth', on_truth, RECORDING_QOS)
             matched_since: float | None = None
             while not self._stop.is_set():
                 executor.spin_once(timeout_sec=0.01)

@@ -27,11 +27,13 @@ ones with tests/analysis/trajectory_bag.py.)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import struct
-from collections.abc import Mapping, Sequence
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -269,15 +271,34 @@ def load_run(path: str | Path, *, namespace: str | None = None,
     if meta is None and target != path:
         unknowns.append(f'metadata.yaml is missing (recorder killed?): read {target.name} '
                         'directly')
-    try:
-        reader = AnyReader([target], default_typestore=_typestore())
-        reader.open()
-    except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
-        raise BagError(f'{path} cannot be read as a rosbag2 bag: {exc}') from None
-    try:
-        return _read(reader, path, storage, meta, namespace, require, unknowns, fast_cdr)
-    finally:
-        reader.close()
+    with _rosbag2_path(target) as openable:
+        try:
+            reader = AnyReader([openable], default_typestore=_typestore())
+            reader.open()
+        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
+            raise BagError(f'{path} cannot be read as a rosbag2 bag: {exc}') from None
+        try:
+            return _read(reader, path, storage, meta, namespace, require, unknowns, fast_cdr)
+        finally:
+            reader.close()
+
+
+@contextlib.contextmanager
+def _rosbag2_path(target: Path) -> Iterator[Path]:
+    """``target``, or a link to it that rosbags opens as rosbag2.
+
+    rosbags' AnyReader takes any path whose name ends in ``.bag`` for a ROS 1 bag file, so
+    a rosbag2 directory named so (``furuta run --bag run.bag``, as ``ros2 bag record -o``
+    allows) failed with 'Is a directory'; a link of another name in a temporary directory
+    opens it as the rosbag2 bag it is.
+    """
+    if not (target.is_dir() and target.suffix == '.bag'):
+        yield target
+        return
+    with tempfile.TemporaryDirectory(prefix='furuta-bag-') as tmp:
+        link = Path(tmp) / target.stem
+        link.symlink_to(target.resolve(), target_is_directory=True)
+        yield link
 
 
 def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: str | None,

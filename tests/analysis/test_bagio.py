@@ -82,6 +82,18 @@ def test_a_bag_without_metadata_yaml_is_read_from_its_storage_file(
     assert load_run(next(path.glob('*.mcap'))).samples == N     # the file itself
 
 
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_a_bag_directory_named_dot_bag_is_read_as_rosbag2(
+        make_bag: Callable[..., Path], tmp_path: Path, storage: str) -> None:
+    # rosbags takes a path ending in .bag for a ROS 1 bag; `furuta run --bag run.bag` makes
+    # a rosbag2 directory of that name
+    path = tmp_path / 'run.bag'
+    shutil.copytree(make_bag({'mcap': 'known'}.get(storage, storage), storage=storage), path)
+    run = load_run(path)
+    assert run.samples == N and run.storage == storage
+    assert run.label == 'run.bag'
+
+
 @pytest.mark.parametrize('kind', ['missing', 'dir', 'file', 'yaml'])
 def test_not_a_bag(tmp_path: Path, kind: str) -> None:
     path = tmp_path / 'x'

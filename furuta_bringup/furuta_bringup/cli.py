@@ -192,6 +192,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                       executor=args.executor, duration=args.duration, params=args.params or (),
                       sets=sets, namespace=namespace,
                       timeout=args.timeout, log_dir=args.log_dir, bag=args.bag,
+                      # a recorded run's statistics come from its bag: a second reader of the
+                      # loop topics in the launcher would cost the loop a send per sample
+                      # and topic, and the launcher a tenth of a CPU (docs/performance.md)
+                      watch_loop=not args.bag,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
                       port=args.port or '', realtime=args.realtime, foxglove=args.foxglove,
@@ -225,7 +229,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         return exc.exit_code
     if progress is not None:
         progress.end('ok' if result.ok else 'with problems (below)')
-    print_summary(result, args.compensator, args.settle)
+    print_summary(result, args.compensator, args.settle, args.bag)
     _say_logs(graph)
     _finish_bag(args.bag, result)
     for problem in result.problems:
@@ -291,8 +295,21 @@ def loop_arrays(result: Any) -> dict[str, Any]:
     }
 
 
-def print_summary(result: Any, compensator: str, settle: float) -> None:
-    """Per-node table from the last diagnostics, then the loop statistics."""
+def bag_arrays(bag: str) -> dict[str, Any]:
+    """The loop signals of a recorded run, from its bag (as :func:`loop_arrays`)."""
+    from furuta_bringup.bagio import load_run
+
+    run = load_run(bag)
+    if run.samples == 0:
+        return {}
+    return {'t': run.t, 'phi': run.phi, 'theta': run.theta, 'u_bar': run.u_bar,
+            'f_hat': run.f_hat, 'balancing': run.balancing}
+
+
+def print_summary(result: Any, compensator: str, settle: float,
+                  bag: str | None = None) -> None:
+    """Per-node table from the last diagnostics, then the loop statistics: from ``bag``
+    if the run was recorded, else from what the monitor watched."""
     keys = {
         'simulator': ('samples', 'commands', 'dropped_commands', 'misses', 'watchdog_zeroed'),
         'driver': ('state', 'samples', 'lost_samples', 'corrupted_frames', 'commands',
@@ -315,10 +332,20 @@ def print_summary(result: Any, compensator: str, settle: float) -> None:
     if rejected:   # someone else on the domain publishes statuses: say so, never trust them
         reasons = ', '.join(f'{why}: {n}' for why, n in sorted(rejected.items()))
         print(f'  /diagnostics: refused {sum(rejected.values())} statuses ({reasons})')
-    arrays = loop_arrays(result)
-    if not arrays:
-        print('  no loop samples were seen by the monitor')
-        return
+    if bag:
+        try:
+            arrays = bag_arrays(bag)
+        except FurutaError as exc:
+            print(f'  loop statistics: {exc}')
+            return
+        if not arrays:
+            print(f'  the bag {bag} holds no aligned loop samples')
+            return
+    else:
+        arrays = loop_arrays(result)
+        if not arrays:
+            print('  no loop samples were seen by the monitor')
+            return
     try:
         stats = run_stats(arrays['t'], arrays['phi'], arrays['theta'], arrays['u_bar'],
                           arrays['f_hat'], arrays['balancing'], settle=settle)

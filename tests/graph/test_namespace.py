@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from furuta_bringup.bagio import load_run
+from furuta_core.analysis import run_stats
 
 pytestmark = pytest.mark.graph
 
@@ -40,11 +41,18 @@ def finish(popen: subprocess.Popen[str]) -> str:
 
 
 def test_a_namespace_without_its_leading_slash_runs_the_loop(tmp_path: Path) -> None:
-    out = finish(start(tmp_path, 'bag', 'rig1'))
+    out = finish(start(tmp_path, 'bag', 'rig1', '--settle', '0.5'))
     assert 'controller fault' not in out
     run = load_run(tmp_path / 'bag')
     assert run.namespace == '/rig1'
     assert run.samples >= 1900             # 2 s at 1 kHz, in lockstep
+    # a recorded run's summary statistics are the bag's (the launcher does not watch the
+    # loop then): the row it printed is what the bag gives
+    stats = run_stats(run.t, run.phi, run.theta, run.u_bar, run.f_hat, run.balancing,
+                      settle=0.5)
+    row = next(line.split() for line in out.splitlines() if line.startswith('none '))
+    assert row[1:4] == [f'{stats.sigma_phi:.4f}', f'{stats.sigma_theta:.5f}',
+                        f'{stats.sigma_u_bar:.4f}'], out
 
 
 def test_an_invalid_namespace_is_refused_in_one_line(tmp_path: Path) -> None:

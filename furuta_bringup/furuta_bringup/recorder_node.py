@@ -24,6 +24,7 @@ import os
 import shutil
 import struct
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -78,6 +79,9 @@ from furuta_ros.throttle import throttled_logger
 RUN_INFO_TOPIC = '/furuta/run_info'
 RUN_INFO_KEY = 'furuta.run_info'
 SUMMARY_KEY = 'furuta.recorder_summary'
+#: s that close() from another thread (the launcher died) waits for a write under way; a
+#: write stuck longer (a hung disk) leaves the bag unclosed, for repair_if_unclosed
+CLOSE_WAIT_S = 2.0
 #: the recorder's verdict on every /diagnostics status (furuta_ros.diagnostics.StatusCheck.summary)
 STATUS_CHECK_KEY = 'furuta.status_check'
 #: what the run's nodes report as their parameters (furuta_bringup.reported_parameters)
@@ -225,6 +229,9 @@ class RecorderNode(Node):
                                                  get_bool(values, 'overwrite'))
         self.failure = ''
         self.written = 0
+        #: held by each write and by close(): the launcher-death watcher closes the bag
+        #: from its own thread, maybe while the main thread is in a batch
+        self._bag_lock = threading.RLock()
         self._fast = self.writer.fast
         if self.writer.storage_plugin == StoragePlugin.MCAP and not self._fast:
             self.get_logger().warn(
@@ -296,16 +303,19 @@ class RecorderNode(Node):
     def _connect(self, name: str) -> Connection | None:
         """Add the bag connection of recorded topic ``name`` with the QoS its publishers
         offer now (None once the writer is gone)."""
-        if self.writer is None:
-            return None
-        try:
-            profiles = [info.qos_profile for info in self.get_publishers_info_by_topic(name)]
-        except Exception:  # noqa: BLE001 - the context is gone (closing after a signal)
-            profiles = []
-        conn = self.writer.add_connection(name, self._types[name], typestore=self.typestore,
-                                          offered_qos_profiles=offered_qos(profiles))
-        self._connections[name] = conn
-        return conn
+        with self._bag_lock:
+            writer = self.writer
+            if writer is None:
+                return None
+            try:
+                profiles = [info.qos_profile
+                            for info in self.get_publishers_info_by_topic(name)]
+            except Exception:  # noqa: BLE001 - the context is gone (closing after a signal)
+                profiles = []
+            conn = writer.add_connection(name, self._types[name], typestore=self.typestore,
+                                         offered_qos_profiles=offered_qos(profiles))
+            self._connections[name] = conn
+            return conn
 
     def recorded_qos(self, name: str) -> list[Qos]:
         """The publishers' QoS recorded for topic ``name`` (empty before its first message)."""
@@ -346,24 +356,36 @@ class RecorderNode(Node):
                     time.time_ns())
 
     def _write(self, conn: Connection | None, data: bytes, log_ns: int) -> None:
-        writer = self.writer
-        if writer is None or conn is None:
-            return
-        try:
-            writer.write(conn, log_ns, data)
-            self.written += 1
-        except OSError as exc:
-            # disk full or gone: stop recording, say why, leave the control loop alone
-            self.failure = f'recording stopped: {exc.strerror or exc}'
-            self.get_logger().error(self.failure)
-            self.writer = None
+        with self._bag_lock:
+            writer = self.writer
+            if writer is None or conn is None:
+                return
             try:
-                writer.close()
-            except OSError:
-                pass
+                writer.write(conn, log_ns, data)
+                self.written += 1
+            except OSError as exc:
+                # disk full or gone: stop recording, say why, leave the control loop alone
+                self.failure = f'recording stopped: {exc.strerror or exc}'
+                self.get_logger().error(self.failure)
+                self.writer = None
+                try:
+                    writer.close()
+                except OSError:
+                    pass
 
     def close(self) -> None:
-        """Take what the readers still hold, flush and close the bag (idempotent)."""
+        """Take what the readers still hold, flush and close the bag (idempotent, and safe
+        from another thread: it waits for a write under way, at most CLOSE_WAIT_S)."""
+        if not self._bag_lock.acquire(timeout=CLOSE_WAIT_S):
+            print(f'[recorder] a write did not end within {CLOSE_WAIT_S:g} s: the bag '
+                  f'{self.path} is left unclosed (furuta run repairs it)', file=sys.stderr)
+            return
+        try:
+            self._close()
+        finally:
+            self._bag_lock.release()
+
+    def _close(self) -> None:
         if self.writer is not None:
             try:
                 self._batch.drain()

@@ -14,7 +14,7 @@ import ctypes
 import ctypes.util
 import os
 import threading
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -119,12 +119,14 @@ def _err(exc: OSError) -> str:
     return exc.strerror or str(exc)
 
 
-def apply_realtime(settings: RealtimeSettings) -> RealtimeReport:
-    """Apply ``settings`` to every thread of this process; never raises for a refusal."""
+def apply_realtime(settings: RealtimeSettings, threads: Sequence[int] | None = None
+                   ) -> RealtimeReport:
+    """Apply ``settings`` to every thread of this process (``threads``: to those thread ids
+    only; memory locking is the process's either way); never raises for a refusal."""
     report = RealtimeReport()
     if not settings.enabled:
         return report
-    tids = thread_ids()
+    tids = thread_ids() if threads is None else list(threads)
     if settings.cpu_affinity:
         _affinity(settings.cpu_affinity, tids, report)
     if settings.sched_priority:
@@ -168,19 +170,22 @@ def _fifo(priority: int, tids: list[int], report: RealtimeReport) -> None:
 def _slack(slack_ns: int, tids: list[int], report: RealtimeReport) -> None:
     failed: list[str] = []
     own_ok = False
+    me = threading.get_native_id()
     try:
-        own_ok = _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) == 0
-        if not own_ok:
-            failed.append(f'prctl: {os.strerror(ctypes.get_errno())}')
+        if me in tids:
+            own_ok = _libc().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0) == 0
+            if not own_ok:
+                failed.append(f'prctl: {os.strerror(ctypes.get_errno())}')
     except (OSError, AttributeError) as exc:
         failed.append(f'prctl: {exc}')
-    me = threading.get_native_id()
     others = 0
     for tid in tids:
         if tid == me:
             continue
         try:
-            Path(f'/proc/self/task/{tid}/timerslack_ns').write_text(str(slack_ns))
+            # /proc/<tid>, not /proc/self/task/<tid>: the task directories have no
+            # timerslack_ns, and writing there reached no thread but the caller
+            Path(f'/proc/{tid}/timerslack_ns').write_text(str(slack_ns))
             others += 1
         except FileNotFoundError:
             continue                    # a short-lived thread that has exited meanwhile

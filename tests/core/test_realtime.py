@@ -86,3 +86,41 @@ def test_the_applied_settings_read_as_one_line() -> None:
     report = RealtimeReport(applied={'priority': '90', 'mlockall': 'True'})
     assert report.applied_text() == 'priority=90, mlockall=True'
     assert RealtimeReport().applied_text() == ''
+
+
+def _slack(tid: int) -> int:
+    with open(f'/proc/{tid}/timerslack_ns') as f:
+        return int(f.read())
+
+
+@pytest.mark.skipif(not os.path.exists(f'/proc/{os.getpid()}/timerslack_ns'),
+                    reason='Linux >= 4.6 only')
+def test_timer_slack_reaches_every_thread_or_only_the_ones_named() -> None:
+    import threading
+
+    release = threading.Event()
+    tids: list[int] = []
+
+    def idle() -> None:
+        tids.append(threading.get_native_id())
+        release.wait(10.0)
+    me = threading.get_native_id()
+    before = _slack(me)
+    thread = threading.Thread(target=idle)
+    thread.start()
+    try:
+        while not tids:
+            threading.Event().wait(0.001)
+        other = tids[0]
+        # only the one named: the caller keeps its slack
+        named = apply_realtime(RealtimeSettings(timer_slack_ns=before + 7000), [other])
+        assert named.applied == {'timer_slack_ns': str(before + 7000)}, named.warnings
+        assert (_slack(other), _slack(me)) == (before + 7000, before)
+        # every thread of the process
+        every = apply_realtime(RealtimeSettings(timer_slack_ns=before + 9000))
+        assert every.applied == {'timer_slack_ns': str(before + 9000)}, every.warnings
+        assert (_slack(other), _slack(me)) == (before + 9000, before + 9000)
+    finally:
+        release.set()
+        thread.join(5.0)
+        apply_realtime(RealtimeSettings(timer_slack_ns=before), [me])

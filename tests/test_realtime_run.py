@@ -22,3 +22,12 @@ def test_the_preset_is_set_on_every_node_of_the_run_and_set_overrides_it() -> No
 def test_without_the_flag_nothing_realtime_is_set() -> None:
     nodes = run_overrides(RunOptions(bag='/tmp/never-written'))
     assert not any(k.startswith('realtime.') for values in nodes.values() for k in values)
+
+
+def test_the_recorder_reads_on_a_thread_of_its_own_only_beside_a_realtime_loop() -> None:
+    def reader_thread(**kw: object) -> object:
+        return run_overrides(RunOptions(bag='/tmp/never-written', **kw))['recorder'][
+            'reader_thread']
+    assert reader_thread(deploy='composed', mode='realtime') is True
+    assert reader_thread(deploy='composed', mode='lockstep') is False   # on the executor
+    assert reader_thread(deploy='processes', mode='realtime') is False  # its own process

@@ -12,8 +12,8 @@ nodes do: JointStateWriter) with the stamp of the sample it came from.
 
 The parts are grouped into processes as the graph's nodes are (:func:`chain_processes`):
 composed, the relays share the source's process (the driver's: a process of its own) and
-the sink has one of its own, as the recorder has in realtime; without a recorder there is
-no sink.
+the sink is in the relays' process on a thread of its own, as the recorder is in realtime;
+one process per node, the sink has one of its own; without a recorder there is no sink.
 
 The source measures what the simulator measures: latency (stamp t_k -> the command for
 t_k received), misses (that command arrived after t_k + h, or not before sample k + 1
@@ -40,7 +40,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from furuta_core.contract import JOINTS
-from furuta_core.realtime import apply_realtime, preset
+from furuta_core.realtime import RealtimeSettings, apply_realtime, preset
 from furuta_core.timing import Histogram
 from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import JointSample
@@ -98,12 +98,24 @@ class RelayNode(Node):
 
 
 class SinkNode(Node):
-    """Reads every chain topic raw and in batches, as the recorder does, and counts."""
+    """Reads every chain topic raw and in batches, as the recorder does, and counts.
 
-    def __init__(self) -> None:
+    ``own_thread``: on a thread of its own, with ``realtime`` settings for that thread
+    only (the recorder's reader_thread).
+    """
+
+    def __init__(self, own_thread: bool = False,
+                 realtime: RealtimeSettings | None = None) -> None:
         super().__init__('chain_sink')
         self.received = 0
-        self._batch = BatchReader(self, RECORDING_BATCH_S)
+
+        def set_up() -> None:
+            if realtime is not None:
+                outcome = apply_realtime(realtime, [threading.get_native_id()])
+                for warning in outcome.warnings:
+                    print(f'realtime (sink thread): {warning}', file=sys.stderr, flush=True)
+        self._batch = BatchReader(self, RECORDING_BATCH_S, own_thread=own_thread,
+                                  thread_setup=set_up)
         for topic in SINK_TOPICS:
             self._batch.subscribe(JointState, topic, RECORDING_QOS, self._count)
 
@@ -247,7 +259,11 @@ def make_nodes(options: argparse.Namespace) -> list[Node]:
         if part == 'source':
             nodes.append(SourceNode(options.duration, report, sink=not options.no_sink))
         elif part == 'sink':
-            nodes.append(SinkNode())
+            # beside loop parts: on a thread of its own, as the recorder's reader_thread
+            beside = len(parts) > 1
+            nodes.append(SinkNode(own_thread=beside,
+                                  realtime=preset('recorder', options.deploy)
+                                  if beside and options.realtime else None))
         else:
             nodes.append(RelayNode(part))
     return nodes
@@ -286,16 +302,15 @@ def main(args: Sequence[str] | None = None) -> int:
 def chain_processes(deploy: str, record: bool = True, driver: str = 'sim'
                     ) -> list[list[str]]:
     """The chain's parts grouped into processes as ``furuta run`` groups the graph's nodes
-    in realtime: one process per part, or composed the loop in one (with ``driver='hw'``
-    the source in a second), and the sink, standing for the recorder, in one of its own;
-    no sink without ``record``."""
+    in realtime: one process per part and the sink, standing for the recorder, in one of
+    its own; or composed the loop in one (with ``driver='hw'`` the source in a second),
+    the sink in it on a thread of its own. No sink without ``record``."""
+    sink = ['sink'] if record else []
     if deploy == 'processes':
-        groups = [[part] for part in ('source', *PARTS)]
-    elif driver == 'hw':
-        groups = [['source'], list(PARTS)]
-    else:
-        groups = [['source', *PARTS]]
-    return [['sink'], *groups] if record else groups
+        return [*([sink] if sink else []), *([part] for part in ('source', *PARTS))]
+    if driver == 'hw':
+        return [['source'], [*sink, *PARTS]]
+    return [[*sink, 'source', *PARTS]]
 
 
 def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,

@@ -90,9 +90,14 @@ def summarise(deploy: str, executor: str, record: bool, result: Any,
     row['cpu_total_percent'] = sum(result.cpu_percent.values()) if result.cpu_percent else math.nan
     # realtime: one sample per period, so % of a core over the sampling -> us per sample
     row['cpu_us_per_sample'] = row['cpu_total_percent'] / 100.0 * PERIOD_S * 1e6
-    # the recorder runs in a process of its own in both deployments: its cost apart
+    # the recorder's cost apart: its process's (one process per node), or composed its
+    # reader thread's CPU time (idle until the loop samples) over the samples
     recorder_cpu = result.cpu_percent.get('recorder', math.nan)
     row['recorder_cpu_us_per_sample'] = recorder_cpu / 100.0 * PERIOD_S * 1e6
+    recorder = result.reports.get('recorder')
+    thread_cpu_s = number(recorder.values.get('reader_thread_cpu_s')) if recorder else math.nan
+    if 'recorder' not in result.cpu_percent and samples > 0 and math.isfinite(thread_cpu_s):
+        row['recorder_cpu_us_per_sample'] = thread_cpu_s / samples * 1e6
     row['monitor_cpu_percent'] = monitor_cpu
     row['rss_mb'] = dict(result.rss_mb)
     row.update({k: floor.get(k, math.nan) for k in

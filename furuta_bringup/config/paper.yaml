@@ -103,6 +103,7 @@ recorder:
     storage: mcap  # bag storage plugin
     overwrite: false  # replace an existing bag at bag_path
     run_info: ''  # JSON description of the run, stored in the bag
+    reader_thread: false  # read the topics on a thread of the recorder's own, not on its executor's: beside the loop in one process, the loop's callbacks never wait for a batch, and its realtime.* settings apply to that thread only (furuta run: composed, realtime)
 
 driver:
   ros__parameters:

@@ -15,6 +15,7 @@ from furuta_bringup.recorder_node import RecorderNode
 from furuta_control.controller_node import ControllerNode
 from furuta_control.theta_filter_node import ThetaFilterNode
 from furuta_friction.compensator_node import FrictionCompensatorNode
+from furuta_ros.gil import prefer_short_switch_interval
 from furuta_ros.main import run_nodes
 from furuta_sim.simulator_node import SimulatorNode
 
@@ -33,7 +34,7 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
     if options.driver == 'none':
         return downstream
     if options.driver == 'hw':
-        from furuta_hw.driver_node import DriverNode, prefer_short_switch_interval
+        from furuta_hw.driver_node import DriverNode
         prefer_short_switch_interval()      # as the driver's own main() does
         source: Node = DriverNode()
     else:
@@ -43,9 +44,9 @@ def make_graph(options: argparse.Namespace) -> list[Node]:
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--record', action='store_true',
-                        help="also run the recorder node (parameters: recorder.*) on the "
-                        "loop's executor (furuta run does so in lockstep only; in realtime "
-                        'it records in a process of its own)')
+                        help='also run the recorder node (parameters: recorder.*): on the '
+                        "loop's executor, or with recorder.reader_thread on a thread of its "
+                        'own (furuta run: in lockstep and in realtime)')
     parser.add_argument('--driver', choices=('sim', 'hw', 'none'), default='sim',
                         help='the simulator node, the hardware driver node (driver.*), or '
                         "none: the loop nodes only (furuta run --driver hw runs the driver in "

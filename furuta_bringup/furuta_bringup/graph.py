@@ -238,7 +238,10 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
         nodes.setdefault(node, {})['use_sim_time'] = lockstep
     if opts.bag:
         nodes['recorder'] = {'bag_path': str(Path(opts.bag).resolve()), 'storage': opts.storage,
-                             'overwrite': opts.overwrite, 'run_info': run_info(opts)}
+                             'overwrite': opts.overwrite, 'run_info': run_info(opts),
+                             # in the loop's process (GraphRun.start_processes): realtime,
+                             # on a thread of its own
+                             'reader_thread': opts.deploy == 'composed' and not lockstep}
     if opts.foxglove:
         nodes[VIEWER] = {'port': opts.foxglove_port, 'host': opts.foxglove_host}
     if opts.reliable_recording is not None:
@@ -753,12 +756,14 @@ class GraphRun:
         """
         ros_args = self.ros_args()
         extra: dict[str, list[str]] = {}
-        # Realtime, the recorder runs in a process of its own in both deployments, so it
-        # never holds up the loop's executor thread (composed, it cost ~60 % of that
-        # thread's CPU). Lockstep, composed, it stays on the loop's executor: the loop then
-        # waits for it, and a reliable bag is complete however far ahead a separate
+        # Composed, the recorder is in the loop's process. Realtime, on a thread of its own
+        # (reader_thread): the loop never waits for its batches, and it takes the loop
+        # topics by intraprocess delivery, where in a process of its own each loop publish
+        # sent it a UDP datagram on the loop's path (the composed process then took ~180 us
+        # more per sample; docs/performance.md). Lockstep, on the loop's executor: the loop
+        # then waits for it, and a reliable bag is complete however far ahead a separate
         # recorder would fall (930 of 5000 samples lost at load 17 with 2000 in history).
-        record_inside = self.opts.deploy == 'composed' and self.opts.mode == 'lockstep'
+        record_inside = self.opts.deploy == 'composed'
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]

@@ -56,6 +56,7 @@ from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
+from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
 from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import decode_joint_state
 from furuta_ros.diagnostics import (
@@ -67,6 +68,7 @@ from furuta_ros.diagnostics import (
     Diagnostics,
     StatusCheck,
 )
+from furuta_ros.gil import prefer_short_switch_interval
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.launcher_tie import on_launcher_death
 from furuta_ros.main import run_nodes
@@ -239,7 +241,13 @@ class RecorderNode(Node):
                 "byte (furuta_bringup.bagwriter.fast_path_verified): writing with rosbags' "
                 'own, slower code')
         self._guard = CallbackGuard(self)
-        self._batch = BatchReader(self, RECORDING_BATCH_S, self._guard)
+        self._own_thread = get_bool(values, 'reader_thread')
+        self._realtime = RealtimeSettings.from_params(values)
+        #: reader_thread: what of realtime.* its thread got (set when the thread starts)
+        self._thread_realtime = RealtimeReport()
+        self._batch = BatchReader(self, RECORDING_BATCH_S, self._guard,
+                                  own_thread=self._own_thread,
+                                  thread_setup=self._set_up_reader_thread)
         # the launcher died: the process leaves at once, the bag closed first
         on_launcher_death(self.close)
         self.tallies: dict[str, TopicTally] = {}
@@ -264,8 +272,20 @@ class RecorderNode(Node):
                                            self._guard)
         self._diag = Diagnostics(
             self, self._guard.report(self._report),
-            realtime=apply_realtime_options(self, self._params.values),
+            # on its own thread the settings are that thread's (_set_up_reader_thread)
+            realtime=None if self._own_thread else apply_realtime_options(self, values),
             reader_matches=self._matched_publishers)
+
+    def _set_up_reader_thread(self) -> None:
+        """The reader thread's first act: its own realtime.* settings (the loop's threads
+        in the same process keep theirs)."""
+        prefer_short_switch_interval()    # the loop's callbacks wait for the GIL no longer
+        report = apply_realtime(self._realtime, [threading.get_native_id()])
+        for warning in report.warnings:
+            self.get_logger().warn(f'realtime (reader thread): {warning}')
+        if report.applied:
+            self.get_logger().info(f'realtime (reader thread): {report.applied_text()}')
+        self._thread_realtime = report
 
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)
@@ -376,6 +396,8 @@ class RecorderNode(Node):
     def close(self) -> None:
         """Take what the readers still hold, flush and close the bag (idempotent, and safe
         from another thread: it waits for a write under way, at most CLOSE_WAIT_S)."""
+        # the reader thread's batch under way ends first (it writes under the lock too)
+        self._batch.stop_thread(CLOSE_WAIT_S)
         if not self._bag_lock.acquire(timeout=CLOSE_WAIT_S):
             print(f'[recorder] a write did not end within {CLOSE_WAIT_S:g} s: the bag '
                   f'{self.path} is left unclosed (furuta run repairs it)', file=sys.stderr)
@@ -428,6 +450,9 @@ class RecorderNode(Node):
                                                         for t in self.tallies.values()),
                                      'failure': self.failure, 'reliable': self.reliable,
                                      'fast_writer': self._fast}
+        if self._own_thread:
+            values.update(self._thread_realtime.diagnostics())
+            values['reader_thread_cpu_s'] = f'{self._batch.thread_cpu_s:.3f}'
         for name, tally in self.tallies.items():
             values[f'{name}.count'] = tally.count
             values[f'{name}.undecodable'] = tally.undecodable

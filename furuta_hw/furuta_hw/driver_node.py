@@ -45,6 +45,7 @@ from furuta_core.contract import JOINTS
 from furuta_ros.cdr import JointSample, as_sample
 from furuta_ros.clock import now_ns_reader
 from furuta_ros.diagnostics import Diagnostics
+from furuta_ros.gil import prefer_short_switch_interval
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.launcher_tie import on_launcher_death
@@ -56,15 +57,6 @@ from furuta_ros.throttle import throttled_logger
 
 from .link import BoardLink
 from .session import BoardSession, DriverConfig, ZeroRefused
-
-#: The reader thread and the executor share the GIL: hand it over within this (s), not
-#: CPython's 5 ms, or a 1 kHz sample waits behind a callback (process-wide: set in main).
-SWITCH_INTERVAL = 0.0005
-
-
-def prefer_short_switch_interval() -> None:
-    """Shorten the interpreter's thread switch interval to SWITCH_INTERVAL (never lengthen)."""
-    sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL))
 
 
 class _SessionView:

@@ -10,10 +10,16 @@ topics, with their reception time.
 The executor must not serve these subscriptions as well: each is created by the node (so
 its graph presence, matched-publisher count and QoS event callbacks are the usual ones)
 and then left out of the node's subscription list, the list the executor serves.
+
+With ``own_thread`` the batches are read on a thread of the reader's own instead of the
+executor's: the recorder in the loop's process (composed, realtime) takes the loop topics
+through Fast DDS's intraprocess delivery, with no send to another process on the loop's
+path, and its work never holds up the loop's callbacks but for the GIL.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -38,14 +44,27 @@ class BatchReader:
     """
 
     def __init__(self, node: Node, period_s: float,
-                 wrap: Callable[[Callable[[], None]], Callable[[], None]] = lambda f: f
+                 wrap: Callable[[Callable[[], None]], Callable[[], None]] = lambda f: f,
+                 own_thread: bool = False, thread_setup: Callable[[], None] | None = None
                  ) -> None:
+        """``own_thread``: drain on a thread of its own, started by the timer's first tick
+        (so once the executor spins: after every node of the process is built and has set
+        the process's scheduling), which first calls ``thread_setup`` (its own scheduling).
+        """
         self._node = node
         self._readers: list[tuple[Subscription, OnMessage, int]] = []
         self.batches = 0
         self.largest_batch = 0
+        self._period = period_s
+        self._tick = wrap(self._on_tick)
+        self._thread_setup = thread_setup
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        #: CPU s the drain thread has used (time.thread_time), as of its last batch
+        self.thread_cpu_s = 0.0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._timer = node.create_timer(period_s, wrap(self._on_tick), clock=steady)
+        self._timer = node.create_timer(
+            period_s, wrap(self._start_thread) if own_thread else self._tick, clock=steady)
 
     def subscribe(self, msg_type: Any, topic: str, qos: QoSProfile, on_message: OnMessage,
                   **kwargs: Any) -> Subscription:
@@ -62,6 +81,30 @@ class BatchReader:
 
     def _on_tick(self) -> None:
         self.drain()
+
+    def _start_thread(self) -> None:
+        self._timer.cancel()
+        if self._thread is None and not self._stop.is_set():
+            self._thread = threading.Thread(target=self._drain_loop, daemon=True,
+                                            name=f'{self._node.get_name()}-batches')
+            self._thread.start()
+
+    def _drain_loop(self) -> None:
+        if self._thread_setup is not None:
+            self._thread_setup()
+        while not self._stop.wait(self._period):
+            self._tick()
+            self.thread_cpu_s = time.thread_time()
+
+    def stop_thread(self, timeout: float = 2.0) -> bool:
+        """Stop the drain thread after its batch under way (at most ``timeout`` s); whether
+        it has stopped (True without one). Draining is then the caller's."""
+        self._stop.set()
+        thread = self._thread
+        if thread is None or thread is threading.current_thread():
+            return True
+        thread.join(timeout)
+        return not thread.is_alive()
 
     def drain(self) -> int:
         """Take what waits on every subscription (at most its QoS depth each), hand it on
@@ -87,8 +130,12 @@ class BatchReader:
         return len(batch)
 
     def destroy(self) -> None:
-        """Destroy the subscriptions and the timer (the node does not know them)."""
+        """Stop the drain thread; destroy the subscriptions and the timer (the node does
+        not know them)."""
+        stopped = self.stop_thread()
         self._node.destroy_timer(self._timer)
+        if not stopped:     # still in a batch: its subscriptions stay (the process is ending)
+            return
         for sub, _on_message, _limit in self._readers:
             handlers: list[Any] = list(sub.event_handlers)  # type: ignore[call-overload]
             for handler in handlers:     # (rclpy annotates the list as one EventHandler)

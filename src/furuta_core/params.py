@@ -327,6 +327,10 @@ RECORDER = (
     ParamSpec('run_info', 'str', 'JSON description of the run, stored in the bag',
               read_only=True, default=''),
     RELIABLE_RECORDER,
+    ParamSpec('reader_thread', 'bool', "read the topics on a thread of the recorder's own, "
+              "not on its executor's: beside the loop in one process, the loop's callbacks "
+              'never wait for a batch, and its realtime.* settings apply to that thread '
+              'only (furuta run: composed, realtime)', read_only=True, default=False),
     *REALTIME,
 )
 

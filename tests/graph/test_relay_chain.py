@@ -18,7 +18,7 @@ pytestmark = pytest.mark.graph
 
 
 @pytest.mark.parametrize(('deploy', 'record', 'processes'),
-                         [('composed', True, 2), ('processes', True, 5), ('composed', False, 1)])
+                         [('composed', True, 1), ('processes', True, 5), ('composed', False, 1)])
 def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
         deploy: str, record: bool, processes: int) -> None:
     chain = run_chain(deploy, 'events', 2.0, timeout=90.0, record=record)
@@ -34,12 +34,13 @@ def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
     assert 0.0 <= chain['miss_fraction'] <= 1.0
     assert chain['misses'] >= chain['published'] - chain['latency_count']
     assert chain['cpu_us_per_sample'] > 0.0
-    # grouped as furuta run groups the graph: realtime, the recorder has a process
-    # of its own; no recorder, no sink (the source would wait for it forever)
+    # grouped as furuta run groups the graph: realtime, composed, the recorder is on a
+    # thread of the loop's process; no recorder, no sink (the source would wait forever)
     assert chain['processes'] == processes
 
 
-def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path) -> None:
+def test_a_realtime_composed_run_records_on_a_thread_of_the_loops_process(
+        tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     opts = RunOptions(mode='realtime', deploy='composed', duration=3.0, bag=str(bag),
                       watch_loop=False, timeout=90.0, sets={'controller': {'stale_after': 1.0}})
@@ -47,16 +48,22 @@ def test_a_realtime_composed_run_records_in_a_process_of_its_own(tmp_path: Path)
         result = run.run()
         processes = set(run.procs)
     assert not result.dead, result.problems
-    assert processes == {'composed', 'recorder'}
-    assert 'recorder' in result.cpu_percent       # its cost is measured apart
+    assert processes == {'composed'}
+    # the reader thread did the recording: it has used CPU time of its own (on the
+    # executor's thread, its clock would not have moved), and its cost is measured apart
+    recorder = result.reports['recorder'].values
+    assert float(recorder['reader_thread_cpu_s']) > 0.0
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts.get('/joint_states', 0) > 0 and counts.get('/command', 0) > 0
 
 
 @pytest.mark.parametrize(('deploy', 'record', 'driver', 'groups'), [
-    ('composed', True, 'sim', [['sink'], ['source', 'filter', 'controller', 'compensator']]),
+    ('composed', True, 'sim', [['sink', 'source', 'filter', 'controller', 'compensator']]),
+    ('composed', True, 'hw', [['source'], ['sink', 'filter', 'controller', 'compensator']]),
     ('composed', False, 'hw', [['source'], ['filter', 'controller', 'compensator']]),
+    ('processes', True, 'sim', [['sink'], ['source'], ['filter'], ['controller'],
+                                ['compensator']]),
     ('processes', False, 'sim', [['source'], ['filter'], ['controller'], ['compensator']]),
 ])
 def test_the_chain_is_grouped_into_processes_as_the_graph_is(

@@ -3,6 +3,7 @@ messages on in reception order across topics, and destroy() takes them off the g
 
 from __future__ import annotations
 
+import threading
 import time
 
 from sensor_msgs.msg import JointState
@@ -48,3 +49,35 @@ def test_messages_arrive_in_batches_in_reception_order_and_the_readers_leave(
     assert h.spin_until(lambda: not node.count_subscribers('first')
                         and not node.count_subscribers('second')), (
         'the readers are still on the graph')
+
+
+def test_on_its_own_thread_the_batches_are_read_off_the_executors_thread(
+        events_harness: Harness) -> None:
+    h = events_harness
+    node = h.node
+    set_up: list[int] = []
+    batch = BatchReader(node, 0.01, own_thread=True,
+                        thread_setup=lambda: set_up.append(threading.get_native_id()))
+    readers: list[int] = []
+    sub = batch.subscribe(JointState, 'threaded', RECORDING_QOS,
+                          lambda _data, _received: readers.append(threading.get_native_id()))
+    pub = node.create_publisher(JointState, 'threaded', 10)
+    assert h.spin_until(lambda: sub.get_publisher_count() > 0)
+    for _ in range(20):
+        pub.publish(JointState())
+    # the timer's first tick starts the thread; the executor is then left alone
+    h.spin_for(0.05)
+    deadline = time.monotonic() + 10.0
+    while len(readers) < 20 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    me = threading.get_native_id()
+    assert len(readers) == 20 and set(readers) == set(set_up) and me not in readers
+    assert batch.thread_cpu_s > 0.0
+    threads = {t.native_id: t for t in threading.enumerate()}
+    assert batch.stop_thread()
+    assert not threads[set_up[0]].is_alive()
+    pub.publish(JointState())          # no thread reads it now: it waits for a drain
+    time.sleep(0.05)
+    assert len(readers) == 20
+    assert batch.drain() == 1 and readers[-1] == me
+    batch.destroy()

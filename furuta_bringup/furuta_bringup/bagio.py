@@ -504,7 +504,8 @@ def _parameters(run_info: Mapping[str, Any] | None, reported: Mapping[str, Any] 
             continue
         mine = out.setdefault(str(node), {})
         for name, value in values.items():
-            if name in mine and mine[name] != value:
+            # an empty array parameter is reported as not set
+            if name in mine and mine[name] != value and not (value is None and mine[name] == []):
                 differ.append(f'{node}.{name}: reported {value!r}, run_info {mine[name]!r}')
             mine[name] = value
     if differ:

@@ -332,6 +332,12 @@ def run_info(opts: RunOptions) -> str:
     from furuta_core.plugins import check_method
 
     parameters = resolved_parameters(opts)
+    # what the launcher gives the nodes over those (run_overrides), or every bag's analysis
+    # notes that the nodes ran with other values than run_info says
+    if opts.driver != 'hw':
+        parameters['simulator']['autostart'] = False
+    parameters['theta_filter'].update({k: v for k, v in reading_limits(opts).items()
+                                       if k not in explicit_parameters(opts, 'theta_filter')})
     return json.dumps({
         'compensator': opts.compensator, 'mode': opts.mode, 'deploy': opts.deploy,
         'executor': opts.executor, 'duration': opts.duration, 'driver': opts.driver,

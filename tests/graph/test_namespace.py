@@ -46,6 +46,8 @@ def test_a_namespace_without_its_leading_slash_runs_the_loop(tmp_path: Path) -> 
     run = load_run(tmp_path / 'bag')
     assert run.namespace == '/rig1'
     assert run.samples >= 1900             # 2 s at 1 kHz, in lockstep
+    # run_info says what the launcher gave the nodes: nothing to note against their reports
+    assert not any('other values than run_info' in u for u in run.unknowns), run.unknowns
     # a recorded run's summary statistics are the bag's (the launcher does not watch the
     # loop then): the row it printed is what the bag gives
     stats = run_stats(run.t, run.phi, run.theta, run.u_bar, run.f_hat, run.balancing,

@@ -57,7 +57,7 @@ class BatchReader:
         self.largest_batch = 0
         self._period = period_s
         self._tick = wrap(self._on_tick)
-        self._thread_setup = thread_setup
+        self._thread_setup = wrap(thread_setup) if thread_setup is not None else None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         #: CPU s the drain thread has used (time.thread_time), as of its last batch

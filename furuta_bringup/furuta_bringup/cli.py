@@ -151,6 +151,8 @@ def _num(v: float) -> str:
 
 #: furuta run shows a progress line on a terminal for runs longer than this (s of samples)
 PROGRESS_AFTER_S = 3.0
+#: the loop topics the run's summary reads (loop_arrays): what the launcher watches
+SUMMARY_TOPICS = ('state', 'linear_control', 'friction_estimate')
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -196,6 +198,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                       # loop topics in the launcher would cost the loop a send per sample
                       # and topic, and the launcher a tenth of a CPU (docs/performance.md)
                       watch_loop=not args.bag,
+                      # and of those, only what the summary reads: one remote reader less
+                      # of /command, the loop's last hop
+                      watched_topics=SUMMARY_TOPICS,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
                       port=args.port or '', realtime=args.realtime, foxglove=args.foxglove,

@@ -64,6 +64,8 @@ NODE_MODULES = {
     'friction_compensator': 'furuta_friction.compensator_node',
 }
 SIM_TIME_NODES = ('theta_filter', 'controller', 'friction_compensator')
+#: the loop signals the monitor can collect (RunResult.samples)
+WATCHED_TOPICS = ('state', 'linear_control', 'friction_estimate', 'command')
 #: the live view (furuta run --foxglove): a process of the run, never waited for
 VIEWER = 'viewer'
 
@@ -114,6 +116,7 @@ class RunOptions:
     # offer RELIABLE and the recorder asks for it, so a bag holds every sample
     reliable_recording: bool | None = None
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
+    watched_topics: tuple[str, ...] = WATCHED_TOPICS   # those it collects
     file_size_limits: Mapping[str, int] = field(default_factory=dict)  # process -> bytes
     progress: Callable[[float], None] | None = None   # called with the sim time (s), ~1 Hz
     driver: str = 'sim'         # 'sim' (simulator node) or 'hw' (driver node on ``port``)
@@ -436,7 +439,12 @@ class Monitor(Node):
 
     def __init__(self, namespace: str, context: rclpy.context.Context,
                  watch_loop: bool = True, token: bytes = b'',
-                 nodes: Sequence[str] = (*NODE_MODULES, 'recorder')) -> None:
+                 nodes: Sequence[str] = (*NODE_MODULES, 'recorder'),
+                 watched_topics: Sequence[str] = WATCHED_TOPICS) -> None:
+        unknown = set(watched_topics) - set(WATCHED_TOPICS)
+        if unknown:
+            raise BringupError(f'cannot watch {", ".join(sorted(unknown))}: one of '
+                               f'{", ".join(WATCHED_TOPICS)}')
         super().__init__('furuta_run', namespace=namespace or None, context=context)
         self.reports: dict[str, NodeReport] = {}
         self.rejected: dict[str, int] = {}
@@ -447,7 +455,7 @@ class Monitor(Node):
         self.clock_topic = f'{prefix}/clock'
         self._last_seq: dict[str, int] = {}
         self.samples: dict[str, list[tuple[int, list[float]]]] = {
-            'state': [], 'linear_control': [], 'friction_estimate': [], 'command': []}
+            t: [] for t in WATCHED_TOPICS if t in watched_topics}
         self.supervisor_states: list[tuple[int, str]] = []
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50)
         self._batch: BatchReader | None = None
@@ -868,7 +876,7 @@ class GraphRun:
             # seconds old (measured: 12 s at load 11, and discovery failed)
             monitor = Monitor(opts.namespace, context,
                               opts.watch_loop and opts.driver != 'hw',
-                              self.token.encode(), self.node_names())
+                              self.token.encode(), self.node_names(), opts.watched_topics)
             executor = make_executor(self.opts.executor, context)
             executor.add_node(monitor)
             try:

@@ -85,3 +85,29 @@ def test_the_run_waits_until_the_recorder_has_matched_every_loop_publisher() -> 
         controller.destroy_node()
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_the_monitor_watches_only_the_topics_it_is_given() -> None:
+    """furuta run watches what its summary reads: no reader of /command, the last hop."""
+    import rclpy
+
+    from furuta_bringup.cli import SUMMARY_TOPICS, loop_arrays
+    from furuta_bringup.graph import BringupError, Monitor
+
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['test_discovery'])
+    monitor = Monitor('', context, watch_loop=True, watched_topics=SUMMARY_TOPICS)
+    try:
+        deadline = time.monotonic() + 30.0
+        while monitor.count_subscribers('/state') < 1:
+            assert time.monotonic() < deadline, 'the graph never showed the subscription'
+            time.sleep(0.05)
+        assert monitor.count_subscribers('/command') == 0
+        assert set(monitor.samples) == set(SUMMARY_TOPICS)
+        # what the summary reads is there (and the arrays are empty before any sample)
+        assert loop_arrays(monitor) == {}
+        with pytest.raises(BringupError, match='cannot watch ground_truth'):
+            Monitor('', context, watch_loop=False, watched_topics=('ground_truth',))
+    finally:
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)

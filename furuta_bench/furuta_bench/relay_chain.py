@@ -305,9 +305,10 @@ def chain_processes(deploy: str, record: bool = True, driver: str = 'sim'
     in realtime: one process per part and the sink, standing for the recorder, in one of
     its own; or composed the loop in one (with ``driver='hw'`` the source in a second),
     the sink in it on a thread of its own. No sink without ``record``."""
-    sink = ['sink'] if record else []
     if deploy == 'processes':
-        return [*([sink] if sink else []), *([part] for part in ('source', *PARTS))]
+        groups = [[part] for part in ('source', *PARTS)]
+        return [['sink'], *groups] if record else groups
+    sink = ['sink'] if record else []
     if driver == 'hw':
         return [['source'], [*sink, *PARTS]]
     return [[*sink, 'source', *PARTS]]

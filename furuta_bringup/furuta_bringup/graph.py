@@ -256,9 +256,7 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
 
         for node in (source_node(opts), *SIM_TIME_NODES, *(('recorder',) if opts.bag else ())):
             nodes.setdefault(node, {}).update(as_params(preset(node, opts.deploy)))
-    derived = {k: v for k, v in reading_limits(opts).items()
-               if k not in explicit_parameters(opts, 'theta_filter')}
-    nodes.setdefault('theta_filter', {}).update(derived)
+    nodes.setdefault('theta_filter', {}).update(derived_reading_limits(opts))
     for node, values in opts.sets.items():
         nodes.setdefault(node, {}).update(values)
     return nodes
@@ -272,6 +270,13 @@ def reading_limits(opts: RunOptions) -> dict[str, float]:
     values = resolved_parameters(opts)
     source = source_node(opts)
     return bounds_as_params(bounds_from_params(source, values[source], values['controller']))
+
+
+def derived_reading_limits(opts: RunOptions) -> dict[str, float]:
+    """The :func:`reading_limits` the run gives theta_filter: those its --params files or
+    --set do not give."""
+    explicit = explicit_parameters(opts, 'theta_filter')
+    return {k: v for k, v in reading_limits(opts).items() if k not in explicit}
 
 
 def explicit_parameters(opts: RunOptions, node: str) -> set[str]:
@@ -339,8 +344,7 @@ def run_info(opts: RunOptions) -> str:
     # notes that the nodes ran with other values than run_info says
     if opts.driver != 'hw':
         parameters['simulator']['autostart'] = False
-    parameters['theta_filter'].update({k: v for k, v in reading_limits(opts).items()
-                                       if k not in explicit_parameters(opts, 'theta_filter')})
+    parameters['theta_filter'].update(derived_reading_limits(opts))
     return json.dumps({
         'compensator': opts.compensator, 'mode': opts.mode, 'deploy': opts.deploy,
         'executor': opts.executor, 'duration': opts.duration, 'driver': opts.driver,
@@ -777,7 +781,6 @@ class GraphRun:
         # more per sample; docs/performance.md). Lockstep, on the loop's executor: the loop
         # then waits for it, and a reliable bag is complete however far ahead a separate
         # recorder would fall (930 of 5000 samples lost at load 17 with 2000 in history).
-        record_inside = self.opts.deploy == 'composed'
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]
@@ -787,13 +790,13 @@ class GraphRun:
                 # 53-219 commands in 30 s where it zeroed 1698-9876 (docs/performance.md)
                 targets = {'driver': NODE_MODULES['driver'], **targets}
                 extra['composed'] = ['--driver', 'none']
-            if self.opts.bag and record_inside:
+            if self.opts.bag:
                 extra['composed'].append('--record')
         else:
             unused = 'simulator' if self.opts.driver == 'hw' else 'driver'
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
-        if self.opts.bag and not record_inside:
-            targets['recorder'] = 'furuta_bringup.recorder_node'
+            if self.opts.bag:
+                targets['recorder'] = 'furuta_bringup.recorder_node'
         if self.opts.foxglove:   # its own process in both deployments: never in the loop's
             targets[VIEWER] = 'furuta_bringup.viewer_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:

@@ -56,7 +56,7 @@ from furuta_core.contract import LOOP_TOPICS, sample_steps
 from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
-from furuta_core.realtime import RealtimeReport, RealtimeSettings, apply_realtime
+from furuta_core.realtime import RealtimeReport, RealtimeSettings
 from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
 from furuta_ros.cdr import decode_joint_state
 from furuta_ros.diagnostics import (
@@ -74,7 +74,7 @@ from furuta_ros.launcher_tie import on_launcher_death
 from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import RECORDING_QOS, RELIABLE_DEPTH
-from furuta_ros.realtime import apply_realtime_options
+from furuta_ros.realtime import apply_realtime_options, apply_realtime_settings
 from furuta_ros.throttle import throttled_logger
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
@@ -280,12 +280,8 @@ class RecorderNode(Node):
         """The reader thread's first act: its own realtime.* settings (the loop's threads
         in the same process keep theirs)."""
         prefer_short_switch_interval()    # the loop's callbacks wait for the GIL no longer
-        report = apply_realtime(self._realtime, [threading.get_native_id()])
-        for warning in report.warnings:
-            self.get_logger().warn(f'realtime (reader thread): {warning}')
-        if report.applied:
-            self.get_logger().info(f'realtime (reader thread): {report.applied_text()}')
-        self._thread_realtime = report
+        self._thread_realtime = apply_realtime_settings(self, self._realtime,
+                                                        [threading.get_native_id()])
 
     def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
         name = self.resolve_topic_name(topic)

@@ -68,7 +68,6 @@ from furuta_ros.diagnostics import (
     Diagnostics,
     StatusCheck,
 )
-from furuta_ros.gil import prefer_short_switch_interval
 from furuta_ros.guard import CallbackGuard
 from furuta_ros.launcher_tie import on_launcher_death
 from furuta_ros.main import run_nodes
@@ -278,8 +277,12 @@ class RecorderNode(Node):
 
     def _set_up_reader_thread(self) -> None:
         """The reader thread's first act: its own realtime.* settings (the loop's threads
-        in the same process keep theirs)."""
-        prefer_short_switch_interval()    # the loop's callbacks wait for the GIL no longer
+        in the same process keep theirs).
+
+        The interpreter's switch interval stays CPython's 5 ms: a shorter one (the driver's
+        0.5 ms) lets this thread's requests take the GIL from the loop's callbacks in mid-run,
+        and the loop then waits for the GIL behind its recorder (measured: docs/performance.md).
+        """
         self._thread_realtime = apply_realtime_settings(self, self._realtime,
                                                         [threading.get_native_id()])
 

@@ -1,5 +1,5 @@
-"""The GIL between a node's executor thread and a thread of its own (the driver's serial
-reader, the recorder's reader thread).
+"""The GIL between a node's executor thread and a thread of its own that is on the loop's
+path (the driver's serial reader).
 """
 
 from __future__ import annotations

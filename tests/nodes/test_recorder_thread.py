@@ -1,0 +1,47 @@
+"""The recorder reading on a thread of its own (composed realtime): it records there, and
+leaves the interpreter's switch interval as it found it (a short one let its GIL requests
+interrupt the loop's callbacks: more misses and more CPU, docs/performance.md)."""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from furuta_bringup.recorder_node import RecorderNode
+from furuta_ros.qos import CONTROL_QOS
+from furuta_ros.stamps import ns_to_stamp
+
+from .conftest import Harness
+
+
+@pytest.fixture
+def cpython_switch_interval() -> Iterator[float]:
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(0.005)
+    yield 0.005
+    sys.setswitchinterval(before)
+
+
+def test_the_reader_thread_records_and_keeps_the_switch_interval(
+        harness: Harness, tmp_path: Path, cpython_switch_interval: float) -> None:
+    recorder: RecorderNode = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'bag')),
+        Parameter('reader_thread', value=True)])
+    pub = harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
+    assert harness.spin_until(lambda: pub.get_subscription_count() > 0)
+    tally = recorder.tallies['/state']
+    for k in range(5):
+        msg = JointState(name=['arm', 'pendulum'], position=[0.0, 0.01 * k],
+                         velocity=[0.0, 0.0])
+        msg.header.stamp = ns_to_stamp(1_000_000_000 + k * 1_000_000)
+        pub.publish(msg)
+    assert harness.spin_until(lambda: tally.count == 5)
+    readers = [t for t in threading.enumerate() if t.name == 'recorder-batches']
+    assert readers and readers[0] is not threading.current_thread()
+    assert sys.getswitchinterval() == cpython_switch_interval

@@ -309,13 +309,11 @@ class RecorderNode(Node):
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
             incompatible_qos=self._guard(lambda info: self._incompatible(name, info)))
-        if msg_type is DiagnosticArray:     # about 5 messages a second: one callback each
-            sub = self.create_subscription(
-                msg_type, topic, self._guard(lambda data: on_raw(data, time.time_ns())), qos,
-                raw=True, event_callbacks=events)
-        else:
-            sub = self._batch.subscribe(msg_type, topic, qos, self._guard(on_raw),
-                                        event_callbacks=events)
+        # /diagnostics too, though it brings only a few messages a second: one executor
+        # callback each (a deserialisation and a MAC check, 0.4-0.7 ms) came in the middle of
+        # the loop's samples on its thread, composed
+        sub = self._batch.subscribe(msg_type, topic, qos, self._guard(on_raw),
+                                    event_callbacks=events)
         if period:
             self._loop_subs[name] = sub
 

@@ -1,6 +1,7 @@
-"""The recorder reading on a thread of its own (composed realtime): it records there, and
-leaves the interpreter's switch interval as it found it (a short one let its GIL requests
-interrupt the loop's callbacks: more misses and more CPU, docs/performance.md)."""
+"""The recorder reading on a thread of its own (composed realtime): it records there, every
+topic /diagnostics included, and leaves the interpreter's switch interval as it found it (a
+short one let its GIL requests interrupt the loop's callbacks: more misses and more CPU,
+docs/performance.md)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
@@ -45,3 +47,23 @@ def test_the_reader_thread_records_and_keeps_the_switch_interval(
     readers = [t for t in threading.enumerate() if t.name == 'recorder-batches']
     assert readers and readers[0] is not threading.current_thread()
     assert sys.getswitchinterval() == cpython_switch_interval
+
+
+def test_diagnostics_are_read_in_the_batches_not_on_the_executor(
+        harness: Harness, tmp_path: Path) -> None:
+    # composed, an executor callback per status (0.4-0.7 ms) came between the loop's samples
+    recorder: RecorderNode = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'bag')),
+        Parameter('reader_thread', value=True)])
+    assert '/diagnostics' not in [sub.topic_name for sub in recorder.subscriptions]
+    pub = harness.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    assert harness.spin_until(lambda: pub.get_subscription_count() > 0)
+    msg = DiagnosticArray(status=[DiagnosticStatus(name='/someone', message='ok')])
+    tally = recorder.tallies['/diagnostics']
+
+    def published_and_recorded() -> bool:
+        # the writer may match the reader before the reader matches the writer: a status
+        # sent in between is lost (volatile), so send one until it arrives
+        pub.publish(msg)
+        return tally.count > 0
+    assert harness.spin_until(published_and_recorded)

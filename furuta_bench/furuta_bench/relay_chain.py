@@ -48,6 +48,7 @@ from furuta_ros.clock import now_ns_reader
 from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.main import run_nodes
 from furuta_ros.qos import CONTROL_QOS, RECORDING_QOS
+from furuta_ros.realtime import apply_realtime_settings
 
 PERIOD_NS = 1_000_000
 #: part -> (inputs, outputs): the loop's topology
@@ -111,9 +112,7 @@ class SinkNode(Node):
 
         def set_up() -> None:
             if realtime is not None:
-                outcome = apply_realtime(realtime, [threading.get_native_id()])
-                for warning in outcome.warnings:
-                    print(f'realtime (sink thread): {warning}', file=sys.stderr, flush=True)
+                apply_realtime_settings(self, realtime, [threading.get_native_id()])
         self._batch = BatchReader(self, RECORDING_BATCH_S, own_thread=own_thread,
                                   thread_setup=set_up)
         for topic in SINK_TOPICS:

@@ -6,7 +6,8 @@ stores, and the bag reader (furuta_bringup.bagio) reads the recorded loop topics
 :func:`decode_joint_state`. It imports no ROS (nor does ``furuta_ros/__init__``), so
 ``furuta analyze`` and other tools load it without rclpy; it is part of furuta_ros, not
 furuta_bringup, because the simulator, driver and compensator use it and must not depend on
-the bringup package.
+the bringup package. :func:`encode_diagnostic_array` writes every node's status the same
+way, as CDR bytes.
 """
 
 from __future__ import annotations
@@ -112,3 +113,55 @@ def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
         raise ValueError('truncated JointState' if off > end else 'bytes after JointState')
     return JointSample(sec, nanosec, frame_id, arrays[0], arrays[1], arrays[2],
                        tuple(decoded))
+
+
+
+#: zero bytes that bring a body offset to the next multiple of 4, by ``offset & 3``
+_PAD4 = (b'', b'\x00\x00\x00', b'\x00\x00', b'\x00')
+_ENCAPSULATION_LE = b'\x00\x01\x00\x00'
+_TIME = struct.Struct('<iI')
+
+#: one DiagnosticStatus: level (0..255), name, message, hardware_id, (key, value) pairs
+StatusFields = tuple[int, str, str, str, Sequence[tuple[str, str]]]
+
+
+def encode_diagnostic_array(sec: int, nanosec: int, frame_id: str,
+                            statuses: Sequence[StatusFields]) -> bytes:
+    """A diagnostic_msgs/DiagnosticArray as its CDR bytes (XCDR1 little endian): what
+    rclpy deserializes as the same message (tested; the padding zeroed, where rclpy leaves
+    whatever its buffer held), without building the Python message field by field (90 us
+    for a node's status of 30 values) and converting it again to publish it (100 us).
+
+    ValueError for a level outside 0..255, struct.error for a stamp out of range.
+    """
+    parts: list[bytes] = [_ENCAPSULATION_LE, _TIME.pack(sec, nanosec)]
+    append = parts.append
+    pack_u32 = _U32.pack
+    offset = 8                      # body offset (after the encapsulation), 4-aligned here
+    # each u32 (a length or a count) 4-aligned; the strings and the level byte as they come
+    raw = frame_id.encode()
+    append(pack_u32(len(raw) + 1) + raw + b'\x00')
+    offset += 5 + len(raw)
+    pad = _PAD4[offset & 3]
+    append(pad + pack_u32(len(statuses)))
+    offset += len(pad) + 4
+    for level, name, message, hardware_id, pairs in statuses:
+        if not 0 <= level <= 255:
+            raise ValueError(f'status level {level} is not a byte (0..255)')
+        append(bytes((level,)))
+        offset += 1
+        for text in (name, message, hardware_id):
+            raw = text.encode()
+            pad = _PAD4[offset & 3]
+            append(pad + pack_u32(len(raw) + 1) + raw + b'\x00')
+            offset += len(pad) + 5 + len(raw)
+        pad = _PAD4[offset & 3]
+        append(pad + pack_u32(len(pairs)))
+        offset += len(pad) + 4
+        for pair in pairs:
+            for text in pair:
+                raw = text.encode()
+                pad = _PAD4[offset & 3]
+                append(pad + pack_u32(len(raw) + 1) + raw + b'\x00')
+                offset += len(pad) + 5 + len(raw)
+    return b''.join(parts)

@@ -11,11 +11,12 @@ import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from furuta_core.realtime import RealtimeReport
+from furuta_ros.cdr import encode_diagnostic_array
 
 #: The per-run secret ``furuta run`` gives the nodes it starts, in their environment (not a
 #: parameter: any process on the domain can read parameters through the parameter services).
@@ -166,12 +167,11 @@ class Diagnostics:
             pairs.append((STATUS_SEQ_KEY, str(self._seq)))
             pairs.append((STATUS_MAC_KEY,
                           status_mac(self._token, self._name, level, message, pairs)))
-        status = DiagnosticStatus(level=bytes([level]), name=self._name, message=message,
-                                  hardware_id=self._name,
-                                  values=[KeyValue(key=k, value=v) for k, v in pairs])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self._node.get_clock().now().to_msg()
-        self._pub.publish(msg)
+        sec, nanosec = divmod(self._node.get_clock().now().nanoseconds, 1_000_000_000)
+        # its CDR bytes: building the message and rclpy's conversion of it took 0.2-0.9 ms,
+        # on the loop's thread once a second per node, composed
+        self._pub.publish(encode_diagnostic_array(
+            sec, nanosec, '', [(level, self._name, message, self._name, pairs)]))
 
 
 #: key suffix of a reader's matched publishers (the recorder's per loop topic): a writer's

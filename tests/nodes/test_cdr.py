@@ -8,12 +8,19 @@ import struct
 from types import SimpleNamespace
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from furuta_ros.cdr import JointSample, as_sample, decode_joint_state
+from furuta_ros.cdr import (
+    JointSample,
+    StatusFields,
+    as_sample,
+    decode_joint_state,
+    encode_diagnostic_array,
+)
 from furuta_ros.joint_state import JointStateWriter
 
 _finite = st.floats(allow_nan=False)
@@ -153,6 +160,35 @@ def test_one_decoder_for_nodes_and_bags_names_and_strictness() -> None:
     assert cdr.decode_joint_state(no_nul).frame_id == ''
     with pytest.raises(ValueError):
         cdr.decode_joint_state(no_nul, strict=True)
+
+
+_text = st.text(st.characters(blacklist_characters='\x00', blacklist_categories=('Cs',)),
+                max_size=9)
+_status = st.tuples(st.integers(0, 255), _text, _text, _text,
+                    st.lists(st.tuples(_text, _text), max_size=5))
+
+
+@settings(max_examples=300, deadline=None)
+@given(sec=st.integers(-2**31, 2**31 - 1), nanosec=st.integers(0, 2**32 - 1),
+       frame_id=_text, statuses=st.lists(_status, max_size=4))
+def test_the_diagnostics_encoder_writes_what_rclpy_reads_back_as_the_same_array(
+        sec: int, nanosec: int, frame_id: str, statuses: list[StatusFields]) -> None:
+    data = encode_diagnostic_array(sec, nanosec, frame_id, statuses)
+    msg = DiagnosticArray(status=[
+        DiagnosticStatus(level=bytes((level,)), name=name, message=message,
+                         hardware_id=hardware_id,
+                         values=[KeyValue(key=k, value=v) for k, v in pairs])
+        for level, name, message, hardware_id, pairs in statuses])
+    msg.header.stamp.sec, msg.header.stamp.nanosec = sec, nanosec
+    msg.header.frame_id = frame_id
+    assert deserialize_message(data, DiagnosticArray) == msg
+    # the same length as rclpy's (whose padding bytes are garbage, so no reference)
+    assert len(data) == len(serialize_message(msg))
+
+
+def test_the_diagnostics_encoder_refuses_a_level_that_is_no_byte() -> None:
+    with pytest.raises(ValueError, match='0..255'):
+        encode_diagnostic_array(0, 0, '', [(256, 'n', 'm', 'h', [])])
 
 
 def test_the_decoder_the_writer_and_the_bag_reader_load_without_rclpy() -> None:

@@ -7,6 +7,7 @@ import copy
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from furuta_bringup.graph import Monitor
 from furuta_ros.diagnostics import OK, RUN_TOKEN_ENV, Diagnostics
@@ -25,7 +26,9 @@ class Published:
         self.values: dict[str, object] = {'samples': 1}
         self.diag = Diagnostics(self.node, lambda: (OK, 'running', self.values), period=100.0)
         self.sent: list[DiagnosticArray] = []
-        self.diag._pub.publish = self.sent.append   # type: ignore[method-assign]
+        # the status is published as its CDR bytes: read back as a subscriber would
+        self.diag._pub.publish = (  # type: ignore[method-assign]
+            lambda data: self.sent.append(deserialize_message(data, DiagnosticArray)))
 
     def next(self, **values: object) -> DiagnosticArray:
         self.values.update(values)

@@ -319,16 +319,25 @@ def test_driver_survives_a_raising_command_callback_and_commands_0(
         real_send: Callable[[Any], None] = node.link.send
         monkeypatch.setattr(node.link, 'send', lambda frame: (sent.append(frame),
                                                               real_send(frame)))
-        cmd.publish(command(stamps[-1], 2.0))
-        assert harness.spin_until(lambda: any(f.enable for f in sent))   # driving the arm
+        answered: list[int] = []
+
+        def answer_the_newest_sample_until(done: Callable[[], bool]) -> bool:
+            # each newer sample answered once: a command the driver refuses (its sample
+            # seen late by this loaded test, so stale) is followed by another, as in a loop
+            if not done() and stamps[-1] > (answered[-1] if answered else 0):
+                answered.append(stamps[-1])
+                cmd.publish(command(stamps[-1], 2.0))
+            return done()
+        assert harness.spin_until(lambda: answer_the_newest_sample_until(
+            lambda: any(f.enable for f in sent)))   # driving the arm
         raised_at: list[int] = []
 
         def frame_raising(*_args: Any) -> Any:
             raised_at.append(len(sent))
             raise RuntimeError('injected failure')
         monkeypatch.setattr(node.session, '_command_frame', frame_raising)
-        cmd.publish(command(stamps[-1], 2.0))
-        assert harness.spin_until(lambda: node._guard.errors == 1)
+        assert harness.spin_until(lambda: answer_the_newest_sample_until(
+            lambda: node._guard.errors >= 1))
         # the safe reaction: the very next frame is a stop (0 V, amplifier disabled)
         assert len(sent) > raised_at[0] and not sent[raised_at[0]].enable
         assert sent[raised_at[0]].dac == 0

@@ -58,7 +58,7 @@ from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
 from furuta_core.realtime import RealtimeReport, RealtimeSettings
 from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
-from furuta_ros.cdr import decode_joint_state
+from furuta_ros.cdr import JointStateLayouts
 from furuta_ros.diagnostics import (
     ERROR,
     MATCHED_PUBLISHERS,
@@ -155,8 +155,9 @@ class TopicTally:
 
 def decodable(msg_type: Any) -> Callable[[bytes], bool]:
     """A check that serialized bytes are a ``msg_type`` message (the recorder stores what
-    arrives, and counts what is not). JointState: the loop nodes' decoder (~2 us), exact for
-    little-endian CDR, rclpy's only for big-endian CDR (its failure costs ~80 us: a flood of
+    arrives, and counts what is not). JointState: the loop nodes' decoder (4-6 us; 1.5-2.5 us
+    for a layout it has read before), exact for little-endian CDR, rclpy's only for
+    big-endian CDR (its failure costs ~80 us: a flood of
     garbage must not starve the recorder); Clock: its fixed 12 bytes; anything else (the
     low-rate /diagnostics): rclpy's deserializer."""
     def by_rclpy(data: bytes) -> bool:
@@ -167,12 +168,11 @@ def decodable(msg_type: Any) -> Callable[[bytes], bool]:
         return True
 
     if msg_type is JointState:
+        # each topic's messages come in a layout or two: compared to one already decoded
+        layouts = JointStateLayouts()
+
         def joint_state(data: bytes) -> bool:
-            try:
-                decode_joint_state(data)
-            except (ValueError, struct.error, UnicodeDecodeError):
-                return data[:2] == b'\x00\x00' and by_rclpy(data)
-            return True
+            return layouts.readable(data) or (data[:2] == b'\x00\x00' and by_rclpy(data))
         return joint_state
     if msg_type is Clock:
         return lambda data: (len(data) == 12 and data[:2] in (b'\x00\x01', b'\x00\x00')

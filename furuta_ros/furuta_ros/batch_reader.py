@@ -110,18 +110,21 @@ class BatchReader:
         """Take what waits on every subscription (at most its QoS depth each), hand it on
         in reception order; the number of messages handed on."""
         batch: list[tuple[int, int, OnMessage, bytes]] = []
+        append = batch.append
         for sub, on_message, limit in self._readers:
             handle = sub.handle
+            take, msg_type = handle.take_message, sub.msg_type
             with handle:
                 for _ in range(limit):
-                    taken = handle.take_message(sub.msg_type, True)
+                    taken = take(msg_type, True)
                     if taken is None:
                         break
                     data, info = taken
                     received = int(info.get('received_timestamp') or 0) or time.time_ns()
-                    # the index keeps one topic's order where two stamps are equal
-                    batch.append((received, len(batch), on_message, data))
-        batch.sort(key=lambda item: (item[0], item[1]))
+                    # the index keeps one topic's order where two stamps are equal (and,
+                    # unique, ends every comparison of the sort before the callbacks)
+                    append((received, len(batch), on_message, data))
+        batch.sort()
         for received, _index, on_message, data in batch:
             on_message(data, received)
         if batch:

@@ -116,6 +116,67 @@ def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
 
 
 
+
+def _double_spans(data: bytes) -> list[tuple[int, int]]:
+    """The byte spans of position, velocity and effort in a JointState that
+    :func:`decode_joint_state` reads (walked as it walks them)."""
+    (n,) = _U32.unpack_from(data, 12)
+    off = (16 + n + 3) & ~3
+    (count,) = _U32.unpack_from(data, off)
+    off += 4
+    for _ in range(count):
+        off = (off + 3) & ~3
+        (n,) = _U32.unpack_from(data, off)
+        off += 4 + n
+    spans: list[tuple[int, int]] = []
+    for _ in range(3):
+        off = (off + 3) & ~3
+        (count,) = _U32.unpack_from(data, off)
+        off += 4
+        if count:
+            off = 4 + ((off - 4 + 7) & ~7)
+            spans.append((off, off + 8 * count))
+            off += 8 * count
+    return spans
+
+
+class JointStateLayouts:
+    """Whether bytes are a JointState :func:`decode_joint_state` reads, for a reader of
+    many messages of a few layouts (the recorder: one per topic and frame_id).
+
+    Any bits are a double and any stamp is valid, so a message whose every other byte (and
+    its length) equals that of a message already decoded is read alike: compared, not
+    decoded (about 1.5 us against 5). At most ``size`` layouts are kept; more are decoded.
+    """
+
+    def __init__(self, size: int = 8) -> None:
+        self._size = size
+        #: length -> [(the spans compared, their bytes joined)]
+        self._known: dict[int, list[tuple[tuple[tuple[int, int], ...], bytes]]] = {}
+        self._count = 0
+
+    def readable(self, data: bytes) -> bool:
+        """Whether :func:`decode_joint_state` reads ``data`` (ValueError, struct.error or
+        UnicodeDecodeError: False)."""
+        for spans, skeleton in self._known.get(len(data), ()):
+            if b''.join([data[a:b] for a, b in spans]) == skeleton:
+                return True
+        try:
+            decode_joint_state(data)
+        except (ValueError, struct.error, UnicodeDecodeError):
+            return False
+        if self._count < self._size:
+            edges = [0, 4, 12]               # the encapsulation, then the stamp (any)
+            for a, b in _double_spans(data):
+                edges += [a, b]
+            edges.append(len(data))
+            spans = tuple((edges[i], edges[i + 1]) for i in range(0, len(edges), 2)
+                          if edges[i + 1] > edges[i])
+            self._known.setdefault(len(data), []).append(
+                (spans, b''.join([data[a:b] for a, b in spans])))
+            self._count += 1
+        return True
+
 #: zero bytes that bring a body offset to the next multiple of 4, by ``offset & 3``
 _PAD4 = (b'', b'\x00\x00\x00', b'\x00\x00', b'\x00')
 _ENCAPSULATION_LE = b'\x00\x01\x00\x00'

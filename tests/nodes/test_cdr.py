@@ -16,6 +16,7 @@ from sensor_msgs.msg import JointState
 
 from furuta_ros.cdr import (
     JointSample,
+    JointStateLayouts,
     StatusFields,
     as_sample,
     decode_joint_state,
@@ -160,6 +161,37 @@ def test_one_decoder_for_nodes_and_bags_names_and_strictness() -> None:
     assert cdr.decode_joint_state(no_nul).frame_id == ''
     with pytest.raises(ValueError):
         cdr.decode_joint_state(no_nul, strict=True)
+
+
+def _reads(data: bytes) -> bool:
+    try:
+        decode_joint_state(data)
+    except (ValueError, struct.error, UnicodeDecodeError):
+        return False
+    return True
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_known_layouts_give_the_decoders_verdict_on_every_variant_of_a_message(
+        seed: int) -> None:
+    rnd = random.Random(seed)
+    layouts = JointStateLayouts(size=4)
+    originals = [serialize_message(random_joint_state(rnd)) for _ in range(6)]
+    for data in originals:           # each read once: the first four are remembered
+        assert layouts.readable(data)
+    for _ in range(60):
+        data = bytearray(rnd.choice(originals))
+        how = rnd.randrange(4)
+        if how == 0:                 # any byte changed: a stamp, a double, a count, a name
+            for _ in range(rnd.randint(1, 3)):
+                data[rnd.randrange(len(data))] = rnd.randrange(256)
+        elif how == 1:
+            del data[rnd.randrange(len(data)):]
+        elif how == 2:
+            data += bytes(rnd.randrange(256) for _ in range(rnd.randint(1, 12)))
+        variant = bytes(data)
+        assert layouts.readable(variant) == _reads(variant), variant.hex()
 
 
 _text = st.text(st.characters(blacklist_characters='\x00', blacklist_categories=('Cs',)),

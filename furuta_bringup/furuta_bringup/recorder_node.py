@@ -13,7 +13,8 @@ SIGTERM flush and close the bag completely.
 
 The bag is written as rosbag2 on Jazzy writes it (:mod:`furuta_bringup.bagwriter`):
 metadata version 9, ``ros_distro``, and per topic the QoS its publishers offer, asked of
-the graph when the topic's first message arrives (``ros2 bag play`` offers them again).
+the graph once a publisher of a loop topic has matched, or when another topic's first
+message arrives (``ros2 bag play`` offers them again).
 docs/recording.md describes what is recorded.
 """
 
@@ -252,7 +253,8 @@ class RecorderNode(Node):
         self.tallies: dict[str, TopicTally] = {}
         #: loop topic -> its subscription, whose matched publishers the diagnostics report
         self._loop_subs: dict[str, Subscription] = {}
-        #: recorded topic -> its type; its bag connection is added on its first message,
+        #: recorded topic -> its type; its bag connection is added once a publisher of it
+        #: matched (a loop topic, _matched_publishers) or on its first message,
         #: when its publishers are known (rosbag2 stores their offered QoS per topic)
         self._types: dict[str, str] = {}
         self._connections: dict[str, Connection] = {}
@@ -324,6 +326,9 @@ class RecorderNode(Node):
             writer = self.writer
             if writer is None:
                 return None
+            made = self._connections.get(name)
+            if made is not None:        # by the other thread, while this one waited
+                return made
             try:
                 profiles = [info.qos_profile
                             for info in self.get_publishers_info_by_topic(name)]
@@ -335,7 +340,8 @@ class RecorderNode(Node):
             return conn
 
     def recorded_qos(self, name: str) -> list[Qos]:
-        """The publishers' QoS recorded for topic ``name`` (empty before its first message)."""
+        """The publishers' QoS recorded for topic ``name`` (empty before a publisher of it
+        matched)."""
         conn = self._connections.get(name)
         ext = getattr(conn, 'ext', None)
         return list(getattr(ext, 'offered_qos_profiles', []))
@@ -458,9 +464,21 @@ class RecorderNode(Node):
         return level, state, values
 
     def _matched_publishers(self) -> dict[str, int]:
-        """Per loop topic, the publishers this recorder's reader has matched."""
-        return {f'{name}{MATCHED_PUBLISHERS}': sub.get_publisher_count()
-                for name, sub in self._loop_subs.items()}
+        """Per loop topic, the publishers this recorder's reader has matched; a topic's
+        bag connection is made as soon as it has one, before it is reported matched.
+
+        ``furuta run`` starts the loop once every reader has matched, so the connections
+        (2-11 ms each: rosbags writes the QoS as YAML and the type's definition) are made
+        before the loop's first sample. Made at the first message instead, the loop topics'
+        came in the loop's first batches and held the GIL from the loop's callbacks for
+        tens of ms: the hardware loop's state went stale (over 20 ms) at the start.
+        """
+        matched: dict[str, int] = {}
+        for name, sub in self._loop_subs.items():
+            count = matched[f'{name}{MATCHED_PUBLISHERS}'] = sub.get_publisher_count()
+            if count and name not in self._connections:
+                self._connect(name)
+        return matched
 
 
 def repair_bag(path: str | Path) -> int:

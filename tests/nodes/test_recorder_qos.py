@@ -47,8 +47,6 @@ def key(d: dict[str, Any]) -> str:
 def test_metadata_holds_distro_and_the_publishers_qos(harness: Harness, tmp_path: Path
                                                       ) -> None:
     bag = tmp_path / 'bag'
-    recorder = harness.add(RecorderNode, parameter_overrides=[
-        Parameter('bag_path', value=str(bag)), Parameter('run_info', value='{"a": 1}')])
     deadline = QoSProfile(depth=5, reliability=CONTROL_QOS.reliability,
                           deadline=Duration(seconds=0, nanoseconds=5_000_000),
                           lifespan=Duration(seconds=2))
@@ -65,6 +63,10 @@ def test_metadata_holds_distro_and_the_publishers_qos(harness: Harness, tmp_path
     silent = harness.node.create_publisher(JointState, 'friction_estimate', CONTROL_QOS)
     diag = harness.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
     everyone = [*(p for ps in pubs.values() for p in ps), silent, diag]
+    # after its publishers: a loop topic's connection (and the QoS it stores) is made as
+    # soon as the recorder's reader has matched a publisher, here both of /joint_states
+    recorder = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(bag)), Parameter('run_info', value='{"a": 1}')])
     assert harness.spin_until(lambda: all(p.get_subscription_count() for p in everyone))
     expected: dict[str, list[dict[str, Any]]] = {}
     for k in range(5):
@@ -131,3 +133,16 @@ def test_the_recorder_reports_the_publishers_each_loop_reader_has_matched(
     assert values['/command.matched_publishers'] == 0
     assert '/clock.matched_publishers' not in values
     recorder.close()
+
+
+def test_a_loop_topics_connection_is_made_when_its_publisher_matches_before_any_message(
+        harness: Harness, tmp_path: Path) -> None:
+    # made at the first message instead, the loop topics' connections (2-11 ms each) came
+    # in the loop's first batches, and the loop waited for them
+    recorder = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'bag'))])
+    pub = harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
+    assert harness.spin_until(lambda: bool(recorder.recorded_qos('/state')))
+    assert recorder.tallies['/state'].count == 0 and pub.get_subscription_count() == 1
+    assert [q.reliability.name for q in recorder.recorded_qos('/state')] == ['BEST_EFFORT']
+    assert not recorder.recorded_qos('/command')     # no publisher: no connection yet

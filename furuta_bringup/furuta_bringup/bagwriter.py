@@ -29,13 +29,14 @@ import json
 import os
 import re
 import struct
+import sys
 import tempfile
+from array import array
 from collections import defaultdict
 from collections.abc import Mapping
 from functools import cache
 from importlib.metadata import version as package_version
 from io import BytesIO, StringIO
-from itertools import chain
 from pathlib import Path
 from typing import Any, Literal
 
@@ -56,6 +57,7 @@ CHECKED_ROSBAGS = ('0.11.',)
 
 _MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # op 0x05, length, channel, sequence, log/publish time
 _CHUNK_SIZE = 2**20                       # rosbags closes a chunk past 1 MiB
+_LITTLE_ENDIAN = sys.byteorder == 'little'    # MCAP's integers are little-endian
 
 
 def _yaml() -> YAML:
@@ -106,8 +108,19 @@ class DistroMcapWriter(McapWriter):
         super().close(version, with_distro(metadata, self.ros_distro))
 
 
+def _message_index() -> array[int]:
+    """A chunk's (log time, offset) pairs of one channel, flat, as its MessageIndex packs
+    them: closing a chunk then copies them (0.03 ms) where packing ~7600 tuples with
+    ``struct`` took 2 ms of the 3.5 ms the close held the GIL, once a second or two."""
+    return array('Q')
+
+
 class FastMcapWriter(DistroMcapWriter):
     """:class:`DistroMcapWriter` writing the same records with fewer Python calls."""
+
+    def __init__(self, path: Path, compression: CompressionMode) -> None:
+        super().__init__(path, compression)
+        self.chunk = _new_chunk()
 
     def write(self, connection: Connection, timestamp: int, data: bytes | memoryview) -> None:
         """Write one Message record (rosbags' McapWriter.write, one struct pack)."""
@@ -123,7 +136,9 @@ class FastMcapWriter(DistroMcapWriter):
         if timestamp > chunk.message_end_time:
             chunk.message_end_time = timestamp
         bio = chunk.bio
-        chunk.msgs[cid].append((timestamp, bio.tell()))
+        index: array[int] = chunk.msgs[cid]  # type: ignore[assignment] # a _message_index
+        index.append(timestamp)
+        index.append(bio.tell())
         bio.write(_MESSAGE_HEAD.pack(0x05, 22 + len(data), cid, 0, timestamp, timestamp))
         bio.write(data)
         if bio.tell() > _CHUNK_SIZE:
@@ -145,10 +160,10 @@ class FastMcapWriter(DistroMcapWriter):
         bio.write(compressed)
         chunk_end = bio.tell()
         offsets: list[tuple[int, int]] = []
-        for cid, msgs in chunk.msgs.items():                                # MessageIndex
+        for cid, pairs in chunk.msgs.items():                               # MessageIndex
             offsets.append((cid, bio.tell()))
-            body = (struct.pack('<HI', cid, len(msgs) * 16)
-                    + struct.pack(f'<{2 * len(msgs)}Q', *chain.from_iterable(msgs)))
+            packed = _little_endian(pairs)
+            body = struct.pack('<HI', cid, len(packed)) + packed
             bio.write(struct.pack('<BQ', 0x07, len(body)))
             bio.write(body)
         index = BytesIO()                                                   # ChunkIndex, kept
@@ -160,7 +175,22 @@ class FastMcapWriter(DistroMcapWriter):
         index.write(struct.pack('<I', len(compression)) + compression)
         index.write(struct.pack('<QQ', len(compressed), size))
         self.chunks.append(index)
-        self.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+        self.chunk = _new_chunk()
+
+
+def _little_endian(index: Any) -> bytes:
+    """A :func:`_message_index` as MCAP's little-endian uint64s."""
+    if _LITTLE_ENDIAN:
+        return bytes(index)
+    swapped = array('Q', index)
+    swapped.byteswap()
+    return swapped.tobytes()
+
+
+def _new_chunk() -> PendingChunk:
+    """An empty chunk whose message index per channel is a :func:`_message_index`."""
+    index: Any = defaultdict(_message_index)     # rosbags annotates lists of tuples
+    return PendingChunk(2**63 - 1, 0, BytesIO(), index)
 
 
 class DistroSqlite3Writer(Sqlite3Writer):

@@ -32,6 +32,12 @@ from rclpy.subscription import Subscription
 #: the recorder's (and the bare chain's sink's) batch period, s: its readers (RECORDING_QOS,
 #: depth 1000, or RELIABLE_DEPTH) hold 10 ms many times over, also in a fast lockstep run
 RECORDING_BATCH_S = 0.01
+#: what a batch of a reader thread takes at most of each subscription: 3x what a 1 kHz
+#: topic brings in RECORDING_BATCH_S, so a backlog (a burst, a stall) is taken over a few
+#: batches, each holding the GIL from the loop's callbacks for a few ms. Unbounded, the
+#: batch after a 0.34 s burst of one topic held it for 27 ms, and the loop's state went
+#: stale (over 20 ms).
+THREAD_BATCH_MOST = 30
 #: ``on_message(data, received_ns)``: CDR bytes and DDS reception time, ns since the epoch
 OnMessage = Callable[[bytes, int], None]
 
@@ -49,7 +55,8 @@ class BatchReader:
                  ) -> None:
         """``own_thread``: drain on a thread of its own, started by the timer's first tick
         (so once the executor spins: after every node of the process is built and has set
-        the process's scheduling), which first calls ``thread_setup`` (its own scheduling).
+        the process's scheduling), which first calls ``thread_setup`` (its own scheduling);
+        each of its batches takes at most THREAD_BATCH_MOST messages per subscription.
         """
         self._node = node
         self._readers: list[tuple[Subscription, OnMessage, int]] = []
@@ -80,7 +87,7 @@ class BatchReader:
         return sub
 
     def _on_tick(self) -> None:
-        self.drain()
+        self.drain(THREAD_BATCH_MOST if self._thread is not None else 0)
 
     def _start_thread(self) -> None:
         self._timer.cancel()
@@ -106,16 +113,17 @@ class BatchReader:
         thread.join(timeout)
         return not thread.is_alive()
 
-    def drain(self) -> int:
-        """Take what waits on every subscription (at most its QoS depth each), hand it on
-        in reception order; the number of messages handed on."""
+    def drain(self, most: int = 0) -> int:
+        """Take what waits on every subscription (at most its QoS depth each, and at most
+        ``most`` if given), hand it on in reception order; the number of messages handed
+        on."""
         batch: list[tuple[int, int, OnMessage, bytes]] = []
         append = batch.append
         for sub, on_message, limit in self._readers:
             handle = sub.handle
             take, msg_type = handle.take_message, sub.msg_type
             with handle:
-                for _ in range(limit):
+                for _ in range(min(limit, most) if most > 0 else limit):
                     taken = take(msg_type, True)
                     if taken is None:
                         break

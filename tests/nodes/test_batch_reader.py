@@ -8,7 +8,7 @@ import time
 
 from sensor_msgs.msg import JointState
 
-from furuta_ros.batch_reader import BatchReader
+from furuta_ros.batch_reader import THREAD_BATCH_MOST, BatchReader
 from furuta_ros.cdr import decode_joint_state
 from furuta_ros.qos import RECORDING_QOS
 
@@ -80,4 +80,38 @@ def test_on_its_own_thread_the_batches_are_read_off_the_executors_thread(
     time.sleep(0.05)
     assert len(readers) == 20
     assert batch.drain() == 1 and readers[-1] == me
+    batch.destroy()
+
+
+def test_a_reader_threads_batch_takes_a_backlog_a_few_dozen_messages_at_a_time(
+        events_harness: Harness) -> None:
+    # a burst (here 200 messages before the thread starts) must not be one long batch:
+    # the batch holds the GIL from the loop's callbacks in the same process
+    h = events_harness
+    node = h.node
+    sizes: list[int] = []
+    batch = BatchReader(node, 0.01, own_thread=True)
+    taken: list[int] = []
+    sub = batch.subscribe(JointState, 'burst', RECORDING_QOS,
+                          lambda data, _received: taken.append(decode_joint_state(data).nanosec))
+    pub = node.create_publisher(JointState, 'burst', 1000)
+    assert h.spin_until(lambda: sub.get_publisher_count() > 0)
+    for k in range(200):
+        msg = JointState()
+        msg.header.stamp.nanosec = k
+        pub.publish(msg)
+    drain = batch.drain
+
+    def counted(most: int = 0) -> int:
+        n = drain(most)
+        if n:
+            sizes.append(n)
+        return n
+    batch.drain = counted   # type: ignore[method-assign]
+    h.spin_for(0.05)        # the timer's first tick starts the thread
+    deadline = time.monotonic() + 10.0
+    while len(taken) < 200 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert taken == list(range(200))           # all of it, in order, over several batches
+    assert max(sizes) <= THREAD_BATCH_MOST < 200 and len(sizes) >= 200 / THREAD_BATCH_MOST
     batch.destroy()

@@ -230,7 +230,7 @@ def _detect_namespace(topics: Mapping[str, Any], require: Sequence[str],
     if len(complete) > 1:
         raise BagError(f'{path}: the bag holds the loop of several namespaces '
                        f'({", ".join(p or "/" for p in complete)}); choose one with --namespace')
-    need = ', '.join('/' + n for n in require)
+    need = ', '.join('/' + n for n in require) or '(any loop topic)'
     found = ', '.join(sorted(topics)) or 'none'
     raise BagError(f'{path}: the bag lacks the needed topics {need} (under any namespace); '
                    f'its topics: {found}')
@@ -393,7 +393,13 @@ def _read(reader: Any, path: Path, storage: str, meta: Path | None, namespace: s
             raise BagError(f'{path}: {ns}/{name} has no messages; the analysis needs '
                            f'{", ".join(f"{ns}/{n}" for n in require)}')
     arrays = {name: _arrays(d) for name, d in data.items() if d.stamps}
-    ref_names = [n for n in REQUIRED if n in arrays] or [require[0]]
+    # the samples are those of the state and linear control, else of the first topic
+    # required, else (nothing required) of the first loop topic that has messages
+    ref_names = ([n for n in REQUIRED if n in arrays] or list(require[:1])
+                 or [n for n in LOOP_TOPICS if n in arrays][:1])
+    if not ref_names:
+        raise BagError(f'{path}: no loop topic ({", ".join(f"{ns}/{n}" for n in LOOP_TOPICS)}) '
+                       'has messages: nothing to analyse')
     ref = arrays[ref_names[0]][0]
     ref = np.unique(ref)
     for name in ref_names[1:]:

@@ -201,3 +201,19 @@ def test_fast_and_generic_decoding_agree(make_bag: Callable[..., Path]) -> None:
     for name in ('phi', 'phi_dot', 'theta', 'theta_dot', 'theta_raw', 'u_bar', 'f_hat', 'u'):
         np.testing.assert_array_equal(getattr(fast, name), getattr(generic, name))
     assert fast.supervisor.tolist() == generic.supervisor.tolist()
+
+
+def test_nothing_required_reads_a_bag_of_other_loop_topics_and_refuses_an_empty_one(
+        make_bag: Callable[..., Path]) -> None:
+    # the samples of a bag without state and linear control: those of a topic it has
+    path = make_bag('no_state_no_lc', omit_topics=('state', 'linear_control'))
+    run = load_run(path, require=())
+    assert run.t.size > 0 and np.isnan(run.phi).all() and np.isfinite(run.phi_raw).all()
+    topics = ('joint_states', 'state', 'linear_control', 'friction_estimate', 'command',
+              'ground_truth')
+    # the loop topics' connections without a message (as the recorder leaves them)
+    empty = make_bag('no_loop_messages', drop={t: range(N) for t in topics})
+    with pytest.raises(BagError, match='no loop topic .* has messages'):
+        load_run(empty, require=())       # not an IndexError
+    with pytest.raises(BagError, match=r'lacks the needed topics \(any loop topic\)'):
+        load_run(make_bag('no_loop_topics', omit_topics=topics), require=())

@@ -472,10 +472,17 @@ class RecorderNode(Node):
         before the loop's first sample. Made at the first message instead, the loop topics'
         came in the loop's first batches and held the GIL from the loop's callbacks for
         tens of ms: the hardware loop's state went stale (over 20 ms) at the start.
+
+        With ``reader_thread``, 0 until that thread runs, so that the loop's start waits
+        for it too: it starts on the executor's first timer tick, and it had set itself up
+        (its scheduling) only in the loop's first samples, then took 0.3 s of the driver's
+        stream at once.
         """
+        ready = not self._own_thread or self._batch.thread_running
         matched: dict[str, int] = {}
         for name, sub in self._loop_subs.items():
-            count = matched[f'{name}{MATCHED_PUBLISHERS}'] = sub.get_publisher_count()
+            count = sub.get_publisher_count()
+            matched[f'{name}{MATCHED_PUBLISHERS}'] = count if ready else 0
             if count and name not in self._connections:
                 self._connect(name)
         return matched

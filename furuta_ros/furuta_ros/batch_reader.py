@@ -67,6 +67,7 @@ class BatchReader:
         self._thread_setup = wrap(thread_setup) if thread_setup is not None else None
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._running = False
         #: CPU s the drain thread has used (time.thread_time), as of its last batch
         self.thread_cpu_s = 0.0
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -96,9 +97,15 @@ class BatchReader:
                                             name=f'{self._node.get_name()}-batches')
             self._thread.start()
 
+    @property
+    def thread_running(self) -> bool:
+        """Whether the drain thread has started and set itself up (False without one)."""
+        return self._running
+
     def _drain_loop(self) -> None:
         if self._thread_setup is not None:
             self._thread_setup()
+        self._running = True
         while not self._stop.wait(self._period):
             self._tick()
             self.thread_cpu_s = time.thread_time()

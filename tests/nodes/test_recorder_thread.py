@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -67,3 +68,22 @@ def test_diagnostics_are_read_in_the_batches_not_on_the_executor(
         pub.publish(msg)
         return tally.count > 0
     assert harness.spin_until(published_and_recorded)
+
+
+def test_with_a_reader_thread_the_readers_are_reported_matched_once_it_runs(
+        harness: Harness, tmp_path: Path) -> None:
+    # furuta run starts the loop once they are: a thread that started with the loop took
+    # the driver's stream of before in one long batch, and the loop's state went stale
+    recorder: RecorderNode = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'bag')),
+        Parameter('reader_thread', value=True)])
+    harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
+    reader = recorder._loop_subs['/state']
+    deadline = time.monotonic() + 10.0
+    while reader.get_publisher_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.01)                # matched by DDS; the executor has not spun yet
+    assert reader.get_publisher_count() == 1 and not recorder._batch.thread_running
+    assert recorder._matched_publishers()['/state.matched_publishers'] == 0
+    assert harness.spin_until(
+        lambda: recorder._matched_publishers()['/state.matched_publishers'] == 1)
+    assert recorder._batch.thread_running

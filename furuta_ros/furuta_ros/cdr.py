@@ -64,15 +64,16 @@ _U32 = struct.Struct('<I')
 _DOUBLES = [struct.Struct(f'<{n}d') for n in range(9)]
 
 
-def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
-                       ) -> JointSample:
+def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False,
+                       spans: list[tuple[int, int]] | None = None) -> JointSample:
     """A JointState's fields from its serialized bytes (XCDR1 little endian).
 
     Reads exactly what rclpy's deserializer would (doubles bit for bit) at a tenth of the
     cost of building the Python message. ``names``: decode ``name`` too. ``strict``: also
     refuse what rosbags' deserializer refuses (a string without its NUL, more than 7 bytes
     after the last field), so that a bag reader falling back to rosbags counts the same
-    messages as undecodable. ValueError (or struct.error) for another encoding or bad data.
+    messages as undecodable. ``spans``: a list the (start, end) byte spans of the non-empty
+    arrays are appended to. ValueError (or struct.error) for another encoding or bad data.
     """
     if data[:2] != _CDR_LE:
         raise ValueError('not little-endian XCDR1')
@@ -106,6 +107,8 @@ def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
                 raise ValueError('truncated JointState')
             fmt = _DOUBLES[count] if count < len(_DOUBLES) else struct.Struct(f'<{count}d')
             arrays.append(fmt.unpack_from(data, off))
+            if spans is not None:
+                spans.append((off, off + 8 * count))
             off += 8 * count
         else:
             arrays.append(())
@@ -113,31 +116,6 @@ def decode_joint_state(data: bytes, *, names: bool = False, strict: bool = False
         raise ValueError('truncated JointState' if off > end else 'bytes after JointState')
     return JointSample(sec, nanosec, frame_id, arrays[0], arrays[1], arrays[2],
                        tuple(decoded))
-
-
-
-
-def _double_spans(data: bytes) -> list[tuple[int, int]]:
-    """The byte spans of position, velocity and effort in a JointState that
-    :func:`decode_joint_state` reads (walked as it walks them)."""
-    (n,) = _U32.unpack_from(data, 12)
-    off = (16 + n + 3) & ~3
-    (count,) = _U32.unpack_from(data, off)
-    off += 4
-    for _ in range(count):
-        off = (off + 3) & ~3
-        (n,) = _U32.unpack_from(data, off)
-        off += 4 + n
-    spans: list[tuple[int, int]] = []
-    for _ in range(3):
-        off = (off + 3) & ~3
-        (count,) = _U32.unpack_from(data, off)
-        off += 4
-        if count:
-            off = 4 + ((off - 4 + 7) & ~7)
-            spans.append((off, off + 8 * count))
-            off += 8 * count
-    return spans
 
 
 class JointStateLayouts:
@@ -161,13 +139,14 @@ class JointStateLayouts:
         for spans, skeleton in self._known.get(len(data), ()):
             if b''.join([data[a:b] for a, b in spans]) == skeleton:
                 return True
+        doubles: list[tuple[int, int]] = []
         try:
-            decode_joint_state(data)
+            decode_joint_state(data, spans=doubles)
         except (ValueError, struct.error, UnicodeDecodeError):
             return False
         if self._count < self._size:
             edges = [0, 4, 12]               # the encapsulation, then the stamp (any)
-            for a, b in _double_spans(data):
+            for a, b in doubles:
                 edges += [a, b]
             edges.append(len(data))
             spans = tuple((edges[i], edges[i + 1]) for i in range(0, len(edges), 2)
@@ -177,9 +156,11 @@ class JointStateLayouts:
             self._count += 1
         return True
 
+
+#: XCDR1 little endian, options 0: what every message this module writes begins with
+ENCAPSULATION = b'\x00\x01\x00\x00'
 #: zero bytes that bring a body offset to the next multiple of 4, by ``offset & 3``
 _PAD4 = (b'', b'\x00\x00\x00', b'\x00\x00', b'\x00')
-_ENCAPSULATION_LE = b'\x00\x01\x00\x00'
 _TIME = struct.Struct('<iI')
 
 #: one DiagnosticStatus: level (0..255), name, message, hardware_id, (key, value) pairs
@@ -195,7 +176,7 @@ def encode_diagnostic_array(sec: int, nanosec: int, frame_id: str,
 
     ValueError for a level outside 0..255, struct.error for a stamp out of range.
     """
-    parts: list[bytes] = [_ENCAPSULATION_LE, _TIME.pack(sec, nanosec)]
+    parts: list[bytes] = [ENCAPSULATION, _TIME.pack(sec, nanosec)]
     append = parts.append
     pack_u32 = _U32.pack
     offset = 8                      # body offset (after the encapsulation), 4-aligned here

@@ -13,14 +13,11 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from furuta_ros.cdr import JointSample, decode_joint_state
+from furuta_ros.cdr import ENCAPSULATION, JointSample, decode_joint_state
 from furuta_ros.clock import CLOCK_FOLLOWERS
 from furuta_ros.throttle import throttled_logger
 
 _U32 = struct.Struct('<I')
-
-
-_ENCAPSULATION = b'\x00\x01\x00\x00'      # XCDR1 little endian, options 0
 
 
 def _joint_state_layout(frame_id: str, names: Sequence[str], counts: Sequence[int]
@@ -101,7 +98,7 @@ class JointStateWriter:
                 frame_id, self._names, self._counts)
         packer, head = layout
         _, nv, ne = self._counts
-        return packer.pack(_ENCAPSULATION, sec, nanosec, head, *position, nv, *velocity,
+        return packer.pack(ENCAPSULATION, sec, nanosec, head, *position, nv, *velocity,
                            ne, *effort)
 
     def publish(self, sec: int, nanosec: int, frame_id: str, position: Sequence[float] = (),

@@ -31,3 +31,29 @@ def test_the_recorder_reads_on_a_thread_of_its_own_only_beside_a_realtime_loop()
     assert reader_thread(deploy='composed', mode='realtime') is True
     assert reader_thread(deploy='composed', mode='lockstep') is False   # on the executor
     assert reader_thread(deploy='processes', mode='realtime') is False  # its own process
+
+
+def test_a_realtime_run_records_by_tap_with_every_loop_node_tapped() -> None:
+    from pathlib import Path
+
+    from furuta_bringup.graph import GraphRun
+
+    for driver, source in (('sim', 'simulator'), ('hw', 'driver')):
+        with GraphRun(RunOptions(bag='/tmp/never-written', mode='realtime', deploy='composed',
+                                 driver=driver, port='/dev/null')) as run:
+            tap = run.opts.tap_path
+            nodes = run_overrides(run.opts)
+            # in the run's private directory, which goes with the run
+            assert Path(tap).parent == Path(run._tmp.name) and len(tap) < 108
+        assert not Path(tap).parent.exists()
+        assert nodes['recorder']['tap_path'] == tap
+        assert nodes['recorder']['reader_thread'] is False      # a process of its own
+        for node in (source, 'theta_filter', 'controller', 'friction_compensator'):
+            assert nodes[node]['record_tap'] == tap, node
+    # lockstep, or asked to, it subscribes: nobody taps
+    for kw in ({'mode': 'lockstep'}, {'mode': 'realtime', 'record_via': 'dds'},
+               {'mode': 'realtime', 'bag': None}):
+        with GraphRun(RunOptions(**{'bag': '/tmp/never-written', **kw})) as run:
+            nodes = run_overrides(run.opts)
+        assert run.opts.tap_path == ''
+        assert not any(values.get('record_tap') for values in nodes.values())

@@ -95,6 +95,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help='s of realtime sampling per configuration (default: %(default)s)')
     p.add_argument('--driver', choices=('sim', 'hw'), default='sim')
     p.add_argument('--no-record', action='store_true', help='run without the recorder')
+    p.add_argument('--record-via', choices=('tap', 'dds'), default='tap',
+                   help="how the recorder takes the loop topics, as furuta run's option "
+                   "(the bare chain's sink alike; default: %(default)s)")
     p.add_argument('--realtime', action='store_true',
                    help="every node (and the bare chain) with furuta run --realtime's "
                    'scheduling preset')
@@ -171,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
             print(f'furuta bench: {exc}', file=sys.stderr)
             return 1
     doc = {'duration_s': args.duration, 'compensator': args.compensator,
-           'record': not args.no_record, 'floor': args.floor, 'realtime': args.realtime,
+           'record': not args.no_record, 'record_via': args.record_via, 'floor': args.floor,
+           'realtime': args.realtime,
            'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
            'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,

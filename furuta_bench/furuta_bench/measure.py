@@ -191,6 +191,7 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
                           params=args.params or (), sets=_sets(args), log_dir=str(work / name),
                           timeout=args.duration + 120.0, watch_loop=False, progress=progress,
                           bag=str(work / f'{name}.bag') if record else None,
+                          record_via=args.record_via,
                           driver=args.driver, port=str(emulator.link) if emulator else '',
                           realtime=args.realtime, foxglove=viewer, foxglove_port=0)
         run = GraphRun(opts)
@@ -222,7 +223,7 @@ def bench_config(deploy: str, executor: str, args: argparse.Namespace, work: Pat
     if hardware:
         row['emulator_cpu_percent'] = emulator_cpu
     chain = run_chain(deploy, executor, args.duration, realtime=args.realtime,
-                      record=record, driver=args.driver)
+                      record=record, driver=args.driver, tapped=args.record_via == 'tap')
     row['chain'] = {k: float(chain.get(k, math.nan)) for k in CHAIN_KEYS}
     if 'problem' in chain:
         row['problems'].append(f'bare chain: {chain["problem"]}')

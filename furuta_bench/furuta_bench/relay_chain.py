@@ -12,8 +12,11 @@ nodes do: JointStateWriter) with the stamp of the sample it came from.
 
 The parts are grouped into processes as the graph's nodes are (:func:`chain_processes`):
 composed, the relays share the source's process (the driver's: a process of its own) and
-the sink is in the relays' process on a thread of its own, as the recorder is in realtime;
-one process per node, the sink has one of its own; without a recorder there is no sink.
+the sink is in the relays' process on a thread of its own, as the recorder subscribing in
+realtime is; one process per node, the sink has one of its own; without a recorder there
+is no sink. With ``--tap`` (a recorder taking the loop nodes' taps, furuta_ros.tap) the
+source and relays tap what they publish and the sink reads the taps in a process of its
+own, as that recorder does.
 
 The source measures what the simulator measures: latency (stamp t_k -> the command for
 t_k received), misses (that command arrived after t_k + h, or not before sample k + 1
@@ -30,9 +33,11 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from rclpy.clock import Clock, ClockType
@@ -49,6 +54,7 @@ from furuta_ros.joint_state import JointStateWriter, joint_state_subscription
 from furuta_ros.main import run_nodes
 from furuta_ros.qos import CONTROL_QOS, RECORDING_QOS
 from furuta_ros.realtime import apply_realtime_settings
+from furuta_ros.tap import LoopTap, TapReceiver, node_tap
 
 PERIOD_NS = 1_000_000
 #: part -> (inputs, outputs): the loop's topology
@@ -72,19 +78,22 @@ STARTED = 'chain: sampling started'
 ZEROS = (0.0, 0.0)
 
 
-def _writer(node: Node, topic: str) -> JointStateWriter:
-    """A publisher of JointState bytes, as the loop nodes publish theirs."""
-    return JointStateWriter(node.create_publisher(JointState, topic, CONTROL_QOS), JOINTS,
+def _writer(node: Node, topic: str, tap: LoopTap | None = None) -> JointStateWriter:
+    """A publisher of JointState bytes, as the loop nodes publish theirs (through their
+    tap, as a recording loop node's with record_tap)."""
+    pub = node.create_publisher(JointState, topic, CONTROL_QOS)
+    return JointStateWriter(pub if tap is None else tap.publisher(pub, topic), JOINTS,
                             2, 2, 2)
 
 
 class RelayNode(Node):
     """Copies the newest sample of its last input to each of its outputs (no other work)."""
 
-    def __init__(self, part: str) -> None:
+    def __init__(self, part: str, tap_path: str = '') -> None:
         super().__init__(f'chain_{part}')
         inputs, outputs = PARTS[part]
-        self._outs = [_writer(self, topic) for topic in outputs]
+        tap = node_tap(self, tap_path) if tap_path else None
+        self._outs = [_writer(self, topic, tap) for topic in outputs]
         for topic in inputs[:-1]:       # held inputs (the compensator's state)
             joint_state_subscription(self, topic, self._hold, CONTROL_QOS)
         joint_state_subscription(self, inputs[-1], self._relay, CONTROL_QOS)
@@ -127,19 +136,51 @@ class SinkNode(Node):
         super().destroy_node()  # type: ignore[no-untyped-call]
 
 
+class TapSinkNode(Node):
+    """Reads the chain's taps in the recorder's place (its tap_path), on a thread of its
+    own, as the recorder does, and counts."""
+
+    def __init__(self, path: str) -> None:
+        super().__init__('chain_sink')
+        self.received = 0
+        self._receiver = TapReceiver(path, self._count)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True, name='chain-taps')
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            self._receiver.poll(0.1)
+
+    def _count(self, _index: int, _ns: int, _data: bytes) -> None:
+        self.received += 1
+
+    def destroy_node(self) -> None:
+        """Stop reading and close the socket."""
+        self._stop.set()
+        self._thread.join(1.0)
+        if not self._thread.is_alive():
+            self._receiver.close()
+        super().destroy_node()  # type: ignore[no-untyped-call]
+
+
 class SourceNode(Node):
     """The 1 kHz source: publishes sample k stamped t_k, times the command for t_k."""
 
     def __init__(self, duration_s: float, report: Callable[[str], None] = print,
-                 sink: bool = True) -> None:
+                 sink: bool = True, tap_path: str = '') -> None:
+        """``sink``: wait for the sink's subscriptions; ``tap_path``: hand the sink what it
+        publishes through a tap instead (the sink does not subscribe)."""
         super().__init__('chain_source')
         self._now_ns = now_ns_reader(self)
         self._report = report
-        self._expected = {topic: (pubs, subs - (0 if sink else 1))
+        subscribed = sink and not tap_path
+        self._expected = {topic: (pubs, subs - (0 if subscribed else 1))
                           for topic, (pubs, subs) in EXPECTED.items()}
         self._samples_due = round(duration_s * 1e9 / PERIOD_NS)
-        self._joint_out = _writer(self, 'joint_states')
-        self._truth_out = _writer(self, 'ground_truth')
+        tap = node_tap(self, tap_path) if tap_path else None
+        self._joint_out = _writer(self, 'joint_states', tap)
+        self._truth_out = _writer(self, 'ground_truth', tap)
         joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
         self.latency = Histogram()
         self.samples = self.misses = self.overruns = 0
@@ -255,8 +296,12 @@ def make_nodes(options: argparse.Namespace) -> list[Node]:
             print(f'realtime: {warning}', file=sys.stderr, flush=True)
     nodes: list[Node] = []
     for part in parts:
+        tap = options.tap or ''
         if part == 'source':
-            nodes.append(SourceNode(options.duration, report, sink=not options.no_sink))
+            nodes.append(SourceNode(options.duration, report, sink=not options.no_sink,
+                                    tap_path=tap))
+        elif part == 'sink' and tap:
+            nodes.append(TapSinkNode(tap))
         elif part == 'sink':
             # beside loop parts: on a thread of its own, as the recorder's reader_thread
             beside = len(parts) > 1
@@ -264,7 +309,7 @@ def make_nodes(options: argparse.Namespace) -> list[Node]:
                                   realtime=preset('recorder', options.deploy)
                                   if beside and options.realtime else None))
         else:
-            nodes.append(RelayNode(part))
+            nodes.append(RelayNode(part, tap))
     return nodes
 
 
@@ -286,6 +331,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--deploy', choices=('composed', 'processes'), default='composed',
                         help='the deployment whose --realtime preset applies (default: '
                         '%(default)s)')
+    parser.add_argument('--tap', metavar='SOCKET',
+                        help="the sink reads the source's and relays' taps at this Unix "
+                        "socket (furuta_ros.tap), as a recorder with tap_path, instead of "
+                        'subscribing')
     parser.add_argument('--no-sink', action='store_true',
                         help='the source does not wait for a sink (the graph records nothing)')
 
@@ -298,14 +347,17 @@ def main(args: Sequence[str] | None = None) -> int:
 
 # --- the runner (furuta bench) ------------------------------------------------------------
 
-def chain_processes(deploy: str, record: bool = True, driver: str = 'sim'
-                    ) -> list[list[str]]:
+def chain_processes(deploy: str, record: bool = True, driver: str = 'sim',
+                    tapped: bool = False) -> list[list[str]]:
     """The chain's parts grouped into processes as ``furuta run`` groups the graph's nodes
     in realtime: one process per part and the sink, standing for the recorder, in one of
     its own; or composed the loop in one (with ``driver='hw'`` the source in a second),
-    the sink in it on a thread of its own. No sink without ``record``."""
-    if deploy == 'processes':
-        groups = [[part] for part in ('source', *PARTS)]
+    the sink in it on a thread of its own, or (``tapped``) in one of its own. No sink
+    without ``record``."""
+    if deploy == 'processes' or (tapped and record):
+        groups = ([[part] for part in ('source', *PARTS)] if deploy == 'processes'
+                  else [['source'], list(PARTS)] if driver == 'hw'
+                  else [['source', *PARTS]])
         return [['sink'], *groups] if record else groups
     sink = ['sink'] if record else []
     if driver == 'hw':
@@ -314,8 +366,8 @@ def chain_processes(deploy: str, record: bool = True, driver: str = 'sim'
 
 
 def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,
-              timeout: float = 60.0, record: bool = True, driver: str = 'sim'
-              ) -> dict[str, Any]:
+              timeout: float = 60.0, record: bool = True, driver: str = 'sim',
+              tapped: bool = False) -> dict[str, Any]:
     """Run the chain grouped as the graph is (:func:`chain_processes`); its figures, CPU
     us per sample too.
 
@@ -324,7 +376,9 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
     """
     from furuta_bringup.graph import node_environment, process_cpu_seconds
 
-    groups = chain_processes(deploy, record, driver)
+    groups = chain_processes(deploy, record, driver, tapped)
+    tap_dir = tempfile.TemporaryDirectory(prefix='furuta-chain-')
+    tap = str(Path(tap_dir.name) / 'tap.sock') if tapped and record else ''
     procs: dict[str, subprocess.Popen[str]] = {}
     lines: list[str] = []
     started = threading.Event()
@@ -349,6 +403,8 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
                 cmd.append('--realtime')
             if not record:
                 cmd.append('--no-sink')
+            if tap:
+                cmd += ['--tap', tap]
             procs[part] = subprocess.Popen(cmd, stdout=subprocess.PIPE,
                                            stderr=subprocess.DEVNULL, text=True, env=env)
         source = next(p for part, p in procs.items() if 'source' in part.split(','))
@@ -371,6 +427,7 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        tap_dir.cleanup()
     figures: dict[str, Any] = json.loads(next(x for x in lines if x.startswith('{')))
     figures['cpu_us_per_sample'] = cpu / max(1, figures['samples']) * 1e6
     figures['cpu_percent'] = 100.0 * cpu / max(wall, 1e-9)

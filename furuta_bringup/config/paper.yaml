@@ -18,6 +18,7 @@
     realtime.lock_memory: false  # mlockall(MCL_CURRENT|MCL_FUTURE|MCL_ONFAULT): its pages are never swapped out (needs CAP_IPC_LOCK or RLIMIT_MEMLOCK)
     realtime.sched_priority: 0  # SCHED_FIFO priority of the process (0: off, the normal scheduler; needs CAP_SYS_NICE or an rtprio limit)
     realtime.timer_slack_ns: 0  # timer slack of its threads (0: off, the kernel default of 50 us; 1: the tightest wake-ups) [ns]
+    record_tap: ''  # Unix socket of a recorder's tap (its tap_path) to hand every loop message this node publishes to, besides DDS ('': off); never blocks the loop: what the recorder does not take in time is dropped and counted
     reliable_recording: false  # offer the loop topics this node publishes RELIABLE (keep last 2000: 2 s at 1 kHz) so a reliable recorder gets every sample; its own subscriptions stay best effort
 
 simulator:
@@ -104,6 +105,7 @@ recorder:
     overwrite: false  # replace an existing bag at bag_path
     run_info: ''  # JSON description of the run, stored in the bag
     reader_thread: false  # read the topics on a thread of the recorder's own, not on its executor's: beside the loop in one process, the loop's callbacks never wait for a batch, and its realtime.* settings apply to that thread only (furuta run: composed, realtime)
+    tap_path: ''  # Unix socket to take the loop topics from the loop nodes' taps (their record_tap) instead of subscribing to them ('': subscribe); the bag then holds what those nodes published, with the publish time
 
 driver:
   ros__parameters:

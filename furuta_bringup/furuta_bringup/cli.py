@@ -203,6 +203,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                       watched_topics=SUMMARY_TOPICS,
                       storage=args.storage, overwrite=args.overwrite, driver=args.driver,
                       reliable_recording=args.reliable_recording,
+                      record_via=args.record_via,
                       port=args.port or '', realtime=args.realtime, foxglove=args.foxglove,
                       foxglove_port=args.foxglove_port, foxglove_host=args.foxglove_host)
     check_compensator(opts)
@@ -426,6 +427,11 @@ def build_parser(bench: bool = False) -> argparse.ArgumentParser:
     p.add_argument('--storage', choices=('mcap', 'sqlite3'), default='mcap',
                    help='bag storage (default: %(default)s)')
     p.add_argument('--overwrite', action='store_true', help='replace an existing bag')
+    p.add_argument('--record-via', choices=('tap', 'dds'), default='tap',
+                   help="realtime: how the recorder takes the loop topics: 'tap' (the loop "
+                   'nodes hand it what they publish over a local socket; no subscription '
+                   "costs the loop) or 'dds' (it subscribes: the wire, other publishers "
+                   'included); lockstep always subscribes (default: %(default)s)')
     p.add_argument('--reliable-recording', action=argparse.BooleanOptionalAction,
                    help='loop publishers offer RELIABLE and the recorder subscribes '
                    'RELIABLE: the bag holds every sample (sets reliable_recording on every '

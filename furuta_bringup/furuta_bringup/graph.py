@@ -115,6 +115,12 @@ class RunOptions:
     # reliable_recording on every node (None: the parameter files decide): the publishers
     # offer RELIABLE and the recorder asks for it, so a bag holds every sample
     reliable_recording: bool | None = None
+    # how a realtime run's recorder takes the loop topics: 'tap' (the loop nodes hand it
+    # what they publish over a local socket, furuta_ros.tap: no subscription costs the
+    # loop) or 'dds' (it subscribes: the wire, other publishers included). Lockstep: dds
+    record_via: str = 'tap'
+    # the tap's socket (set by GraphRun when the run records by tap)
+    tap_path: str = ''
     watch_loop: bool = True     # the monitor also collects the loop signals (CPU!)
     watched_topics: tuple[str, ...] = WATCHED_TOPICS   # those it collects
     file_size_limits: Mapping[str, int] = field(default_factory=dict)  # process -> bytes
@@ -228,6 +234,11 @@ def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
     return tree
 
 
+def records_by_tap(opts: RunOptions) -> bool:
+    """Whether the run's recorder takes the loop topics from the loop nodes' taps."""
+    return bool(opts.bag) and opts.mode == 'realtime' and opts.record_via == 'tap'
+
+
 def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
     """The per-node parameter values this run sets on top of the parameter files."""
     lockstep = opts.mode == 'lockstep'
@@ -244,7 +255,12 @@ def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:
                              'overwrite': opts.overwrite, 'run_info': run_info(opts),
                              # in the loop's process (GraphRun.start_processes): realtime,
                              # on a thread of its own
-                             'reader_thread': opts.deploy == 'composed' and not lockstep}
+                             'reader_thread': (opts.deploy == 'composed' and not lockstep
+                                               and not opts.tap_path),
+                             'tap_path': opts.tap_path}
+        if opts.tap_path:
+            for node in (source_node(opts), *SIM_TIME_NODES):
+                nodes.setdefault(node, {})['record_tap'] = opts.tap_path
     if opts.foxglove:
         nodes[VIEWER] = {'port': opts.foxglove_port, 'host': opts.foxglove_host}
     if opts.reliable_recording is not None:
@@ -544,13 +560,15 @@ class Monitor(Node):
                 self.supervisor_states.append((stamp_ns, msg.frame_id))
         return on_msg
 
-    def unmatched(self, lockstep: bool, recording: bool, hardware: bool = False) -> list[str]:
-        """Loop topics that do not yet have their publishers and subscribers."""
+    def unmatched(self, lockstep: bool, recording: bool, hardware: bool = False,
+                  tapped: bool = False) -> list[str]:
+        """Loop topics that do not yet have their publishers and subscribers (``tapped``:
+        the recorder takes them from the loop nodes' taps, not by subscribing)."""
         missing = []
         for topic, (pubs, subs) in LOOP_ENDPOINTS.items():
             if hardware and topic == 'ground_truth':
                 continue
-            subs += 1 if recording else 0
+            subs += 1 if recording and not tapped else 0
             name = self.resolve_topic_name(topic)
             have_p, have_s = self.count_publishers(name), self.count_subscribers(name)
             own = self._own_readers(name)
@@ -559,7 +577,7 @@ class Monitor(Node):
                                f'{have_s - own}/{subs} subscribers)')
         missing += self._unmatched_writers(hardware)
         if recording:
-            missing += self._unmatched_recorder()
+            missing += self._unmatched_recorder(hardware, tapped)
         clock = self.clock_topic
         if lockstep and self.count_subscribers(clock) < len(SIM_TIME_NODES):
             missing.append(f'{clock} ({self.count_subscribers(clock)}/'
@@ -600,21 +618,27 @@ class Monitor(Node):
                                        'subscriptions)')
         return missing
 
-    def _unmatched_recorder(self) -> list[str]:
+    def _unmatched_recorder(self, hardware: bool = False, tapped: bool = False) -> list[str]:
         """Loop topics whose recorder subscription has not matched every publisher yet.
 
         Matching is one-sided: a writer may have matched the recorder's reader while that
         reader has not matched the writer. Fast DDS drops what reaches a reader from a
         writer it does not know, and a volatile reader that matches later starts after it:
         a reliable bag then lacked sample 0 of one topic (issue 14).
+
+        ``tapped``: the recorder counts the connected taps of each topic, to equal the
+        loop's own publishers (LOOP_ENDPOINTS: another process that publishes on a loop
+        topic has no tap, and must not hold up the start).
         """
         report = self.reports.get('recorder')
         if report is None:
             return ['recorder (no diagnostics yet)']
         missing = []
         for topic in LOOP_TOPICS:
+            if tapped and hardware and topic == 'ground_truth':
+                continue
             name = self.resolve_topic_name(topic)
-            writers = self.count_publishers(name)
+            writers = LOOP_ENDPOINTS[topic][0] if tapped else self.count_publishers(name)
             have = count_value(report.values.get(name + MATCHED_PUBLISHERS))
             if have is None or have < writers:
                 missing.append(f'{name} (recorder has matched {have}/{writers} publishers)')
@@ -700,8 +724,11 @@ class GraphRun:
     """One run of the graph; use as a context manager so every process is stopped."""
 
     def __init__(self, opts: RunOptions) -> None:
-        self.opts = opts = replace(opts, namespace=run_namespace(opts.namespace))
         self._tmp = tempfile.TemporaryDirectory(prefix='furuta-run-')
+        # the tap's socket in the run's private directory (0700): only this user's
+        # processes can hand the recorder frames
+        tap = str(Path(self._tmp.name) / 'tap.sock') if records_by_tap(opts) else ''
+        self.opts = opts = replace(opts, namespace=run_namespace(opts.namespace), tap_path=tap)
         # without --log-dir, a directory of their own: kept when a node failed (__exit__)
         self.log_dir = (Path(opts.log_dir) if opts.log_dir
                         else Path(tempfile.mkdtemp(prefix='furuta-run-logs-')))
@@ -781,6 +808,9 @@ class GraphRun:
         # more per sample; docs/performance.md). Lockstep, on the loop's executor: the loop
         # then waits for it, and a reliable bag is complete however far ahead a separate
         # recorder would fall (930 of 5000 samples lost at load 17 with 2000 in history).
+        # By tap (realtime), in a process of its own in both deployments: the loop's
+        # processes only hand it bytes, once per 10 ms each (furuta_ros.tap).
+        tapped = bool(self.opts.tap_path)
         if self.opts.deploy == 'composed':
             targets = {'composed': 'furuta_bringup.composed'}
             extra['composed'] = ['--driver', self.opts.driver]
@@ -790,13 +820,13 @@ class GraphRun:
                 # 53-219 commands in 30 s where it zeroed 1698-9876 (docs/performance.md)
                 targets = {'driver': NODE_MODULES['driver'], **targets}
                 extra['composed'] = ['--driver', 'none']
-            if self.opts.bag:
+            if self.opts.bag and not tapped:
                 extra['composed'].append('--record')
         else:
             unused = 'simulator' if self.opts.driver == 'hw' else 'driver'
             targets = {n: m for n, m in NODE_MODULES.items() if n != unused}
-            if self.opts.bag:
-                targets['recorder'] = 'furuta_bringup.recorder_node'
+        if self.opts.bag and (tapped or self.opts.deploy != 'composed'):
+            targets['recorder'] = 'furuta_bringup.recorder_node'
         if self.opts.foxglove:   # its own process in both deployments: never in the loop's
             targets[VIEWER] = 'furuta_bringup.viewer_node'
         if self.opts.bag and Path(self.opts.bag).exists() and not self.opts.overwrite:
@@ -837,16 +867,22 @@ class GraphRun:
         (killed, crashed) are removed from /dev/shm: only those no live process holds.
         """
         self.note_segments()
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + grace
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+        # the recorder last: what the loop's nodes still send (their taps flush as they
+        # stop) reaches the bag
+        recorder = self.procs.get('recorder')
+        waves = [[p for n, p in self.procs.items() if n != 'recorder'],
+                 [recorder] if recorder is not None else []]
+        for wave in waves:
+            for p in wave:
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            deadline = time.monotonic() + grace
+            for p in wave:
+                try:
+                    p.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait()
         for log in self._logs:
             log.close()
         self._logs.clear()
@@ -912,7 +948,7 @@ class GraphRun:
             if recorder is not None and recorder.message == 'failed':
                 # e.g. QoS that can never match: the writers would never match it either
                 raise BringupError('recorder: ' + recorder.values.get('failure', '?'))
-            missing = monitor.unmatched(lockstep, bool(opts.bag), hardware)
+            missing = monitor.unmatched(lockstep, bool(opts.bag), hardware, bool(opts.tap_path))
             if not missing and (hardware or monitor.start_client.service_is_ready()):
                 matched_at = matched_at or time.monotonic()
                 if time.monotonic() - matched_at > MATCH_HOLD_S:

@@ -58,7 +58,7 @@ from furuta_core.errors import FurutaError
 from furuta_core.loop import period_ns
 from furuta_core.params import get_bool, get_float, get_str
 from furuta_core.realtime import RealtimeReport, RealtimeSettings
-from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader
+from furuta_ros.batch_reader import RECORDING_BATCH_S, BatchReader, OnMessage
 from furuta_ros.cdr import JointStateLayouts
 from furuta_ros.diagnostics import (
     ERROR,
@@ -75,6 +75,7 @@ from furuta_ros.main import run_nodes
 from furuta_ros.parameters import ParameterBinding
 from furuta_ros.qos import RECORDING_QOS, RELIABLE_DEPTH
 from furuta_ros.realtime import apply_realtime_options, apply_realtime_settings
+from furuta_ros.tap import TapReceiver
 from furuta_ros.throttle import throttled_logger
 
 #: relative loop topics (stamped once per sample) and their ROS 2 type
@@ -88,6 +89,8 @@ CLOSE_WAIT_S = 2.0
 STATUS_CHECK_KEY = 'furuta.status_check'
 #: what the run's nodes report as their parameters (furuta_bringup.reported_parameters)
 NODE_PARAMETERS_KEY = 'furuta.node_parameters'
+#: s the tap thread waits for data at most (and so to see that the recorder closes)
+TAP_POLL_S = 0.1
 #: statuses of one /diagnostics message checked (a flood's message is counted, not parsed)
 MAX_STATUSES_CHECKED = 64
 
@@ -260,9 +263,25 @@ class RecorderNode(Node):
         self._connections: dict[str, Connection] = {}
         period = period_ns(get_float(values, 'period'))
         self.reliable = get_bool(values, 'reliable_recording')
+        tap_path = get_str(values, 'tap_path')
+        #: with tap_path: the loop topics come from the loop nodes' taps (furuta_ros.tap),
+        #: read on a thread of this process's own, not from subscriptions
+        self._tap: TapReceiver | None = None
+        self._tap_handlers: list[OnMessage] = []
+        self._tap_thread: threading.Thread | None = None
+        self._tap_stop = threading.Event()
         for topic in LOOP_TOPICS:
-            self._record(topic, JointState, RELIABLE_LOOP_QOS if self.reliable else RECORDING_QOS,
-                         period)
+            qos = RELIABLE_LOOP_QOS if self.reliable else RECORDING_QOS
+            if tap_path:
+                self._tap_handlers.append(self._guard(self._handler(topic, JointState, period)))
+            else:
+                self._record(topic, JointState, qos, period)
+        if tap_path:
+            try:
+                self._tap = TapReceiver(tap_path, self._on_tap_frame)
+            except OSError as exc:
+                raise RecorderError(f'parameter tap_path: cannot listen at {tap_path}: '
+                                    f'{exc.strerror or exc}') from None
         # the run's token is in this process's environment, never in the bag: each status
         # is checked as it arrives and the verdicts are stored (STATUS_CHECK_KEY)
         self.status_check = StatusCheck(os.environ.get(RUN_TOKEN_ENV, '').encode())
@@ -271,11 +290,52 @@ class RecorderNode(Node):
         self._write_run_info(get_str(values, 'run_info'))
         self.reported = ReportedParameters(self, _run_nodes(get_str(values, 'run_info')),
                                            self._guard)
+        if self._tap is not None:
+            # started once the executor spins: after this process set its scheduling
+            self._tap_start = self.create_timer(RECORDING_BATCH_S, self._start_tap_thread)
         self._diag = Diagnostics(
             self, self._guard.report(self._report),
             # on its own thread the settings are that thread's (_set_up_reader_thread)
             realtime=None if self._own_thread else apply_realtime_options(self, values),
             reader_matches=self._matched_publishers)
+
+    def _start_tap_thread(self) -> None:
+        self._tap_start.cancel()
+        if self._tap_thread is None and not self._tap_stop.is_set():
+            self._tap_thread = threading.Thread(target=self._read_taps, daemon=True,
+                                                name='recorder-taps')
+            self._tap_thread.start()
+
+    def _read_taps(self) -> None:
+        tap = self._tap
+        assert tap is not None
+        while not self._tap_stop.is_set():
+            try:
+                tap.poll(TAP_POLL_S)
+            except Exception as exc:  # noqa: BLE001 - a defect: say it, keep recording
+                throttled_logger(self).error(f'reading the loop taps failed: {exc!r}',
+                                             throttle_duration_sec=5.0)
+                time.sleep(TAP_POLL_S)
+
+    def _on_tap_frame(self, index: int, published_ns: int, data: bytes) -> None:
+        self._tap_handlers[index](data, published_ns)
+
+    def _stop_taps(self) -> None:
+        """Stop reading the taps (at most CLOSE_WAIT_S for the read under way), then take
+        what they sent before."""
+        self._tap_stop.set()
+        thread, tap = self._tap_thread, self._tap
+        if tap is None:
+            return
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(CLOSE_WAIT_S)
+            if thread.is_alive():
+                return
+        self._tap = None
+        try:
+            tap.drain()
+        finally:
+            tap.close()
 
     def _set_up_reader_thread(self) -> None:
         """The reader thread's first act: its own realtime.* settings (the loop's threads
@@ -288,7 +348,8 @@ class RecorderNode(Node):
         self._thread_realtime = apply_realtime_settings(self, self._realtime,
                                                         [threading.get_native_id()])
 
-    def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
+    def _handler(self, topic: str, msg_type: Any, period: int) -> OnMessage:
+        """What takes each message of recorded ``topic``: checked, tallied, written."""
         name = self.resolve_topic_name(topic)
         ros_type = msg_type.__module__.split('.')[0] + '/msg/' + msg_type.__name__
         tally = TopicTally(period)
@@ -307,6 +368,12 @@ class RecorderNode(Node):
             self._write(connections.get(name) or self._connect(name), data, received_ns)
             if msg_type is DiagnosticArray:
                 self._check_statuses(data)
+        return on_raw
+
+    def _record(self, topic: str, msg_type: Any, qos: QoSProfile, period: int) -> None:
+        """Subscribe to ``topic`` (read in batches) and record what arrives."""
+        on_raw = self._handler(topic, msg_type, period)
+        name = self.resolve_topic_name(topic)
         # a RELIABLE reader and a best-effort writer do not match: nothing would arrive on
         # the topic, silently; say so as a failure (furuta run reports it)
         events = SubscriptionEventCallbacks(
@@ -401,6 +468,10 @@ class RecorderNode(Node):
         from another thread: it waits for a write under way, at most CLOSE_WAIT_S)."""
         # the reader thread's batch under way ends first (it writes under the lock too)
         self._batch.stop_thread(CLOSE_WAIT_S)
+        try:
+            self._stop_taps()
+        except Exception as exc:  # noqa: BLE001 - closing after a signal: keep what is in
+            print(f'[recorder] the taps were not read to the end: {exc!r}', file=sys.stderr)
         if not self._bag_lock.acquire(timeout=CLOSE_WAIT_S):
             print(f'[recorder] a write did not end within {CLOSE_WAIT_S:g} s: the bag '
                   f'{self.path} is left unclosed (furuta run repairs it)', file=sys.stderr)
@@ -453,6 +524,10 @@ class RecorderNode(Node):
                                                         for t in self.tallies.values()),
                                      'failure': self.failure, 'reliable': self.reliable,
                                      'fast_writer': self._fast}
+        tap = self._tap
+        if tap is not None:
+            values['taps'] = len(tap.peers())
+            values['tap_malformed'] = tap.malformed
         if self._own_thread:
             values.update(self._thread_realtime.diagnostics())
             values['reader_thread_cpu_s'] = f'{self._batch.thread_cpu_s:.3f}'
@@ -479,9 +554,15 @@ class RecorderNode(Node):
         stream at once.
         """
         ready = not self._own_thread or self._batch.thread_running
+        counts = {name: sub.get_publisher_count() for name, sub in self._loop_subs.items()}
+        if self._tap is not None:
+            # a tap is connected: what its node publishes reaches the bag
+            ready = self._tap_thread is not None
+            tapped = self._tap.tapped()
+            counts = {self.resolve_topic_name(topic): tapped.get(i, 0)
+                      for i, topic in enumerate(LOOP_TOPICS)}
         matched: dict[str, int] = {}
-        for name, sub in self._loop_subs.items():
-            count = sub.get_publisher_count()
+        for name, count in counts.items():
             matched[f'{name}{MATCHED_PUBLISHERS}'] = count if ready else 0
             if count and name not in self._connections:
                 self._connect(name)

@@ -83,7 +83,8 @@ class ControllerNode(Node):
         self._last_transition: tuple[SupervisorState, str] | None = None
         self._pub = self.create_publisher(JointState, 'linear_control',
                                           self._params.publisher_qos())
-        self._out = JointStateWriter(self._pub, ['arm'], 0, 0, 1)
+        self._out = JointStateWriter(self._params.tapped(self._pub, 'linear_control'),
+                                     ['arm'], 0, 0, 1)
         self._guard = guard = CallbackGuard(self)
         joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
         self.create_service(Trigger, '~/arm', guard(self._on_arm))
@@ -91,7 +92,7 @@ class ControllerNode(Node):
         self.create_timer(config.supervisor.stale_after, guard(self._check_stale))
         self._diag = Diagnostics(
             self, guard.report(self._report),
-            realtime=apply_realtime_options(self, self._params.values))
+            realtime=apply_realtime_options(self, self._params.values), tap=self._params.tap)
 
     def _on_params(self, config: ControllerConfig, values: Mapping[str, ParamValue]) -> None:
         self.supervisor.config = config.supervisor

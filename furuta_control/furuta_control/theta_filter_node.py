@@ -55,14 +55,14 @@ class ThetaFilterNode(Node):
         self._repeat = RepeatRule()
         # reused every sample, arrays filled in place
         self._pub = self.create_publisher(JointState, 'state', self._params.publisher_qos())
-        self._out = JointStateWriter(self._pub, JOINTS, 2, 2, 0)
+        self._out = JointStateWriter(self._params.tapped(self._pub, 'state'), JOINTS, 2, 2, 0)
         # a step that raised leaves the filter state unknown: restart at the next input
         self._guard = CallbackGuard(self, lambda: self.filter.reset())
         joint_state_subscription(self, 'joint_states', self._guard(self._on_joint_states),
                                  CONTROL_QOS)
         self._diag = Diagnostics(
             self, self._guard.report(self._report),
-            realtime=apply_realtime_options(self, self._params.values))
+            realtime=apply_realtime_options(self, self._params.values), tap=self._params.tap)
 
     def _on_joint_states(self, msg: JointSample) -> None:
         try:

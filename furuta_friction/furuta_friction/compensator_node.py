@@ -85,14 +85,16 @@ class FrictionCompensatorNode(Node):
         self._cmd_pub = self.create_publisher(JointState, 'command', self._params.publisher_qos())
         self._est_pub = self.create_publisher(JointState, 'friction_estimate',
                                               self._params.publisher_qos())
-        self._cmd = JointStateWriter(self._cmd_pub, ['arm'], 0, 0, 1)
-        self._est = JointStateWriter(self._est_pub, ['arm'], 0, 0, 1)
+        self._cmd = JointStateWriter(self._params.tapped(self._cmd_pub, 'command'),
+                                     ['arm'], 0, 0, 1)
+        self._est = JointStateWriter(
+            self._params.tapped(self._est_pub, 'friction_estimate'), ['arm'], 0, 0, 1)
         self._guard = guard = CallbackGuard(self)
         joint_state_subscription(self, 'state', guard(self._on_state), CONTROL_QOS)
         joint_state_subscription(self, 'linear_control', guard(self._on_control), CONTROL_QOS)
         self._diag = Diagnostics(
             self, guard.report(self._report),
-            realtime=apply_realtime_options(self, self._params.values))
+            realtime=apply_realtime_options(self, self._params.values), tap=self._params.tap)
 
     def _on_params(self, compensator: Compensator, _values: Mapping[str, ParamValue]) -> None:
         self.compensator = compensator

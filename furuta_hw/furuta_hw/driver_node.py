@@ -97,7 +97,7 @@ class DriverNode(Node):
         self._realtime = apply_realtime_options(self, self._params.values)
         pub = self.create_publisher(JointState, 'joint_states', self._params.publisher_qos())
         # the other loop nodes' writer: CDR bytes, no Python JointState per sample
-        self._joints = JointStateWriter(pub, JOINTS, 2, 2, 0)
+        self._joints = JointStateWriter(self._params.tapped(pub, 'joint_states'), JOINTS, 2, 2, 0)
         self.session = BoardSession(
             cfg, BoardLink(cfg.port, cfg.baud, clock_ns=self._now_ns), self._publish,
             throttled_logger(self), now_ns=self._now_ns, host_ok=self.context.ok)
@@ -111,7 +111,7 @@ class DriverNode(Node):
         self.create_service(Trigger, '~/zero', guard(self._on_zero))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(0.1, guard(self._housekeeping), clock=steady)
-        self._diag = Diagnostics(self, guard.report(self._report))
+        self._diag = Diagnostics(self, guard.report(self._report), tap=self._params.tap)
         self.session.start()     # connects (connect_timeout), then reads in its thread
 
     @property

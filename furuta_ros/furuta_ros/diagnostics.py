@@ -17,6 +17,7 @@ from rclpy.node import Node
 
 from furuta_core.realtime import RealtimeReport
 from furuta_ros.cdr import encode_diagnostic_array
+from furuta_ros.tap import LoopTap
 
 #: The per-run secret ``furuta run`` gives the nodes it starts, in their environment (not a
 #: parameter: any process on the domain can read parameters through the parameter services).
@@ -119,10 +120,13 @@ class Diagnostics:
 
     def __init__(self, node: Node, report: Callable[[], tuple[int, str, Mapping[str, Any]]],
                  period: float = 1.0, realtime: RealtimeReport | None = None,
-                 reader_matches: Callable[[], Mapping[str, int]] | None = None) -> None:
+                 reader_matches: Callable[[], Mapping[str, int]] | None = None,
+                 tap: LoopTap | None = None) -> None:
         """``reader_matches``: more match counts watched and reported like the
-        publishers' (the recorder's readers: ``<topic>`` + MATCHED_PUBLISHERS)."""
+        publishers' (the recorder's readers: ``<topic>`` + MATCHED_PUBLISHERS). ``tap``:
+        the node's loop tap, whose dropped messages are reported (``tap_dropped``)."""
         self._node = node
+        self._tap = tap
         self._report = report
         self._reader_matches = reader_matches
         # the process's realtime.* outcome, reported with every status
@@ -161,7 +165,11 @@ class Diagnostics:
         # only once every writer has matched every reader, or a reliable recorder misses
         # the first samples of a writer that had not matched it yet
         matched = self._reported_matches = self._matches()
-        pairs = [(k, _fmt(v)) for k, v in {**values, **self._static, **matched}.items()]
+        tap = self._tap
+        tapped = {} if tap is None else {'tap_connected': tap.connected,
+                                          'tap_dropped': tap.dropped}
+        pairs = [(k, _fmt(v)) for k, v in {**values, **self._static, **tapped,
+                                           **matched}.items()]
         if self._token:
             self._seq += 1
             pairs.append((STATUS_SEQ_KEY, str(self._seq)))

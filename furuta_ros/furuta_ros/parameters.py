@@ -28,6 +28,7 @@ from furuta_core.params import (
 )
 from furuta_ros.clock import FOLLOWS_SIMULATOR_CLOCK, follow_simulator_clock
 from furuta_ros.qos import CONTROL_QOS, RELIABLE_CONTROL_QOS
+from furuta_ros.tap import LoopTap, TapError, node_tap
 
 _ROS_TYPE = {
     'bool': ParameterType.PARAMETER_BOOL,
@@ -89,6 +90,8 @@ class ParameterBinding:
             values[name] = spec.validate([] if raw is None else _plain(raw))
         self.values: Mapping[str, ParamValue] = values
         self.config = self._checked_build(values)
+        #: with ``record_tap``: the node's loop tap (furuta_ros.tap), else None
+        self.tap = self._make_tap(str(values.get('record_tap') or ''))
         self._accepted: tuple[dict[str, ParamValue], Any] | None = None
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
@@ -111,6 +114,18 @@ class ParameterBinding:
         """The QoS of the node's loop publishers: CONTROL_QOS, or reliable with
         ``reliable_recording`` (read-only, so fixed for the publishers' lifetime)."""
         return RELIABLE_CONTROL_QOS if self.values.get('reliable_recording') else CONTROL_QOS
+
+    def tapped(self, pub: Any, topic: str) -> Any:
+        """Loop publisher ``pub`` of ``topic``, through the node's tap if it has one."""
+        return pub if self.tap is None else self.tap.publisher(pub, topic)
+
+    def _make_tap(self, path: str) -> LoopTap | None:
+        if not path:
+            return None
+        try:
+            return node_tap(self._node, path)
+        except TapError as exc:
+            raise ParameterError(f'parameter record_tap: {exc}') from None
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         candidate = dict(self.values)

@@ -120,8 +120,10 @@ class SimulatorNode(Node):
         self.create_subscription(JointState, 'disturbance', guard(self._on_disturbance), 10)
         self.create_service(Trigger, '~/start', guard(self._on_start))
         # published as CDR bytes: no Python message per sample
-        self._joint_out = JointStateWriter(self._joint_pub, JOINTS, 2, 2, 0)
-        self._truth_out = JointStateWriter(self._truth_pub, JOINTS, 2, 2, 2)
+        self._joint_out = JointStateWriter(self._params.tapped(self._joint_pub, 'joint_states'),
+                                           JOINTS, 2, 2, 0)
+        self._truth_out = JointStateWriter(self._params.tapped(self._truth_pub, 'ground_truth'),
+                                           JOINTS, 2, 2, 2)
         self.sample_stamp = (0, 0)     # sec, nanosec of the sample published last
         self._clock_msg = ClockMsg(clock=ns_to_stamp(self.rig.stamp_ns))
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -141,7 +143,7 @@ class SimulatorNode(Node):
                                                    clock=steady)
                                  if get_bool(values, 'autostart') else None)
         self._matched_since: float | None = None
-        self._diag = Diagnostics(self, guard.report(self._report))
+        self._diag = Diagnostics(self, guard.report(self._report), tap=self._params.tap)
 
     # --- parameters -----------------------------------------------------------------
 

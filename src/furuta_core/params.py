@@ -150,6 +150,13 @@ RELIABLE_PUBLISHER = ParamSpec(
     'reliable_recording', 'bool', 'offer the loop topics this node publishes RELIABLE '
     '(keep last 2000: 2 s at 1 kHz) so a reliable recorder gets every sample; its own '
     'subscriptions stay best effort', read_only=True, default=False)
+#: Loop publishers: hand the recorder every message published over a local socket as well
+#: (furuta_ros.tap), so that no recorder subscription costs the loop; '' (off) by default,
+#: set by furuta run on every loop node when it records a realtime run.
+RECORD_TAP = ParamSpec(
+    'record_tap', 'str', "Unix socket of a recorder's tap (its tap_path) to hand every loop "
+    "message this node publishes to, besides DDS ('': off); never blocks the loop: what "
+    'the recorder does not take in time is dropped and counted', read_only=True, default='')
 RELIABLE_RECORDER = ParamSpec(
     'reliable_recording', 'bool', 'subscribe RELIABLE to the loop topics (every sample, '
     'also when this process falls behind); needs reliable_recording on every publishing '
@@ -230,6 +237,7 @@ SIMULATOR = (
     _f('sensors.tach_gain', 'tachometer gain', 'V/(rad/s)', 1e-3, 100.0, True, default=1.0),
     _f('sensors.tach_offset', 'tachometer offset', 'V', -1.0, 1.0, True, default=0.0),
     RELIABLE_PUBLISHER,
+    RECORD_TAP,
     *REALTIME,
 )
 
@@ -247,6 +255,7 @@ THETA_FILTER = (
     _f('limits.phi_reading', 'refuse (count) a joint state with phi beyond +-this: phi_limit '
        'plus a margin of one turn (furuta run derives it)', 'rad', 0.01, 1e4, True, default=9.79),
     RELIABLE_PUBLISHER,
+    RECORD_TAP,
     *REALTIME,
 )
 
@@ -275,7 +284,7 @@ EXCITATION = (
 CONTROLLER = (PERIOD, *MODEL, *DESIGN,
               ParamSpec('gain', 'float_array', 'explicit L (empty: designed from design.*)',
                         '', -1e4, 1e4, read_only=True, length=4, default=[]),
-              *SUPERVISOR, *EXCITATION, RELIABLE_PUBLISHER, *REALTIME)
+              *SUPERVISOR, *EXCITATION, RELIABLE_PUBLISHER, RECORD_TAP, *REALTIME)
 
 COMPENSATOR = (
     PERIOD, *MODEL, *DESIGN,
@@ -313,6 +322,7 @@ COMPENSATOR = (
     _f('lugre.spr_uncertainty', 'designed K (robust): relative half-width of the box on a23, '
        'a43, b21, b41 of (2) in which G(s) must stay SPR', '', 0.0, 0.9, default=0.2),
     RELIABLE_PUBLISHER,
+    RECORD_TAP,
     *REALTIME,
 )
 
@@ -331,6 +341,10 @@ RECORDER = (
               "not on its executor's: beside the loop in one process, the loop's callbacks "
               'never wait for a batch, and its realtime.* settings apply to that thread '
               'only (furuta run: composed, realtime)', read_only=True, default=False),
+    ParamSpec('tap_path', 'str', "Unix socket to take the loop topics from the loop nodes' "
+              "taps (their record_tap) instead of subscribing to them ('': subscribe); "
+              'the bag then holds what those nodes published, with the publish time',
+              read_only=True, default=''),
     *REALTIME,
 )
 
@@ -375,6 +389,7 @@ DRIVER = (
        0.79, default=0.78),
     *REALTIME,
     RELIABLE_PUBLISHER,
+    RECORD_TAP,
 )
 
 VIEWER = (

@@ -85,8 +85,9 @@ def no_nan_reached_the_actuator(bag: Path) -> None:
 
 @pytest.mark.parametrize('victim', ['controller', 'theta_filter', 'friction_compensator'])
 def test_a_dead_node_brings_the_command_to_zero(tmp_path: Path, victim: str) -> None:
-    # reliable: the bag holds the commands the simulator got, the last one above all
-    result, bag = run_and_kill(tmp_path, victim, reliable_recording=True)
+    # reliable, subscribed: the bag holds the commands the simulator got, the last one above
+    # all (by tap it lacks up to 10 ms of the victim's last messages, its unsent buffer)
+    result, bag = run_and_kill(tmp_path, victim, reliable_recording=True, record_via='dds')
     assert victim in result.dead
     assert any(victim in p for p in result.problems), result.problems
     commands = read(bag, '/command')

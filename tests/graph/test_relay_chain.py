@@ -17,12 +17,13 @@ from furuta_bringup.graph import GraphRun, RunOptions
 pytestmark = pytest.mark.graph
 
 
-@pytest.mark.parametrize(('deploy', 'record', 'processes'),
-                         [('composed', True, 1), ('processes', True, 5), ('composed', False, 1)])
+@pytest.mark.parametrize(('deploy', 'record', 'tapped', 'processes'),
+                         [('composed', True, False, 1), ('processes', True, False, 5),
+                          ('composed', False, False, 1), ('composed', True, True, 2)])
 def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
-        deploy: str, record: bool, processes: int) -> None:
-    chain = run_chain(deploy, 'events', 2.0, timeout=90.0, record=record)
-    print(f'\nbare chain {deploy}, record={record}: {chain}')
+        deploy: str, record: bool, tapped: bool, processes: int) -> None:
+    chain = run_chain(deploy, 'events', 2.0, timeout=90.0, record=record, tapped=tapped)
+    print(f'\nbare chain {deploy}, record={record}, tapped={tapped}: {chain}')
     assert 'problem' not in chain, chain
     for key in CHAIN_KEYS:
         assert key in chain
@@ -35,15 +36,17 @@ def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
     assert chain['misses'] >= chain['published'] - chain['latency_count']
     assert chain['cpu_us_per_sample'] > 0.0
     # grouped as furuta run groups the graph: realtime, composed, the recorder is on a
-    # thread of the loop's process; no recorder, no sink (the source would wait forever)
+    # thread of the loop's process, or by tap in one of its own; no recorder, no sink (the
+    # source would wait forever)
     assert chain['processes'] == processes
 
 
-def test_a_realtime_composed_run_records_on_a_thread_of_the_loops_process(
+def test_a_realtime_composed_run_by_dds_records_on_a_thread_of_the_loops_process(
         tmp_path: Path) -> None:
     bag = tmp_path / 'bag'
     opts = RunOptions(mode='realtime', deploy='composed', duration=3.0, bag=str(bag),
-                      watch_loop=False, timeout=90.0, sets={'controller': {'stale_after': 1.0}})
+                      watch_loop=False, timeout=90.0, sets={'controller': {'stale_after': 1.0}},
+                      record_via='dds')
     with GraphRun(opts) as run:
         result = run.run()
         processes = set(run.procs)
@@ -56,6 +59,40 @@ def test_a_realtime_composed_run_records_on_a_thread_of_the_loops_process(
     with AnyReader([bag]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     assert counts.get('/joint_states', 0) > 0 and counts.get('/command', 0) > 0
+
+
+@pytest.mark.parametrize('deploy', ['composed', 'processes'])
+def test_a_realtime_run_records_every_loop_message_from_the_taps(
+        tmp_path: Path, deploy: str) -> None:
+    bag = tmp_path / 'bag'
+    opts = RunOptions(mode='realtime', deploy=deploy, duration=3.0, bag=str(bag),
+                      watch_loop=False, timeout=90.0, sets={'controller': {'stale_after': 1.0}})
+    with GraphRun(opts) as run:
+        result = run.run()
+        processes = set(run.procs)
+    assert not result.dead, result.problems
+    # the recorder in a process of its own, composed too; nothing subscribes for it
+    assert 'recorder' in processes and (deploy == 'processes' or 'composed' in processes)
+    recorder = result.reports['recorder'].values
+    assert 'reader_thread_cpu_s' not in recorder
+    sim = result.reports['simulator'].values
+    # the samples the simulator published: its timer's skipped periods publish nothing
+    published = int(sim['samples']) - int(sim['overruns'])
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        stamps = [reader.deserialize(raw, c.msgtype).header.stamp
+                  for c, _t, raw in reader.messages(
+                      [c for c in reader.connections if c.topic == '/joint_states'])]
+    # every sample the simulator published is in the bag, on both its topics (the
+    # recorder stopped last: the taps' last 10 ms reached it), and no tap dropped one
+    assert counts['/joint_states'] == counts['/ground_truth'] == published > 500
+    for topic in ('/state', '/linear_control', '/friction_estimate', '/command'):
+        assert 0.9 * published <= counts[topic] <= published, (topic, counts, published)
+    ns = [s.sec * 1_000_000_000 + s.nanosec for s in stamps]
+    assert ns == sorted(ns) and len(set(ns)) == len(ns)
+    for node in ('simulator', 'theta_filter', 'controller', 'friction_compensator'):
+        assert result.reports[node].values['tap_dropped'] == '0', node
+    assert recorder['tap_malformed'] == '0'
 
 
 @pytest.mark.parametrize(('deploy', 'record', 'driver', 'groups'), [
@@ -74,6 +111,21 @@ def test_the_chain_is_grouped_into_processes_as_the_graph_is(
     assert parse_parts('source,sink') == ['sink', 'source']     # subscribers built first
     with pytest.raises(ValueError, match='comma-separated list of sink'):
         parse_parts('filter,recorder')
+
+
+@pytest.mark.parametrize(('deploy', 'driver', 'groups'), [
+    ('composed', 'sim', [['sink'], ['source', 'filter', 'controller', 'compensator']]),
+    ('composed', 'hw', [['sink'], ['source'], ['filter', 'controller', 'compensator']]),
+    ('processes', 'sim', [['sink'], ['source'], ['filter'], ['controller'], ['compensator']]),
+])
+def test_by_tap_the_chains_sink_has_a_process_of_its_own(
+        deploy: str, driver: str, groups: list[list[str]]) -> None:
+    from furuta_bench.relay_chain import chain_processes
+
+    # as the recorder taking the loop nodes' taps has
+    assert chain_processes(deploy, True, driver, tapped=True) == groups
+    assert chain_processes(deploy, False, driver, tapped=True) == [g for g in groups
+                                                                   if g != ['sink']]
 
 
 @pytest.mark.parametrize('chosen', [None, 'DEFAULT'])

@@ -52,6 +52,7 @@ def test_a_realtime_run_records_by_tap_with_every_loop_node_tapped() -> None:
             assert nodes[node]['record_tap'] == tap, node
     # lockstep, or asked to, it subscribes: nobody taps
     for kw in ({'mode': 'lockstep'}, {'mode': 'realtime', 'record_via': 'dds'},
+               {'mode': 'realtime', 'reliable_recording': True},     # every sample, reliably
                {'mode': 'realtime', 'bag': None}):
         with GraphRun(RunOptions(**{'bag': '/tmp/never-written', **kw})) as run:
             nodes = run_overrides(run.opts)

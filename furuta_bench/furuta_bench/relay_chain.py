@@ -178,7 +178,7 @@ class SourceNode(Node):
         self._expected = {topic: (pubs, subs - (0 if subscribed else 1))
                           for topic, (pubs, subs) in EXPECTED.items()}
         self._samples_due = round(duration_s * 1e9 / PERIOD_NS)
-        tap = node_tap(self, tap_path) if tap_path else None
+        tap = self._tap = node_tap(self, tap_path) if tap_path else None
         self._joint_out = _writer(self, 'joint_states', tap)
         self._truth_out = _writer(self, 'ground_truth', tap)
         joint_state_subscription(self, 'command', self._on_command, CONTROL_QOS)
@@ -192,6 +192,8 @@ class SourceNode(Node):
         self._timer = self.create_timer(PERIOD_NS * 1e-9, self._on_tick, clock=steady)
 
     def _matched(self) -> bool:
+        if self._tap is not None and not self._tap.connected:
+            return False        # the sink listens (its process built before the source's)
         for topic, (pubs, subs) in self._expected.items():
             name = self.resolve_topic_name(topic)
             if self.count_publishers(name) < pubs or self.count_subscribers(name) < subs:

@@ -235,8 +235,11 @@ def _nest(flat: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def records_by_tap(opts: RunOptions) -> bool:
-    """Whether the run's recorder takes the loop topics from the loop nodes' taps."""
-    return bool(opts.bag) and opts.mode == 'realtime' and opts.record_via == 'tap'
+    """Whether the run's recorder takes the loop topics from the loop nodes' taps: in
+    realtime, unless asked to subscribe (``record_via``, or ``reliable_recording``: every
+    sample, which a tap that drops rather than waits does not promise)."""
+    return (bool(opts.bag) and opts.mode == 'realtime' and opts.record_via == 'tap'
+            and not opts.reliable_recording)
 
 
 def run_overrides(opts: RunOptions) -> dict[str, dict[str, Any]]:

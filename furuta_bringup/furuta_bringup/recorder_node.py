@@ -528,6 +528,7 @@ class RecorderNode(Node):
         if tap is not None:
             values['taps'] = len(tap.peers())
             values['tap_malformed'] = tap.malformed
+            values['tap_refused'] = tap.refused
         if self._own_thread:
             values.update(self._thread_realtime.diagnostics())
             values['reader_thread_cpu_s'] = f'{self._batch.thread_cpu_s:.3f}'
@@ -555,12 +556,16 @@ class RecorderNode(Node):
         """
         ready = not self._own_thread or self._batch.thread_running
         counts = {name: sub.get_publisher_count() for name, sub in self._loop_subs.items()}
-        if self._tap is not None:
-            # a tap is connected: what its node publishes reaches the bag
+        tap = self._tap
+        if tap is not None:
+            # a tap is connected: what its node publishes reaches the bag. Reported once
+            # this node's graph shows the publisher too, whose QoS the bag stores
             ready = self._tap_thread is not None
-            tapped = self._tap.tapped()
-            counts = {self.resolve_topic_name(topic): tapped.get(i, 0)
-                      for i, topic in enumerate(LOOP_TOPICS)}
+            tapped = tap.tapped()
+            counts = {}
+            for i, topic in enumerate(LOOP_TOPICS):
+                name = self.resolve_topic_name(topic)
+                counts[name] = tapped.get(i, 0) if self.count_publishers(name) else 0
         matched: dict[str, int] = {}
         for name, count in counts.items():
             matched[f'{name}{MATCHED_PUBLISHERS}'] = count if ready else 0

@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import selectors
 import socket
+import stat
 import struct
 import threading
 import time
@@ -55,6 +56,15 @@ MAX_UNSENT = 1 << 20
 MAX_FRAME = 1 << 16
 #: s between two attempts to reach a recorder that is not listening (yet)
 RECONNECT_S = 0.1
+#: connected peers the recorder serves at most; more are refused (counted)
+MAX_PEERS = 32
+#: s a peer has to send its hello before it is disconnected (counted as malformed)
+HELLO_TIMEOUT_S = 1.0
+#: s the recorder stops accepting when accept() fails (out of file descriptors)
+ACCEPT_PAUSE_S = 0.1
+#: reads of everything waiting at most, at close (a peer that keeps sending cannot hold
+#: the close up)
+DRAIN_ROUNDS = 100
 #: what the sender asks the kernel to buffer for the socket (the kernel caps it at wmem_max)
 SEND_BUFFER = 1 << 22
 
@@ -89,9 +99,13 @@ class LoopTap:
         self._queued = 0            # messages in _chunks
         self._queued_bytes = 0
         self._first_ns = 0
-        self._unsent = b''
+        self._last_flush_ns = 0
+        #: bytes the kernel has not taken yet (a frame may be cut): sent before anything new
+        self._unsent = bytearray()
+        self._closed = False
         self._lock = threading.Lock()
-        #: messages handed to the kernel (or waiting in the unsent bytes)
+        #: messages handed on to be sent (the kernel, or the unsent bytes; those are lost if
+        #: the recorder goes away before it takes them)
         self.taken = 0
         #: messages dropped: no recorder listening, or too much unsent
         self.dropped = 0
@@ -149,21 +163,28 @@ class LoopTap:
             self.last_error = f'the recorder at {self.path} is gone: {exc.strerror or exc}'
             return False
         self._sock = sock
-        self._unsent = hello[sent:]
+        self._unsent = bytearray(hello[sent:])
         return True
 
     def add(self, index: int, data: bytes) -> None:
         """Queue one published message of topic ``LOOP_TOPICS[index]``; sends what is queued
         once the oldest is ``flush_ns`` old."""
         now = self._clock_ns()
+        if self._closed:
+            self.dropped += 1
+            return
         if len(self._unsent) + self._queued_bytes + len(data) > MAX_UNSENT:
             self.dropped += 1
             self.last_error = 'the recorder does not read: messages dropped'
+            # the kernel may take some again: keep trying, at the flush period
+            if now - self._last_flush_ns >= self._flush_ns:
+                self.flush()
             return
         if not self._queued:
             self._first_ns = now
-        self._chunks.append(_FRAME.pack(index, now, len(data)))
-        self._chunks.append(data)
+        # one chunk per frame (header and bytes): a close from another thread between two
+        # appends cannot leave a frame without its header
+        self._chunks.append(_FRAME.pack(index, now, len(data)) + data)
         self._queued += 1
         self._queued_bytes += _FRAME.size + len(data)
         if now - self._first_ns >= self._flush_ns:
@@ -175,33 +196,38 @@ class LoopTap:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._connect():
+        self._last_flush_ns = self._clock_ns()
+        if self._closed or not self._connect():
             if self._queued:
                 self.dropped += self._queued
                 self._clear()
             return
         sock = self._sock
         assert sock is not None
-        data = self._unsent + b''.join(self._chunks) if self._chunks else self._unsent
+        # appended and cut in place: no copy of a backlog per send
+        unsent = self._unsent
+        if self._chunks:
+            unsent += b''.join(self._chunks)
         self.taken += self._queued
         self._clear()
-        if not data:
+        if not unsent:
             return
         try:
-            sent = sock.send(data)
+            sent = sock.send(unsent)
         except BlockingIOError:
             sent = 0
         except OSError as exc:      # the recorder went away: what it did not take is lost
             self.last_error = f'the recorder at {self.path} is gone: {exc.strerror or exc}'
             self._close()
             return
-        self._unsent = data[sent:]
+        del unsent[:sent]
 
     def close(self) -> None:
         """Send what is queued (as much as the kernel takes now) and disconnect."""
         with self._lock:
             self._flush()
             self._close()
+            self._closed = True
 
     def _clear(self) -> None:
         self._chunks = []
@@ -212,7 +238,7 @@ class LoopTap:
         if self._sock is not None:
             self._sock.close()
             self._sock = None
-        self._unsent = b''
+        self._unsent = bytearray()
         self._next_attempt = 0.0
 
 
@@ -250,6 +276,7 @@ class TappedPublisher:
 
 @dataclass
 class _Peer:
+    since: float
     buffer: bytearray = field(default_factory=bytearray)
     name: str = ''
     topics: tuple[int, ...] = ()
@@ -271,8 +298,11 @@ class TapReceiver:
     def __init__(self, path: str, on_frame: OnFrame) -> None:
         self.path = path
         self._on_frame = on_frame
-        if os.path.exists(path) and not os.path.isdir(path):
-            os.unlink(path)
+        try:
+            if stat.S_ISSOCK(os.lstat(path).st_mode):     # a stale socket of a run before
+                os.unlink(path)
+        except FileNotFoundError:
+            pass
         self._server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._server.bind(path)
         self._server.listen(64)
@@ -280,8 +310,11 @@ class TapReceiver:
         self._selector = selectors.DefaultSelector()
         self._selector.register(self._server, selectors.EVENT_READ, None)
         self._peers: dict[socket.socket, _Peer] = {}
-        #: taps disconnected for breaking the stream's format
+        self._listen_again_at: float | None = None
+        #: taps disconnected for breaking the stream's format (or no hello in time)
         self.malformed = 0
+        #: connections refused: MAX_PEERS were connected
+        self.refused = 0
         #: frames handed on
         self.frames = 0
 
@@ -301,21 +334,32 @@ class TapReceiver:
     def poll(self, timeout: float | None) -> int:
         """Wait at most ``timeout`` s for data, then read what is there; frames handed on."""
         handed = 0
+        now = time.monotonic()
+        if self._listen_again_at is not None and now >= self._listen_again_at:
+            self._listen_again_at = None
+            self._selector.register(self._server, selectors.EVENT_READ, None)
         for key, _events in self._selector.select(timeout):
             if key.fileobj is self._server:
                 self._accept()
             else:
                 handed += self._read(key.fileobj)  # type: ignore[arg-type]
+        silent = [conn for conn, peer in self._peers.items()
+                  if not peer.greeted and now - peer.since > HELLO_TIMEOUT_S]
+        for conn in silent:
+            self.malformed += 1
+            self._drop(conn)
         return handed
 
     def drain(self) -> int:
-        """Read until nothing more waits (at close); frames handed on."""
+        """Read what waits until nothing more does, at most DRAIN_ROUNDS times (at
+        close); frames handed on."""
         total = 0
-        while True:
+        for _ in range(DRAIN_ROUNDS):
             handed = self.poll(0)
             total += handed
             if not handed:
-                return total
+                break
+        return total
 
     def _accept(self) -> None:
         while True:
@@ -323,10 +367,16 @@ class TapReceiver:
                 conn, _ = self._server.accept()
             except (BlockingIOError, InterruptedError):
                 return
-            except OSError:
+            except OSError:     # out of file descriptors: the listener would stay readable
+                self._selector.unregister(self._server)
+                self._listen_again_at = time.monotonic() + ACCEPT_PAUSE_S
                 return
+            if len(self._peers) >= MAX_PEERS:
+                conn.close()
+                self.refused += 1
+                continue
             conn.setblocking(False)
-            self._peers[conn] = _Peer()
+            self._peers[conn] = _Peer(time.monotonic())
             self._selector.register(conn, selectors.EVENT_READ, None)
 
     def _read(self, conn: socket.socket) -> int:
@@ -364,7 +414,7 @@ class TapReceiver:
             if any(i >= len(LOOP_TOPICS) for i in topics):
                 raise TapError('a topic index out of range')
             peer.name = bytes(buf[_HELLO.size:_HELLO.size + name_len]).decode(errors='replace')
-            peer.topics = topics
+            peer.topics = tuple(dict.fromkeys(topics))
             peer.greeted = True
             at = end
         handed = 0
@@ -393,7 +443,8 @@ class TapReceiver:
         """Close every connection and the socket, and remove its file."""
         for conn in list(self._peers):
             self._drop(conn)
-        self._selector.unregister(self._server)
+        if self._listen_again_at is None:
+            self._selector.unregister(self._server)
         self._server.close()
         self._selector.close()
         try:

@@ -21,6 +21,7 @@ from furuta_core.contract import JOINTS, LOOP_TOPICS
 from furuta_ros import tap as tap_module
 from furuta_ros.diagnostics import MATCHED_PUBLISHERS
 from furuta_ros.joint_state import JointStateWriter
+from furuta_ros.qos import CONTROL_QOS
 from furuta_ros.tap import MAX_UNSENT, LoopTap, TapError, TapReceiver
 
 from .conftest import Harness
@@ -137,9 +138,65 @@ def test_a_recorder_that_stops_reading_never_blocks_the_tap(sock_path: str) -> N
         # each publish returned (nothing waited for the recorder): a bound far above the
         # cost of n appends, so only a blocking send fails it
         assert elapsed < 60.0
+        # the recorder reads again: the backlog goes out, and so do new messages
+        dropped = tap.dropped
+        for _ in range(200):
+            receiver.poll(0.01)
+            tapped.publish(data)
+        assert tap.dropped - dropped < 200
+        assert receiver.frames > 0
         tap.close()
     finally:
         receiver.close()
+
+
+def test_a_closed_tap_drops_and_counts_and_never_reconnects(sock_path: str) -> None:
+    got: list[bytes] = []
+    receiver = TapReceiver(sock_path, lambda _i, _ns, data: got.append(data))
+    try:
+        tap = LoopTap(sock_path, '/simulator', flush_ns=0)
+        tapped = tap.publisher(_Publisher(), 'joint_states')
+        tapped.publish(_message(1))
+        tap.close()
+        tapped.publish(_message(2))     # a publish racing the shutdown
+        assert tap.dropped == 1 and not tap.connected
+        assert _poll_until(receiver, lambda: receiver.tapped() == {} and got == [_message(1)])
+    finally:
+        receiver.close()
+
+
+def test_idle_and_surplus_connections_are_dropped_and_counted(
+        sock_path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(tap_module, 'HELLO_TIMEOUT_S', 0.2)
+    monkeypatch.setattr(tap_module, 'MAX_PEERS', 3)
+    receiver = TapReceiver(sock_path, lambda *_: None)
+    idle = []
+    try:
+        for _ in range(5):
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.connect(sock_path)
+            idle.append(s)
+        assert _poll_until(receiver, lambda: receiver.refused == 2)
+        # they never said hello: gone, and a tap gets in
+        assert _poll_until(receiver, lambda: receiver.malformed == 3)
+        tap = LoopTap(sock_path, '/controller', flush_ns=0)
+        tap.publisher(_Publisher(), 'linear_control')
+        assert tap.connect()
+        assert _poll_until(receiver, lambda: receiver.peers() == ['/controller'])
+        tap.close()
+    finally:
+        for s in idle:
+            s.close()
+        receiver.close()
+
+
+def test_a_stale_socket_file_is_replaced_and_anything_else_is_left(sock_path: str) -> None:
+    TapReceiver(sock_path, lambda *_: None)._server.close()    # left behind: a killed run
+    TapReceiver(sock_path, lambda *_: None).close()
+    Path(sock_path).write_text('not a socket')
+    with pytest.raises(OSError):
+        TapReceiver(sock_path, lambda *_: None)
+    assert Path(sock_path).read_text() == 'not a socket'
 
 
 @pytest.mark.parametrize('garbage', [
@@ -190,8 +247,13 @@ def test_the_recorder_writes_what_the_taps_send_and_reports_them_matched(
     assert recorder._matched_publishers()[key] == 0
     tap = LoopTap(sock_path, '/theta_filter', flush_ns=0)
     tapped = tap.publisher(_Publisher(), 'state')
-    assert harness.spin_until(lambda: tap.connect()
-                              and recorder._matched_publishers()[key] == 1)
+    assert harness.spin_until(lambda: tap.connect() and recorder._tap.peers() != [])
+    # reported once the graph shows the publisher as well, whose QoS the bag stores
+    harness.spin_for(0.3)
+    assert recorder._matched_publishers()[key] == 0
+    harness.node.create_publisher(JointState, 'state', CONTROL_QOS)
+    assert harness.spin_until(lambda: recorder._matched_publishers()[key] == 1)
+    assert recorder.recorded_qos('/state')[0].reliability.name == 'BEST_EFFORT'
     for k in range(20):
         tapped.publish(_message(k))
     tally = recorder.tallies['/state']

@@ -120,7 +120,7 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     """The human-readable report."""
     rows = doc['configurations']
     lines = [f'furuta bench: {doc["duration_s"]:g} s realtime per configuration, '
-             f'compensator {doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
+             f'compensator {doc["compensator"]}, recorder {_recording(doc)}, '
              f'floor {doc["floor"]} ({doc["floor_seconds"]:g} s), {doc["cpus"]} CPUs, '
              f'{"realtime preset" if doc.get("realtime") else "default scheduling"}'
              + (f', --set {" ".join(doc["sets"])}' if doc['sets'] else ''), '',
@@ -214,7 +214,7 @@ def markdown_lines(doc: Mapping[str, Any]) -> list[str]:
     lines = [f'`{doc["command"]}` on {m["cpus"]} x {m["cpu_model"]}, Linux {m["kernel"]}, '
              f'Python {m["python"]}, load {load}, {doc["date"]}; '
              f'{doc["duration_s"]:g} s realtime per configuration, compensator '
-             f'{doc["compensator"]}, recorder {"on" if doc["record"] else "off"}, '
+             f'{doc["compensator"]}, recorder {_recording(doc)}, '
              f'{"realtime preset" if doc.get("realtime") else "default scheduling"}.', '',
              '| configuration | latency p50 / p99 us | misses | CPU us per sample '
              '| bare chain p50 / p99 us | chain misses | chain CPU us per sample '
@@ -236,3 +236,11 @@ def markdown_lines(doc: Mapping[str, Any]) -> list[str]:
             lines.append(f'| {r["deploy"]}, {r["executor"]} | {_f(r["speed"], ".2f")} '
                          f'| {_f(r["cpu_us_per_sample"])} |')
     return lines
+
+
+def _recording(doc: Mapping[str, Any]) -> str:
+    """'off', or how the recorder took the loop topics ('on, by tap')."""
+    if not doc['record']:
+        return 'off'
+    via = doc.get('record_via')
+    return f'on, by {via}' if via else 'on'

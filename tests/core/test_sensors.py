@@ -131,7 +131,11 @@ def test_pot_every_code_round_trips(offset: float, gain: float) -> None:
         assert pot.to_raw(pot.to_si(code)) == code
 
 
-@given(st.floats(-0.7, 0.7, allow_nan=False), st.floats(-0.02, 0.02), st.floats(0.9, 1.1))
+# theta within +-0.68 rad: the mounted angle theta / gain + offset then stays inside the
+# pot's +-pi/4 for every gain and offset drawn (0.68 / 0.9 + 0.02 < 0.7854); beyond it the
+# ADC saturates (test_pot_saturation_flagged_at_the_range_ends). Hypothesis found theta
+# -0.695, gain 0.902, offset -0.016: -0.786 rad mounted, a saturated code
+@given(st.floats(-0.68, 0.68, allow_nan=False), st.floats(-0.02, 0.02), st.floats(0.9, 1.1))
 def test_pot_calibration_is_the_inverse_of_the_mounting(theta: float, offset: float,
                                                         gain: float) -> None:
     cal = Potentiometer(offset=offset, gain=gain)

@@ -144,22 +144,14 @@ class TapSinkNode(Node):
         super().__init__('chain_sink')
         self.received = 0
         self._receiver = TapReceiver(path, self._count)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read, daemon=True, name='chain-taps')
-        self._thread.start()
-
-    def _read(self) -> None:
-        while not self._stop.is_set():
-            self._receiver.poll(0.1)
+        self._receiver.start_thread('chain-taps')
 
     def _count(self, _index: int, _ns: int, _data: bytes) -> None:
         self.received += 1
 
     def destroy_node(self) -> None:
         """Stop reading and close the socket."""
-        self._stop.set()
-        self._thread.join(1.0)
-        if not self._thread.is_alive():
+        if self._receiver.stop_thread(1.0):
             self._receiver.close()
         super().destroy_node()  # type: ignore[no-untyped-call]
 
@@ -356,15 +348,18 @@ def chain_processes(deploy: str, record: bool = True, driver: str = 'sim',
     its own; or composed the loop in one (with ``driver='hw'`` the source in a second),
     the sink in it on a thread of its own, or (``tapped``) in one of its own. No sink
     without ``record``."""
-    if deploy == 'processes' or (tapped and record):
-        groups = ([[part] for part in ('source', *PARTS)] if deploy == 'processes'
-                  else [['source'], list(PARTS)] if driver == 'hw'
-                  else [['source', *PARTS]])
-        return [['sink'], *groups] if record else groups
-    sink = ['sink'] if record else []
-    if driver == 'hw':
-        return [['source'], [*sink, *PARTS]]
-    return [[*sink, 'source', *PARTS]]
+    if deploy == 'processes':
+        groups = [[part] for part in ('source', *PARTS)]
+    elif driver == 'hw':
+        groups = [['source'], list(PARTS)]
+    else:
+        groups = [['source', *PARTS]]
+    if not record:
+        return groups
+    if deploy == 'processes' or tapped:
+        return [['sink'], *groups]
+    # composed, subscribing: on a thread of the relays' process (built first in it)
+    return [*groups[:-1], ['sink', *groups[-1]]]
 
 
 def run_chain(deploy: str, executor: str, duration: float, realtime: bool = False,

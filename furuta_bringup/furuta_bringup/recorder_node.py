@@ -268,14 +268,12 @@ class RecorderNode(Node):
         #: read on a thread of this process's own, not from subscriptions
         self._tap: TapReceiver | None = None
         self._tap_handlers: list[OnMessage] = []
-        self._tap_thread: threading.Thread | None = None
-        self._tap_stop = threading.Event()
         for topic in LOOP_TOPICS:
-            qos = RELIABLE_LOOP_QOS if self.reliable else RECORDING_QOS
             if tap_path:
                 self._tap_handlers.append(self._guard(self._handler(topic, JointState, period)))
             else:
-                self._record(topic, JointState, qos, period)
+                self._record(topic, JointState,
+                             RELIABLE_LOOP_QOS if self.reliable else RECORDING_QOS, period)
         if tap_path:
             try:
                 self._tap = TapReceiver(tap_path, self._on_tap_frame)
@@ -301,21 +299,14 @@ class RecorderNode(Node):
 
     def _start_tap_thread(self) -> None:
         self._tap_start.cancel()
-        if self._tap_thread is None and not self._tap_stop.is_set():
-            self._tap_thread = threading.Thread(target=self._read_taps, daemon=True,
-                                                name='recorder-taps')
-            self._tap_thread.start()
-
-    def _read_taps(self) -> None:
         tap = self._tap
-        assert tap is not None
-        while not self._tap_stop.is_set():
-            try:
-                tap.poll(TAP_POLL_S)
-            except Exception as exc:  # noqa: BLE001 - a defect: say it, keep recording
-                throttled_logger(self).error(f'reading the loop taps failed: {exc!r}',
-                                             throttle_duration_sec=5.0)
-                time.sleep(TAP_POLL_S)
+        if tap is not None:
+            tap.start_thread('recorder-taps', TAP_POLL_S, self._tap_failed)
+
+    def _tap_failed(self, exc: Exception) -> None:
+        # a defect (the handlers are guarded): say it, keep recording
+        throttled_logger(self).error(f'reading the loop taps failed: {exc!r}',
+                                     throttle_duration_sec=5.0)
 
     def _on_tap_frame(self, index: int, published_ns: int, data: bytes) -> None:
         self._tap_handlers[index](data, published_ns)
@@ -323,14 +314,9 @@ class RecorderNode(Node):
     def _stop_taps(self) -> None:
         """Stop reading the taps (at most CLOSE_WAIT_S for the read under way), then take
         what they sent before."""
-        self._tap_stop.set()
-        thread, tap = self._tap_thread, self._tap
-        if tap is None:
+        tap = self._tap
+        if tap is None or not tap.stop_thread(CLOSE_WAIT_S):
             return
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(CLOSE_WAIT_S)
-            if thread.is_alive():
-                return
         self._tap = None
         try:
             tap.drain()
@@ -560,7 +546,7 @@ class RecorderNode(Node):
         if tap is not None:
             # a tap is connected: what its node publishes reaches the bag. Reported once
             # this node's graph shows the publisher too, whose QoS the bag stores
-            ready = self._tap_thread is not None
+            ready = tap.reading
             tapped = tap.tapped()
             counts = {}
             for i, topic in enumerate(LOOP_TOPICS):

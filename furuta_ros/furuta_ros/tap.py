@@ -311,6 +311,8 @@ class TapReceiver:
         self._selector.register(self._server, selectors.EVENT_READ, None)
         self._peers: dict[socket.socket, _Peer] = {}
         self._listen_again_at: float | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
         #: taps disconnected for breaking the stream's format (or no hello in time)
         self.malformed = 0
         #: connections refused: MAX_PEERS were connected
@@ -349,6 +351,41 @@ class TapReceiver:
             self.malformed += 1
             self._drop(conn)
         return handed
+
+    @property
+    def reading(self) -> bool:
+        """Whether :meth:`start_thread` started the reading thread."""
+        return self._thread is not None
+
+    def start_thread(self, name: str, poll_s: float = 0.1,
+                     on_error: Callable[[Exception], None] | None = None) -> None:
+        """Read on a thread of its own (``name``), ``poll`` every ``poll_s`` at most, until
+        :meth:`stop_thread`. An exception of ``on_frame`` goes to ``on_error`` (the thread
+        reads on after ``poll_s``); without one it ends the thread."""
+        if self._thread is not None or self._stop.is_set():
+            return
+
+        def read() -> None:
+            while not self._stop.is_set():
+                try:
+                    self.poll(poll_s)
+                except Exception as exc:
+                    if on_error is None:
+                        raise
+                    on_error(exc)
+                    self._stop.wait(poll_s)
+        self._thread = threading.Thread(target=read, daemon=True, name=name)
+        self._thread.start()
+
+    def stop_thread(self, timeout: float) -> bool:
+        """Stop the reading thread after its read under way (at most ``timeout`` s);
+        whether it has stopped (True without one). Reading is then the caller's."""
+        self._stop.set()
+        thread = self._thread
+        if thread is None or thread is threading.current_thread():
+            return True
+        thread.join(timeout)
+        return not thread.is_alive()
 
     def drain(self) -> int:
         """Read what waits until nothing more does, at most DRAIN_ROUNDS times (at

@@ -300,3 +300,29 @@ def test_a_loop_node_with_record_tap_taps_its_loop_publishers(
         assert {i for i, _d in got} == {LOOP_TOPICS.index('state')}
     finally:
         receiver.close()
+
+
+def test_the_receiver_reads_on_its_own_thread_until_stopped(sock_path: str) -> None:
+    got: list[bytes] = []
+    receiver = TapReceiver(sock_path, lambda _i, _ns, data: got.append(data))
+    try:
+        receiver.start_thread('test-taps', poll_s=0.02)
+        assert receiver.reading
+        tap = LoopTap(sock_path, '/simulator', flush_ns=0)
+        tapped = tap.publisher(_Publisher(), 'joint_states')
+        assert tap.connect()
+        tapped.publish(_message(3))
+        deadline = time.monotonic() + 5.0
+        while got != [_message(3)] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert got == [_message(3)]
+        assert receiver.stop_thread(2.0)
+        # stopped: what comes now waits for the caller's drain, and no thread starts again
+        tapped.publish(_message(4))
+        tap.close()
+        time.sleep(0.1)
+        assert got == [_message(3)]
+        receiver.start_thread('test-taps-again')
+        assert receiver.drain() == 1 and got == [_message(3), _message(4)]
+    finally:
+        receiver.close()

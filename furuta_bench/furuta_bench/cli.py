@@ -179,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
            'floor_seconds': floor_seconds(args), 'cpus': os.cpu_count(),
            'sets': list(args.set or []),
            'configurations': rows, 'lockstep': lockstep,
-           'budgets': check_budgets(rows, lockstep), 'viewer_ratios': viewer_ratios(rows),
+           'budgets': check_budgets(rows, lockstep, args.realtime),
+           'viewer_ratios': viewer_ratios(rows),
            'machine': started, 'machine_end': machine(),
            'date': time.strftime('%Y-%m-%d %H:%M %Z'),
            'command': ' '.join(['furuta', *sys.argv[1:]]) if sys.argv[1:2] == ['bench']

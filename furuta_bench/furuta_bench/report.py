@@ -23,18 +23,47 @@ BUDGETS = (
     ('processes', None, 'cpu_ratio_to_chain', 1.5,
      'one process per node: CPU per sample, x the bare chain'),
 )
-LOCKSTEP_BUDGET = 3.0                # x real time, whole graph with recording
+#: with ``--realtime`` (the preset), issue 12's targets: (deploy, key, limit, what); the
+#: ratio keys are the graph's figure over its bare chain's in the same run
+REALTIME_BUDGETS = (
+    ('composed', 'miss_fraction', 0.01, 'composed, --realtime: misses'),
+    ('composed', 'latency_p99_to_chain', 2.0,
+     "composed, --realtime: latency p99, x the bare chain's"),
+    ('processes', 'miss_fraction', 0.05, 'one process per node, --realtime: misses'),
+)
+#: x real time, whole graph with recording, per deployment: every sample crosses five
+#: processes in turn when each node has its own, so that deployment's target is real time
+LOCKSTEP_BUDGETS = {'composed': 3.0, 'processes': 1.0}
+#: keys that are ratios (printed with two decimals)
+RATIO_KEYS = ('speed', 'cpu_ratio_to_chain', 'latency_p99_to_chain')
 
 
-def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[str, Any]]
-                  ) -> list[dict[str, Any]]:
-    """Each budget with its measured value and whether it is met (None: not measured)."""
+def _row(rows: Sequence[Mapping[str, Any]], deploy: str, executor: str
+         ) -> Mapping[str, Any] | None:
+    return next((r for r in rows if r['deploy'] == deploy and r['executor'] == executor
+                 and not r.get('viewer')), None)
+
+
+def _value(row: Mapping[str, Any] | None, key: str) -> float:
+    if row is None:
+        return math.nan
+    if key == 'latency_p99_to_chain':
+        chain = float((row.get('chain') or {}).get('latency_p99_us') or math.nan)
+        return float(row['latency_p99_us']) / chain if chain > 0 else math.nan
+    return float(row.get(key, math.nan))
+
+
+def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[str, Any]],
+                  realtime: bool = False) -> list[dict[str, Any]]:
+    """Each budget with its measured value and whether it is met (None: not measured).
+
+    ``realtime``: the runs had the ``--realtime`` preset, so its targets are checked too.
+    """
     out: list[dict[str, Any]] = []
     for deploy, executor, key, limit, what in BUDGETS:
         ex = executor or DEFAULT_EXECUTOR
-        row = next((r for r in rows if r['deploy'] == deploy and r['executor'] == ex
-                    and not r.get('viewer')), None)
-        value = math.nan if row is None else float(row.get(key, math.nan))
+        row = _row(rows, deploy, ex)
+        value = _value(row, key)
         if key == 'cpu_total_percent' and row is not None and not row['record']:
             value = math.nan            # the budget is for the graph *with* the recorder
         note = ''
@@ -47,17 +76,29 @@ def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[
         out.append({'budget': what, 'deploy': deploy, 'executor': ex, 'key': key,
                     'limit': limit, 'value': value, 'note': note,
                     'met': None if not math.isfinite(value) else value <= limit})
+    for deploy, key, limit, what in REALTIME_BUDGETS if realtime else ():
+        row = _row(rows, deploy, DEFAULT_EXECUTOR)
+        value = _value(row, key)
+        note = ''
+        if row is not None and key == 'miss_fraction':
+            chain = (row.get('chain') or {}).get('miss_fraction')
+            if chain is not None:
+                note = f'its bare chain missed {100 * chain:.1f} %'
+        out.append({'budget': what, 'deploy': deploy, 'executor': DEFAULT_EXECUTOR,
+                    'key': key, 'limit': limit, 'value': value, 'note': note,
+                    'met': None if not math.isfinite(value) else value <= limit})
     for row in lockstep:
         value = float(row['speed'])
-        need = 1e6 / (LOCKSTEP_BUDGET * 1000.0)
+        limit = LOCKSTEP_BUDGETS.get(row['deploy'], max(LOCKSTEP_BUDGETS.values()))
+        need = 1e6 / (limit * 1000.0)
         note = (f'{row["cpu_us_per_sample"]:.0f} us of CPU per sample at '
-                f'{row["cpu_total_percent"]:.0f} % of a core (3x needs <= {need:.0f} us and a '
-                'whole core)') if math.isfinite(row['cpu_us_per_sample']) else ''
+                f'{row["cpu_total_percent"]:.0f} % of a core ({limit:g}x needs <= {need:.0f} '
+                'us and a whole core)') if math.isfinite(row['cpu_us_per_sample']) else ''
         out.append({'budget': f'lockstep, {row["deploy"]}, with recording: x real time',
                     'deploy': row['deploy'], 'executor': row['executor'], 'key': 'speed',
-                    'limit': LOCKSTEP_BUDGET, 'value': value, 'note': note,
+                    'limit': limit, 'value': value, 'note': note,
                     'met': None if not math.isfinite(value) or not row['record']
-                    else value >= LOCKSTEP_BUDGET})
+                    else value >= limit})
     return out
 
 
@@ -182,7 +223,7 @@ def report_lines(doc: Mapping[str, Any]) -> list[str]:
     for b in doc['budgets']:
         state = {True: 'MET', False: 'MISSED', None: 'not measured'}[b['met']]
         fmt = ('.2%' if b['key'] == 'miss_fraction'
-               else '.2f' if b['key'] in ('speed', 'cpu_ratio_to_chain') else '.0f')
+               else '.2f' if b['key'] in RATIO_KEYS else '.0f')
         op = '>=' if b['key'] == 'speed' else '<='
         lines.append(f'budget {b["budget"]}: {_f(b["value"], fmt)} {op} '
                      f'{format(b["limit"], fmt)}: {state}'

@@ -248,8 +248,12 @@ class RecorderNode(Node):
         self._realtime = RealtimeSettings.from_params(values)
         #: reader_thread: what of realtime.* its thread got (set when the thread starts)
         self._thread_realtime = RealtimeReport()
-        self._batch = BatchReader(self, RECORDING_BATCH_S, self._guard,
-                                  own_thread=self._own_thread,
+        tap_path = get_str(values, 'tap_path')
+        # tapped, the readers hold only /diagnostics (a few messages a second) and /clock
+        # (none in realtime): draining them every 10 ms was 100 wake-ups a second of this
+        # process for nothing (measured: docs/performance.md)
+        self._batch = BatchReader(self, TAP_POLL_S if tap_path else RECORDING_BATCH_S,
+                                  self._guard, own_thread=self._own_thread,
                                   thread_setup=self._set_up_reader_thread)
         # the launcher died: the process leaves at once, the bag closed first
         on_launcher_death(self.close)
@@ -263,7 +267,6 @@ class RecorderNode(Node):
         self._connections: dict[str, Connection] = {}
         period = period_ns(get_float(values, 'period'))
         self.reliable = get_bool(values, 'reliable_recording')
-        tap_path = get_str(values, 'tap_path')
         #: with tap_path: the loop topics come from the loop nodes' taps (furuta_ros.tap),
         #: read on a thread of this process's own, not from subscriptions
         self._tap: TapReceiver | None = None

@@ -85,6 +85,38 @@ def test_budgets_say_met_missed_or_not_measured() -> None:
     assert '400 us' in budgets['composed', 'speed']['note']
 
 
+def test_realtime_budgets_are_the_preset_targets_and_lockstep_is_per_deployment() -> None:
+    floor = {'floor_p99_us': 300.0, 'floor_overrun_fraction': 0.0}
+    row = summarise('composed', 'events', True, fake_result(), floor, 1.0)
+    row['chain'] = {'latency_p99_us': 400.0, 'miss_fraction': 0.001}
+    lockstep = [{'deploy': deploy, 'executor': 'events', 'record': True, 'speed': 1.2,
+                 'cpu_us_per_sample': 800.0, 'cpu_total_percent': 100.0}
+                for deploy in ('composed', 'processes')]
+    plain = {(b['deploy'], b['key']) for b in check_budgets([row], lockstep)}
+    assert ('composed', 'latency_p99_to_chain') not in plain
+    budgets = {(b['deploy'], b['key']): b
+               for b in check_budgets([row], lockstep, realtime=True)
+               if '--realtime' not in b['budget']}
+    assert budgets['composed', 'miss_fraction']['limit'] == 0.001     # the README's budget
+    budgets = {(b['deploy'], b['key']): b
+               for b in check_budgets([row], lockstep, realtime=True)}
+    p99 = budgets['composed', 'latency_p99_to_chain']
+    assert math.isclose(p99['value'], 900.0 / 400.0) and p99['met'] is False
+    row['chain']['latency_p99_us'] = 450.0
+    budgets = {(b['deploy'], b['key']): b
+               for b in check_budgets([row], lockstep, realtime=True)}
+    assert budgets['composed', 'latency_p99_to_chain']['met'] is True
+    realtime_misses = [b for b in check_budgets([row], lockstep, realtime=True)
+                       if b['key'] == 'miss_fraction' and '--realtime' in b['budget']]
+    composed = next(b for b in realtime_misses if b['deploy'] == 'composed')
+    assert composed['limit'] == 0.01 and composed['met'] is True      # 25 misses in 10000
+    assert '0.1 %' in composed['note']
+    processes = next(b for b in realtime_misses if b['deploy'] == 'processes')
+    assert processes['limit'] == 0.05 and processes['met'] is None    # not run
+    assert budgets['composed', 'speed']['met'] is False
+    assert budgets['processes', 'speed']['met'] is True               # >= 1x real time
+
+
 def test_memory_slope_and_lockstep_log(tmp_path: Path) -> None:
     assert math.isclose(_slope([(0.0, 1.0), (10.0, 2.0), (20.0, 3.0)]), 0.1)
     assert _slope([(0.0, 5.0)]) == 0.0

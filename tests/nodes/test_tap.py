@@ -10,13 +10,15 @@ import socket
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rosbags.highlevel import AnyReader
 from sensor_msgs.msg import JointState
 
-from furuta_bringup.recorder_node import RecorderNode
+from furuta_bringup.recorder_node import TAP_POLL_S, RecorderNode
 from furuta_core.contract import JOINTS, LOOP_TOPICS
 from furuta_ros import tap as tap_module
 from furuta_ros.diagnostics import MATCHED_PUBLISHERS
@@ -272,6 +274,36 @@ def test_the_recorder_writes_what_the_taps_send_and_reports_them_matched(
         stored = [raw for _c, _t, raw in reader.messages(connections=state)]
     assert stored[:20] == [_message(k) for k in range(20)]
     assert len(stored) == 22
+
+
+def test_a_tapped_recorder_drains_its_few_dds_readers_every_tap_poll_period(
+        harness: Harness, tmp_path: Path, sock_path: str) -> None:
+    # tapped, only /diagnostics and /clock are subscribed: a 10 ms drain would wake the
+    # recorder's process 100 times a second for a few messages
+    tapped: RecorderNode = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'tapped')),
+        Parameter('tap_path', value=sock_path)])
+    subscribing: RecorderNode = harness.add(RecorderNode, parameter_overrides=[
+        Parameter('bag_path', value=str(tmp_path / 'subscribing'))])
+    drains = {'tapped': 0, 'subscribing': 0}
+    for name, node in (('tapped', tapped), ('subscribing', subscribing)):
+        def counted(most: int = 0, _name: str = name, _drain: Any = node._batch.drain) -> int:
+            drains[_name] += 1
+            return _drain(most)
+        node._batch.drain = counted  # type: ignore[method-assign]
+    diagnostics = harness.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+    assert harness.spin_until(lambda: diagnostics.get_subscription_count() == 2)
+    diagnostics.publish(DiagnosticArray())
+    start = time.monotonic()
+    drains.update(tapped=0, subscribing=0)
+    harness.spin_for(1.0)
+    elapsed = time.monotonic() - start
+    # load can only make the drains fewer: at most one per TAP_POLL_S, the message taken
+    assert 0 < drains['tapped'] <= elapsed / TAP_POLL_S + 1
+    assert drains['subscribing'] > 2 * (elapsed / TAP_POLL_S + 1)
+    assert tapped.tallies['/diagnostics'].count >= 1     # (the recorders' own as well)
+    tapped.close()
+    subscribing.close()
 
 
 def test_a_loop_node_with_record_tap_taps_its_loop_publishers(

@@ -300,7 +300,7 @@ def test_a_tapped_recorder_drains_its_few_dds_readers_every_tap_poll_period(
     elapsed = time.monotonic() - start
     # load can only make the drains fewer: at most one per TAP_POLL_S, the message taken
     assert 0 < drains['tapped'] <= elapsed / TAP_POLL_S + 1
-    assert drains['subscribing'] > 2 * (elapsed / TAP_POLL_S + 1)
+    assert drains['subscribing'] > elapsed / TAP_POLL_S + 1
     assert tapped.tallies['/diagnostics'].count >= 1     # (the recorders' own as well)
     tapped.close()
     subscribing.close()

@@ -5,6 +5,8 @@ costs one buffered write per message and no (de)serialisation. The sample stamp 
 straight from the CDR header to count gaps per loop topic. The loop topics and /clock are
 read in batches (:mod:`furuta_ros.batch_reader`, every 10 ms), not with an
 executor callback per message, and each message is stored with the time DDS received it.
+With ``tap_path`` the loop topics come from the loop nodes' taps (:mod:`furuta_ros.tap`)
+instead, and what is still subscribed to (/diagnostics, /clock) is drained every 0.1 s.
 
 Loss on a crash: rosbags writes an MCAP bag in chunks of 1 MiB, so SIGKILL or power loss
 loses at most the chunk being filled (about 1.5 s of the loop's data at 1 kHz) plus the

@@ -4,9 +4,11 @@ time with a lockstep /clock, wall time without).
 
 from __future__ import annotations
 
+import time
 import weakref
 from collections.abc import Callable
 
+from rclpy.clock import ClockChange, JumpThreshold, ROSClock, TimeJump
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -84,14 +86,39 @@ def follow_simulator_clock(node: Node) -> ClockFollower | None:
 def now_ns_reader(node: Node) -> Callable[[], int]:
     """``node``'s clock as a call that returns its time in ns (sim time once it is active).
 
-    The loop reads its clock several times a sample; rclpy's ``Clock.now`` builds a ``Time``
-    for each read, about 2.2 us against 0.9 us for the same read of the clock handle on
-    this machine class. The node keeps its clock object when use_sim_time changes (rclpy's
-    TimeSource switches that clock's ROS time override), so one reader serves the node's life.
+    The loop reads its clock several times a sample. rclpy's ``Clock.now`` builds a ``Time``
+    for each read (about 2.2 us on this machine class); a read of the clock handle is 0.9-1.7
+    us. While ROS time is not active, a ROS clock reads the system clock (rcl: CLOCK_REALTIME,
+    what ``time.time_ns`` reads, 0.05 us), so the reader does that, and reads the handle while
+    sim time is on: a jump callback on the clock's change (rclpy's TimeSource switches the
+    node's clock object when use_sim_time changes) tells which. One reader serves the node's
+    life.
     """
-    handle = node.get_clock().handle   # what Clock.now reads, without the Time around it
+    clock = node.get_clock()
+    handle = clock.handle   # what Clock.now reads, without the Time around it
 
-    def now_ns() -> int:
+    def by_handle() -> int:
         with handle:
             return handle.get_now().nanoseconds
+    if not isinstance(clock, ROSClock):
+        return by_handle
+    sim_time = [clock.ros_time_is_active]
+
+    def on_change(jump: TimeJump) -> None:
+        if jump.clock_change == ClockChange.ROS_TIME_ACTIVATED:
+            sim_time[0] = True
+        elif jump.clock_change == ClockChange.ROS_TIME_DEACTIVATED:
+            sim_time[0] = False
+    # kept by the reader: the callback lives as long as its handle
+    jump_handle = clock.create_jump_callback(
+        JumpThreshold(min_forward=None, min_backward=None, on_clock_change=True),
+        post_callback=on_change)
+    wall_ns = time.time_ns
+
+    def now_ns() -> int:
+        if sim_time[0]:
+            with handle:
+                return handle.get_now().nanoseconds
+        return wall_ns()
+    now_ns.jump_handle = jump_handle  # type: ignore[attr-defined]
     return now_ns

@@ -160,10 +160,12 @@ class SourceNode(Node):
     """The 1 kHz source: publishes sample k stamped t_k, times the command for t_k."""
 
     def __init__(self, duration_s: float, report: Callable[[str], None] = print,
-                 sink: bool = True, tap_path: str = '') -> None:
+                 sink: bool = True, tap_path: str = '', exit_when_done: bool = False) -> None:
         """``sink``: wait for the sink's subscriptions; ``tap_path``: hand the sink what it
-        publishes through a tap instead (the sink does not subscribe)."""
+        publishes through a tap instead (the sink does not subscribe); ``exit_when_done``:
+        shut the process's context down once the figures are reported."""
         super().__init__('chain_source')
+        self._exit_when_done = exit_when_done
         self._now_ns = now_ns_reader(self)
         self._report = report
         subscribed = sink and not tap_path
@@ -254,6 +256,8 @@ class SourceNode(Node):
             'samples': ticks, 'published': self.samples, 'misses': self.misses,
             'overruns': self.overruns, 'miss_fraction': self.misses / max(1, ticks),
             **self.latency.summary('latency')}))
+        if self._exit_when_done:
+            self.context.try_shutdown()
 
 
 #: part -> the graph node whose place it takes (for the realtime preset)
@@ -293,7 +297,7 @@ def make_nodes(options: argparse.Namespace) -> list[Node]:
         tap = options.tap or ''
         if part == 'source':
             nodes.append(SourceNode(options.duration, report, sink=not options.no_sink,
-                                    tap_path=tap))
+                                    tap_path=tap, exit_when_done=not options.linger))
         elif part == 'sink' and tap:
             nodes.append(TapSinkNode(tap))
         elif part == 'sink':
@@ -331,6 +335,10 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
                         'subscribing')
     parser.add_argument('--no-sink', action='store_true',
                         help='the source does not wait for a sink (the graph records nothing)')
+    parser.add_argument('--linger', action='store_true',
+                        help="the source's process stays up after its report until stopped "
+                        "(furuta bench reads the processes' CPU after the report); without "
+                        'it, that process exits')
 
 
 def main(args: Sequence[str] | None = None) -> int:
@@ -395,7 +403,8 @@ def run_chain(deploy: str, executor: str, duration: float, realtime: bool = Fals
         for group in groups:
             part = ','.join(group)
             cmd = [sys.executable, '-m', 'furuta_bench.relay_chain', '--part', part,
-                   '--duration', f'{duration:g}', '--executor', executor, '--deploy', deploy]
+                   '--duration', f'{duration:g}', '--executor', executor, '--deploy', deploy,
+                   '--linger']
             if realtime:
                 cmd.append('--realtime')
             if not record:

@@ -5,6 +5,10 @@ Counts and relations only (the figures themselves are the machine's, reported by
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -12,7 +16,7 @@ from rosbags.highlevel import AnyReader
 
 from furuta_bench.relay_chain import run_chain
 from furuta_bench.summary import CHAIN_KEYS
-from furuta_bringup.graph import GraphRun, RunOptions
+from furuta_bringup.graph import GraphRun, RunOptions, node_environment
 
 pytestmark = pytest.mark.graph
 
@@ -39,6 +43,20 @@ def test_the_chain_samples_for_its_duration_and_times_every_answered_sample(
     # thread of the loop's process, or by tap in one of its own; no recorder, no sink (the
     # source would wait forever)
     assert chain['processes'] == processes
+
+
+def test_the_chain_run_by_hand_exits_once_it_has_reported() -> None:
+    # furuta bench's runner passes --linger (it reads the processes' CPU after the report);
+    # by hand, the source's process ends with its figures, as `furuta run` does
+    done = subprocess.run(
+        [sys.executable, '-m', 'furuta_bench.relay_chain', '--part',
+         'source,filter,controller,compensator', '--no-sink', '--duration', '0.5'],
+        capture_output=True, text=True, timeout=60, env=node_environment(os.environ))
+    assert done.returncode == 0, done.stderr
+    figures = json.loads(next(line for line in done.stdout.splitlines()
+                              if line.startswith('{')))
+    assert figures['samples'] == 500
+    assert 'Traceback' not in done.stderr
 
 
 def test_a_realtime_composed_run_by_dds_records_on_a_thread_of_the_loops_process(

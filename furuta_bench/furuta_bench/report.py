@@ -23,13 +23,13 @@ BUDGETS = (
     ('processes', None, 'cpu_ratio_to_chain', 1.5,
      'one process per node: CPU per sample, x the bare chain'),
 )
-#: with ``--realtime`` (the preset), issue 12's targets: (deploy, key, limit, what); the
-#: ratio keys are the graph's figure over its bare chain's in the same run
+#: with ``--realtime`` (the preset), issue 12's targets, as BUDGETS; the ratio keys are the
+#: graph's figure over its bare chain's in the same run
 REALTIME_BUDGETS = (
-    ('composed', 'miss_fraction', 0.01, 'composed, --realtime: misses'),
-    ('composed', 'latency_p99_to_chain', 2.0,
+    ('composed', None, 'miss_fraction', 0.01, 'composed, --realtime: misses'),
+    ('composed', None, 'latency_p99_to_chain', 2.0,
      "composed, --realtime: latency p99, x the bare chain's"),
-    ('processes', 'miss_fraction', 0.05, 'one process per node, --realtime: misses'),
+    ('processes', None, 'miss_fraction', 0.05, 'one process per node, --realtime: misses'),
 )
 #: x real time, whole graph with recording, per deployment: every sample crosses five
 #: processes in turn when each node has its own, so that deployment's target is real time
@@ -53,6 +53,22 @@ def _value(row: Mapping[str, Any] | None, key: str) -> float:
     return float(row.get(key, math.nan))
 
 
+def _note(row: Mapping[str, Any], key: str, limit: float, against_chain: bool) -> str:
+    """What explains a budget's value: its bare chain's misses (``against_chain``, the
+    --realtime budgets), or the bare timer's own lateness where that alone breaks it."""
+    if against_chain:
+        chain = (row.get('chain') or {}).get('miss_fraction')
+        if key == 'miss_fraction' and chain is not None:
+            return f'its bare chain missed {100 * chain:.1f} %'
+        return ''
+    if key == 'latency_p99_us' and row['floor_p99_us'] > limit:
+        return f'the bare 1 kHz timer alone had p99 {row["floor_p99_us"]:.0f} us'
+    if key == 'miss_fraction' and row['floor_overrun_fraction'] > limit:
+        return (f'the bare 1 kHz timer alone slept through '
+                f'{100 * row["floor_overrun_fraction"]:.1f} % of its deadlines')
+    return ''
+
+
 def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[str, Any]],
                   realtime: bool = False) -> list[dict[str, Any]]:
     """Each budget with its measured value and whether it is met (None: not measured).
@@ -60,32 +76,16 @@ def check_budgets(rows: Sequence[Mapping[str, Any]], lockstep: Sequence[Mapping[
     ``realtime``: the runs had the ``--realtime`` preset, so its targets are checked too.
     """
     out: list[dict[str, Any]] = []
-    for deploy, executor, key, limit, what in BUDGETS:
+    for budget in BUDGETS + (REALTIME_BUDGETS if realtime else ()):
+        deploy, executor, key, limit, what = budget
         ex = executor or DEFAULT_EXECUTOR
         row = _row(rows, deploy, ex)
         value = _value(row, key)
         if key == 'cpu_total_percent' and row is not None and not row['record']:
             value = math.nan            # the budget is for the graph *with* the recorder
-        note = ''
-        if row is not None and key == 'latency_p99_us' and row['floor_p99_us'] > limit:
-            note = f'the bare 1 kHz timer alone had p99 {row["floor_p99_us"]:.0f} us'
-        elif (row is not None and key == 'miss_fraction'
-              and row['floor_overrun_fraction'] > limit):
-            note = (f'the bare 1 kHz timer alone slept through '
-                    f'{100 * row["floor_overrun_fraction"]:.1f} % of its deadlines')
+        note = '' if row is None else _note(row, key, limit, budget in REALTIME_BUDGETS)
         out.append({'budget': what, 'deploy': deploy, 'executor': ex, 'key': key,
                     'limit': limit, 'value': value, 'note': note,
-                    'met': None if not math.isfinite(value) else value <= limit})
-    for deploy, key, limit, what in REALTIME_BUDGETS if realtime else ():
-        row = _row(rows, deploy, DEFAULT_EXECUTOR)
-        value = _value(row, key)
-        note = ''
-        if row is not None and key == 'miss_fraction':
-            chain = (row.get('chain') or {}).get('miss_fraction')
-            if chain is not None:
-                note = f'its bare chain missed {100 * chain:.1f} %'
-        out.append({'budget': what, 'deploy': deploy, 'executor': DEFAULT_EXECUTOR,
-                    'key': key, 'limit': limit, 'value': value, 'note': note,
                     'met': None if not math.isfinite(value) else value <= limit})
     for row in lockstep:
         value = float(row['speed'])

@@ -116,9 +116,6 @@ def now_ns_reader(node: Node) -> Callable[[], int]:
     wall_ns = time.time_ns
 
     def now_ns() -> int:
-        if sim_time[0]:
-            with handle:
-                return handle.get_now().nanoseconds
-        return wall_ns()
+        return by_handle() if sim_time[0] else wall_ns()
     now_ns.jump_handle = jump_handle  # type: ignore[attr-defined]
     return now_ns
